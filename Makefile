@@ -1,0 +1,29 @@
+# The Makefile calls only the CLI (and pip/pytest). Two commands matter:
+#   make all    set up .venv, install, run the whole pipeline on the built-in robot
+#   make test   set up .venv if needed, run the tests
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: all setup test bench clean
+
+all: $(STAMP)
+	$(BIN)/omr-codegen all
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[test]"
+	touch $@
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_derive_verify.py
+
+clean:
+	rm -rf $(VENV) build .pytest_cache

@@ -1,0 +1,3 @@
+from omr_codegen.cli import main
+
+raise SystemExit(main())

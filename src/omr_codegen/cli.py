@@ -1,0 +1,238 @@
+"""The ``omr-codegen`` command line: one verb per pipeline stage.
+
+User errors (a bad file, key, value or option) print one line naming the field,
+its value and what was expected, and exit with status 2; never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Any, Callable, Sequence
+
+from omr_codegen import __version__
+from omr_codegen.errors import ConfigError, OmrError, UsageError
+
+PROG = "omr-codegen"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage dump), exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(message, self.prog)
+
+
+def _positive_float(name: str, text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise ConfigError(name, text, "a finite number > 0") from None
+    if not math.isfinite(value) or value <= 0:
+        raise ConfigError(name, text, "a finite number > 0")
+    return value
+
+
+def _positive_int(name: str, text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise ConfigError(name, text, "an integer >= 1") from None
+    if value < 1:
+        raise ConfigError(name, text, "an integer >= 1")
+    return value
+
+
+def _print_json(obj: Any) -> None:
+    print(json.dumps(obj, indent=2))
+
+
+def _table(rows: list[tuple[str, ...]]) -> str:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows)
+
+
+# --------------------------------------------------------------------------- #
+# Verbs
+# --------------------------------------------------------------------------- #
+
+
+def cmd_robot(args: argparse.Namespace) -> int:
+    from omr_codegen.spec import robot_text
+
+    sys.stdout.write(robot_text(args.robot))
+    return 0
+
+
+def cmd_derive(args: argparse.Namespace) -> int:
+    import sympy as sp
+
+    from omr_codegen.model import derive, numeric_matrices
+    from omr_codegen.spec import load_robot
+
+    robot = load_robot(args.robot)
+    model = derive()
+    mats = model.matrices()
+    if args.json:
+        out: dict[str, Any] = {name: [[sp.sstr(e) for e in row] for row in mat.tolist()] for name, mat in mats.items()}
+        out["p0"], out["p1"], out["p2"] = (sp.sstr(model.p0), sp.sstr(model.p1), sp.sstr(model.p2))
+        out["symbols"] = {"q": ["x", "y", "theta"], "dq": ["dx", "dy", "dtheta"], "parameters": list(robot.as_dict())}
+        out["robot"] = robot.as_dict()
+        out["numeric"] = {
+            name: [[float(e) if e.is_number else sp.sstr(e) for e in row] for row in mat.tolist()]
+            for name, mat in numeric_matrices(model, robot).items()
+        }
+        _print_json(out)
+        return 0
+    print("Eq. 1 derived from first principles: M qdd + C qd + D qd = B(theta) u\n")
+    for name, mat in mats.items():
+        print(f"{name} =")
+        print(sp.pretty(mat, use_unicode=True, wrap_line=False))
+        print()
+    print(f"p0 = {model.p0},  p1 = {model.p1},  p2 = {model.p2}\n")
+    print("At this robot:")
+    for name, mat in numeric_matrices(model, robot).items():
+        print(f"{name} = {sp.sstr(mat.applyfunc(lambda e: sp.Float(e, 6) if e.is_number else e))}")
+    return 0
+
+
+def _full_certificate(args: argparse.Namespace):
+    from omr_codegen.model import derive
+    from omr_codegen.observer import verify_observer
+    from omr_codegen.passivity import certify
+    from omr_codegen.spec import load_controller, load_robot
+
+    robot = load_robot(args.robot)
+    controller = load_controller(args.controller_config)
+    cert = certify(derive(), robot)
+    for channel, omega in zip(("x", "y", "theta"), controller.pofc.omega_o):
+        cert = cert + verify_observer(controller.pofc.order, omega, channel=channel)
+    return cert
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    cert = _full_certificate(args)
+    if args.json:
+        _print_json(cert.as_dict())
+    else:
+        rows = [("check", "holds", "detail")]
+        rows += [(c.name, "yes" if c.holds else "NO", c.detail) for c in cert.checks]
+        print(_table(rows))
+        print(f"\n{len(cert.checks) - len(cert.failures)} of {len(cert.checks)} checks hold")
+    return 0 if cert.holds else 1
+
+
+def cmd_gains(args: argparse.Namespace) -> int:
+    import sympy as sp
+
+    from omr_codegen.observer import observer_gains, verify_observer
+
+    order = _positive_int("--order", args.order)
+    omega = _positive_float("--omega", args.omega)
+    gains = observer_gains(order, omega)
+    cert = verify_observer(order, omega)
+    s = sp.Symbol("s")
+    poly = s ** (order + 2) + sum(g * s**i for i, g in enumerate(gains))
+    if args.json:
+        _print_json({
+            "order": order, "omega": omega, "lambda": [float(g) for g in gains],
+            "polynomial": sp.sstr(poly), "holds": cert.holds, "checks": [c.as_dict() for c in cert.checks],
+        })
+    else:
+        rows = [("gain", "value", "binomial form")]
+        rows += [(f"lambda_{i}", f"{float(g):.10g}", f"C({order + 2},{i}) omega^{order + 2 - i}")
+                 for i, g in enumerate(gains)]
+        print(_table(rows))
+        print(f"\neta(s) = {sp.sstr(poly)} = (s + {omega:g})^{order + 2}")
+        for c in cert.checks:
+            print(f"{'holds' if c.holds else 'FAILS'}: {c.name}: {c.detail}")
+    return 0 if cert.holds else 1
+
+
+def cmd_all(args: argparse.Namespace) -> int:
+    """The whole pipeline on the given (default: built-in) robot, a line per stage."""
+    status = 0
+    stages: list[tuple[str, Callable[[], int]]] = [
+        ("derive", lambda: _quiet(cmd_derive, args)),
+        ("verify", lambda: _quiet(cmd_verify, args)),
+    ]
+    for name, run in stages:
+        start = time.perf_counter()
+        rc = run()
+        print(f"{name:<10} {'ok' if rc == 0 else f'FAILED ({rc})'}  {time.perf_counter() - start:6.2f} s", flush=True)
+        if rc:
+            return rc
+    return status
+
+
+def _quiet(cmd: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        ns = argparse.Namespace(**{**vars(args), "json": False})
+        rc = cmd(ns)
+    if rc:
+        sys.stdout.write(buf.getvalue())
+    return rc
+
+
+# --------------------------------------------------------------------------- #
+# Parser
+# --------------------------------------------------------------------------- #
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def robot_opt(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--robot", metavar="FILE", help="robot TOML file (default: the paper's prototype)")
+
+    def controller_opt(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--controller-config", metavar="FILE", help="controller TOML file (default: the paper's gains)")
+
+    p = sub.add_parser("robot", help="print the robot spec (TOML) to copy and edit")
+    robot_opt(p)
+    p.set_defaults(func=cmd_robot)
+
+    p = sub.add_parser("derive", help="derive eq. 1 (M, C, D, B) from first principles")
+    robot_opt(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_derive)
+
+    p = sub.add_parser("verify", help="certify the passivity properties and the observer polynomial")
+    robot_opt(p)
+    controller_opt(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_verify)
+
+    p = sub.add_parser("gains", help="GPI observer gains for an order and a pole location")
+    p.add_argument("--order", required=True, metavar="P", help="observer order p >= 1")
+    p.add_argument("--omega", required=True, metavar="W", help="pole location omega > 0 (rad/s)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_gains)
+
+    p = sub.add_parser("all", help="run the whole pipeline on the robot, a line per stage")
+    robot_opt(p)
+    controller_opt(p)
+    p.set_defaults(func=cmd_all)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except OmrError as exc:
+        print(f"{PROG}: error: {exc.line()}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,218 @@
+"""First-principles dynamic model of the three-wheeled omnidirectional robot.
+
+The derivation follows Lagrange-d'Alembert for a system with nonholonomic
+rolling constraints:
+
+1. Coordinates: the body pose ``q = (x, y, theta)`` in the world frame and the
+   three motor-shaft angles ``phi_i`` (wheel angle = ``phi_i / n``).
+2. Kinetic energy: body translation and rotation plus the three rotors
+   (``I_0``, motor + gear + wheel referred to the motor shaft).
+3. Generalized forces on the motor shafts from the DC motor (armature
+   resistance ``R_a``, back-EMF ``k_b``, torque constant ``k_t``; inductance
+   neglected, the electrical time constant being far below the mechanical one)
+   and viscous friction ``b_0``.
+4. Rolling without slip along each wheel's drive direction,
+   ``(r/n) phidot_i = d_i(theta) . v_contact_i``; the passive rollers leave the
+   perpendicular direction free. These constraints are nonholonomic, so they enter
+   through Lagrange multipliers: ``E(Q) = A(Q)^T lambda`` with ``A Qdot = 0``.
+5. The multipliers are eliminated by projecting onto the constraint null space
+   ``Qdot = S(q) qdot`` (``A S = 0``, hence ``S^T A^T lambda = 0``), with
+   ``Qddot = S qddot + Sdot qdot``. The ``Sdot`` term is where the Coriolis-like
+   matrix ``C`` comes from; substituting the constraints into the Lagrangian first
+   (the naive way) loses it.
+
+The reduced equations are divided by ``p2 = n k_t / (r R_a)`` (the wheel-rim force
+per volt) to give the paper's eq. 1, ``M qdd + C qd + D qd = B(theta) u``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import sympy as sp
+
+from omr_codegen.errors import ModelError
+from omr_codegen.spec import RobotSpec
+
+#: Drive-direction angles of wheels 1, 2, 3 in the body frame (READING.md section 1).
+WHEEL_DRIVE_ANGLES = (2 * sp.pi / 3, -2 * sp.pi / 3, sp.Integer(0))
+
+#: Physical parameter symbols, positive, named like the paper's.
+PARAMS: dict[str, sp.Symbol] = {name: sp.Symbol(name, positive=True) for name in RobotSpec.names()}
+
+#: Pose, velocity, acceleration and input symbols of the reduced model.
+Q = sp.symbols("x y theta", real=True)
+DQ = sp.symbols("dx dy dtheta", real=True)
+DDQ = sp.symbols("ddx ddy ddtheta", real=True)
+U = sp.symbols("u1 u2 u3", real=True)
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """The derived model, eq. 1: ``M qdd + C qd + D qd = B u``.
+
+    Attributes are SymPy matrices over :data:`Q`, :data:`DQ` and :data:`PARAMS`.
+    ``wheel_map`` maps ``qdot`` to motor-shaft speeds (``phidot = wheel_map qdot``);
+    ``contact_jacobians[i]`` maps ``qdot`` to the world-frame velocity of wheel i's
+    contact point; ``kinetic_energy`` is over ``Q, DQ`` and the motor speeds
+    ``phi_dots``; ``p0, p1, p2`` are the paper's groupings.
+    """
+
+    M: sp.Matrix
+    C: sp.Matrix
+    D: sp.Matrix
+    B: sp.Matrix
+    p0: sp.Expr
+    p1: sp.Expr
+    p2: sp.Expr
+    wheel_map: sp.Matrix
+    contact_jacobians: tuple[sp.Matrix, ...]
+    kinetic_energy: sp.Expr
+    phi_dots: tuple[sp.Symbol, ...]
+
+    def eom_residual(self, tau: sp.Matrix | None = None) -> sp.Matrix:
+        """``M qdd + (C + D) qd - tau``; ``tau`` defaults to ``B u``."""
+        tau = self.B * sp.Matrix(U) if tau is None else tau
+        return self.M * sp.Matrix(DDQ) + (self.C + self.D) * sp.Matrix(DQ) - tau
+
+    def matrices(self) -> dict[str, sp.Matrix]:
+        """The four matrices of eq. 1 by name."""
+        return {"M": self.M, "C": self.C, "D": self.D, "B": self.B}
+
+
+def substitutions(robot: RobotSpec) -> dict[sp.Symbol, float]:
+    """The substitution ``{symbol: value}`` for a robot's parameters."""
+    return {PARAMS[name]: value for name, value in robot.as_dict().items()}
+
+
+def _simplify_matrix(mat: sp.Matrix) -> sp.Matrix:
+    return mat.applyfunc(lambda e: sp.simplify(sp.expand_trig(e)))
+
+
+@lru_cache(maxsize=1)
+def derive() -> RobotModel:
+    """Derive eq. 1 symbolically from first principles (cached; pure).
+
+    Returns a :class:`RobotModel`. Raises :class:`ModelError` if an internal
+    consistency check of the derivation fails (it never should).
+    """
+    P = PARAMS
+    m, I_v, r, L_0, I_0 = P["m"], P["I_v"], P["r"], P["L_0"], P["I_0"]
+    k_t, k_b, n, b_0, R_a = P["k_t"], P["k_b"], P["n"], P["b_0"], P["R_a"]
+
+    t = sp.Symbol("t", real=True)
+    x, y, th = (sp.Function(name, real=True)(t) for name in ("x", "y", "theta"))
+    phis = [sp.Function(f"phi{i + 1}", real=True)(t) for i in range(3)]
+    coords = sp.Matrix([x, y, th, *phis])
+    vel = coords.diff(t)
+
+    # Geometry: wheel i sits at L_0 from the centre, its axle radial, so it drives
+    # along the tangent of the contact circle.
+    rot = sp.Matrix([[sp.cos(th), -sp.sin(th)], [sp.sin(th), sp.cos(th)]])
+    centre = sp.Matrix([x, y])
+    drives, contacts = [], []
+    for a in WHEEL_DRIVE_ANGLES:
+        beta = a - sp.pi / 2
+        contacts.append(centre + rot * (L_0 * sp.Matrix([sp.cos(beta), sp.sin(beta)])))
+        drives.append(rot * sp.Matrix([sp.cos(a), sp.sin(a)]))
+
+    # Energy and generalized (non-conservative) forces on the full coordinates.
+    T = (m * (x.diff(t) ** 2 + y.diff(t) ** 2) + I_v * th.diff(t) ** 2) / 2
+    T += sum(I_0 * phi.diff(t) ** 2 for phi in phis) / 2
+    u = sp.Matrix(U)
+    forces = sp.zeros(6, 1)
+    for i, phi in enumerate(phis):
+        current = (u[i] - k_b * phi.diff(t)) / R_a
+        forces[3 + i] = k_t * current - b_0 * phi.diff(t)
+
+    # Rolling constraints A(Q) Qdot = 0 (nonholonomic: linear in velocities).
+    constraints = sp.Matrix(
+        [r / n * phis[i].diff(t) - (contacts[i].diff(t).T * drives[i])[0] for i in range(3)]
+    )
+    A = constraints.jacobian(vel)
+
+    # Null space of A: solve the constraints for the motor speeds.
+    dq_syms = sp.Matrix(DQ)
+    phidot_syms = sp.symbols("dphi1 dphi2 dphi3", real=True)
+    pose_vel = {x.diff(t): DQ[0], y.diff(t): DQ[1], th.diff(t): DQ[2]}
+    sol = sp.solve([c.subs(pose_vel).subs(dict(zip([p.diff(t) for p in phis], phidot_syms)))
+                    for c in constraints], phidot_syms, dict=True)
+    if len(sol) != 1:
+        raise ModelError("rolling constraints", sol, "a unique solution for the wheel speeds")
+    wheel_speeds = sp.Matrix([sol[0][s] for s in phidot_syms])
+    S_of_t = sp.Matrix.vstack(sp.eye(3), wheel_speeds.jacobian(dq_syms)).subs(Q[2], th)
+    if _simplify_matrix(A * S_of_t) != sp.zeros(3, 3):
+        raise ModelError("A S", A * S_of_t, "zero: S must span the constraint null space")
+
+    # Lagrange-d'Alembert: E = d/dt dT/dQdot - dT/dQ - F = A^T lambda. Split E into
+    # its inertial part (from T) and the generalized forces.
+    dT_dvel = sp.Matrix([T.diff(v) for v in vel])
+    E_inertial = dT_dvel.diff(t) - sp.Matrix([T.diff(c) for c in coords])
+
+    # Project with S^T (the multipliers drop out) and substitute the constraint
+    # Qdot = S qdot, Qddot = S qddot + Sdot qdot.
+    dq_t = sp.Matrix([x.diff(t), y.diff(t), th.diff(t)])
+    full_vel = S_of_t * dq_t
+    full_acc = full_vel.diff(t)
+    on_manifold = {}
+    for i in range(6):
+        on_manifold[vel[i].diff(t)] = full_acc[i]
+    for i in range(3, 6):
+        on_manifold[vel[i]] = full_vel[i]
+    to_symbols = {x.diff(t, 2): DDQ[0], y.diff(t, 2): DDQ[1], th.diff(t, 2): DDQ[2]}
+    to_symbols_v = {x.diff(t): DQ[0], y.diff(t): DQ[1], th.diff(t): DQ[2]}
+    to_symbols_q = {x: Q[0], y: Q[1], th: Q[2]}
+
+    def reduce(expr: sp.Matrix) -> sp.Matrix:
+        out = (S_of_t.T * expr).subs(on_manifold)
+        return out.subs(to_symbols).subs(to_symbols_v).subs(to_symbols_q)
+
+    inertial = reduce(E_inertial).applyfunc(sp.expand)
+    generalized = reduce(forces).applyfunc(sp.expand)
+
+    ddq = sp.Matrix(DDQ)
+    M_r = _simplify_matrix(inertial.jacobian(ddq))
+    h_T = _simplify_matrix(inertial - M_r * ddq)
+    G_r = _simplify_matrix(generalized.jacobian(u))
+    D_r = _simplify_matrix(-(generalized - G_r * u).jacobian(dq_syms))
+
+    # The Coriolis-like matrix in its canonical (Christoffel) factorization for the
+    # constrained system: C = S^T (M_f Sdot + C_f S), with C_f from the Christoffel
+    # symbols of the full mass matrix M_f.
+    M_f = sp.hessian(T, vel)
+    C_f = sp.zeros(6, 6)
+    for k in range(6):
+        for j in range(6):
+            C_f[k, j] = sum(
+                (M_f[k, j].diff(coords[i]) + M_f[k, i].diff(coords[j]) - M_f[i, j].diff(coords[k])) / 2 * vel[i]
+                for i in range(6)
+            )
+    C_r = S_of_t.T * (M_f * S_of_t.diff(t) + C_f * S_of_t)
+    C_r = _simplify_matrix(C_r.subs(on_manifold).subs(to_symbols_v).subs(to_symbols_q))
+    if _simplify_matrix(C_r * dq_syms - h_T) != sp.zeros(3, 1):
+        raise ModelError("C qdot", C_r * dq_syms, "equal to the velocity terms of the reduced equations")
+
+    # Normalize by the wheel-rim force per volt: eq. 1 has tau = B u.
+    p0 = n**2 * I_0 / r**2
+    p1 = n**2 / r**2 * (b_0 + k_t * k_b / R_a)
+    p2 = n * k_t / (r * R_a)
+    normalize = lambda mat: _simplify_matrix(mat / p2)  # noqa: E731
+
+    wheel_map = wheel_speeds.jacobian(dq_syms).subs(to_symbols_q)
+    contact_jac = tuple(
+        c.diff(t).subs(to_symbols_v).subs(to_symbols_q).jacobian(dq_syms).applyfunc(sp.simplify) for c in contacts
+    )
+    T_sym = T.subs({p.diff(t): s for p, s in zip(phis, phidot_syms)}).subs(to_symbols_v)
+    return RobotModel(
+        M=normalize(M_r), C=normalize(C_r), D=normalize(D_r), B=normalize(G_r),
+        p0=p0, p1=p1, p2=p2,
+        wheel_map=_simplify_matrix(wheel_map), contact_jacobians=contact_jac,
+        kinetic_energy=T_sym, phi_dots=phidot_syms,
+    )
+
+
+def numeric_matrices(model: RobotModel, robot: RobotSpec) -> dict[str, sp.Matrix]:
+    """M, C, D, B with the robot's parameter values substituted (still in theta, dtheta)."""
+    subs = substitutions(robot)
+    return {name: mat.subs(subs).evalf() for name, mat in model.matrices().items()}

@@ -1,0 +1,56 @@
+"""Shared fixtures: the derived model (derived once per session) and a CLI runner."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from dataclasses import dataclass
+
+import pytest
+
+from omr_codegen.cli import main
+from omr_codegen.model import derive
+
+
+@pytest.fixture(scope="session")
+def model():
+    return derive()
+
+
+@dataclass
+class Result:
+    code: int
+    out: str
+    err: str
+
+    def json(self):
+        return json.loads(self.out)
+
+
+@pytest.fixture
+def cli():
+    """Run the CLI in-process; returns (exit status, stdout, stderr)."""
+
+    def run(*argv: str) -> Result:
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(list(argv))
+            except SystemExit as exc:  # --help / --version
+                code = int(exc.code or 0)
+        return Result(code, out.getvalue(), err.getvalue())
+
+    return run
+
+
+@pytest.fixture
+def write(tmp_path):
+    """Write a text file under tmp_path and return its path."""
+
+    def _write(name: str, text: str):
+        path = tmp_path / name
+        path.write_text(text)
+        return path
+
+    return _write

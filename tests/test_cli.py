@@ -1,0 +1,88 @@
+"""The CLI contract: JSON shapes, exit codes, one-line errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import sympy as sp
+
+from omr_codegen.model import PARAMS
+
+
+def test_derive_json_is_parseable_by_sympy(cli, model):
+    res = cli("derive", "--json")
+    assert res.code == 0, res.err
+    data = res.json()
+    names = {s: sp.Symbol(s, real=True) for s in ("x", "y", "theta", "dx", "dy", "dtheta")}
+    names.update({k: v for k, v in PARAMS.items()})
+    for key in ("M", "C", "D", "B"):
+        parsed = sp.Matrix([[sp.sympify(e, locals=names) for e in row] for row in data[key]])
+        diff = (parsed - model.matrices()[key]).applyfunc(lambda e: sp.simplify(sp.expand_trig(e)))
+        assert diff == sp.zeros(3, 3), key
+    assert data["robot"]["m"] == 35.0
+
+
+def test_derive_human_output(cli):
+    res = cli("derive")
+    assert res.code == 0 and "M =" in res.out and "p2 =" in res.out
+
+
+def test_verify_json(cli):
+    res = cli("verify", "--json")
+    assert res.code == 0, res.out
+    data = res.json()
+    assert data["holds"] is True
+    names = {c["name"] for c in data["checks"]}
+    assert {"Mdot - 2C skew-symmetric", "M positive definite", "energy balance"} <= names
+    assert all(set(c) == {"name", "holds", "detail"} for c in data["checks"])
+
+
+def test_verify_table(cli):
+    res = cli("verify")
+    assert res.code == 0 and "checks hold" in res.out
+
+
+def test_gains_json(cli):
+    res = cli("gains", "--order", "3", "--omega", "2", "--json")
+    assert res.code == 0
+    data = res.json()
+    assert data["order"] == 3 and data["omega"] == 2.0
+    assert data["lambda"] == [32.0, 80.0, 80.0, 40.0, 10.0]
+    assert data["holds"] is True
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (("gains", "--order", "0", "--omega", "1"), "--order = '0'"),
+    (("gains", "--order", "2", "--omega", "-1"), "--omega = '-1'"),
+    (("gains", "--order", "2", "--omega", "nan"), "--omega = 'nan'"),
+    (("gains", "--order", "two", "--omega", "1"), "--order = 'two'"),
+    (("gains", "--omega", "1"), "--order"),
+    (("derive", "--robto", "x"), "unrecognized arguments"),
+    (("derive", "--robot", "/nonexistent.toml"), "an existing TOML file"),
+    (("frobnicate",), "invalid choice"),
+])
+def test_bad_input_is_one_line_and_exit_2(cli, argv, needle):
+    res = cli(*argv)
+    assert res.code == 2
+    assert res.out == ""
+    lines = res.err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], res.err
+
+
+def test_bad_robot_file_through_cli(cli, write):
+    path = write("r.toml", "m = -1\n")
+    res = cli("verify", "--robot", str(path))
+    assert res.code == 2 and "m = -1.0" in res.err and "Traceback" not in res.err
+
+
+def test_robot_prints_the_builtin_spec(cli):
+    res = cli("robot")
+    assert res.code == 0 and "k_b =" in res.out and "328 rpm/V" in res.out
+
+
+def test_module_entry_point_runs_without_traceback():
+    proc = subprocess.run([sys.executable, "-m", "omr_codegen", "gains", "--order", "1", "--omega", "0"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "--omega" in proc.stderr

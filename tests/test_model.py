@@ -1,0 +1,90 @@
+"""The derived model equals the paper's eq. 1 (the oracle lives here, not in src)."""
+
+from __future__ import annotations
+
+import sympy as sp
+
+from omr_codegen.model import DQ, PARAMS, Q, U, derive
+
+P = PARAMS
+theta, dtheta = Q[2], DQ[2]
+
+
+def paper_eq1():
+    """Eq. 1 exactly as printed in the paper (section 2), with p0, p1, p2."""
+    m, I_v, r, L_0, I_0 = P["m"], P["I_v"], P["r"], P["L_0"], P["I_0"]
+    k_t, k_b, n, b_0, R_a = P["k_t"], P["k_b"], P["n"], P["b_0"], P["R_a"]
+    p0 = n**2 * I_0 / r**2
+    p1 = n**2 / r**2 * (b_0 + k_t * k_b / R_a)
+    p2 = n * k_t / (r * R_a)
+    h = sp.Rational(3, 2)
+    M = sp.diag(h * p0 + m, h * p0 + m, 3 * p0 * L_0**2 + I_v) / p2
+    C = sp.Matrix([[0, h * p0 * dtheta, 0], [-h * p0 * dtheta, 0, 0], [0, 0, 0]]) / p2
+    D = sp.diag(h * p1, h * p1, 3 * p1 * L_0**2) / p2
+    c, s, r3 = sp.cos(theta), sp.sin(theta), sp.sqrt(3)
+    B = sp.Rational(1, 2) * sp.Matrix([
+        [-c - r3 * s, -c + r3 * s, 2 * c],
+        [-s + r3 * c, -s - r3 * c, 2 * s],
+        [2 * L_0, 2 * L_0, 2 * L_0],
+    ])
+    return {"M": M, "C": C, "D": D, "B": B}, (p0, p1, p2)
+
+
+def is_zero(mat):
+    return all(sp.simplify(sp.expand_trig(e)) == 0 for e in mat)
+
+
+def test_derived_matrices_equal_eq1_symbolically(model):
+    oracle, _ = paper_eq1()
+    for name, mat in model.matrices().items():
+        assert is_zero(mat - oracle[name]), f"{name} differs from eq. 1"
+
+
+def test_groupings_p0_p1_p2(model):
+    _, (p0, p1, p2) = paper_eq1()
+    assert sp.simplify(model.p0 - p0) == 0
+    assert sp.simplify(model.p1 - p1) == 0
+    assert sp.simplify(model.p2 - p2) == 0
+
+
+def test_remark_1_damping_form(model):
+    """Remark 1: D = n R_a/(r k_t) (b_0 + k_t k_b/R_a) diag(3/2, 3/2, 3 L_0^2)."""
+    n, r, R_a, k_t, k_b, b_0, L_0 = (P[k] for k in ("n", "r", "R_a", "k_t", "k_b", "b_0", "L_0"))
+    expected = n * R_a / (r * k_t) * (b_0 + k_t * k_b / R_a) * sp.diag(sp.Rational(3, 2), sp.Rational(3, 2), 3 * L_0**2)
+    assert is_zero(model.D - expected)
+
+
+def test_B_Bt_is_diagonal_and_B_is_singular_only_at_L0_zero(model):
+    L_0 = P["L_0"]
+    assert is_zero(model.B * model.B.T - sp.diag(sp.Rational(3, 2), sp.Rational(3, 2), 3 * L_0**2))
+    det = sp.simplify(sp.expand_trig(model.B.det()))
+    assert sp.solve(det, L_0) == [] and det.subs(L_0, 0) == 0
+
+
+def test_wheel_map_is_the_rolling_constraint(model):
+    """Motor speeds = (n/r) B^T qdot: each wheel turns with its drive direction."""
+    n, r = P["n"], P["r"]
+    assert is_zero(model.wheel_map - n / r * model.B.T)
+
+
+def test_naive_substitution_into_the_lagrangian_loses_C(model):
+    """The derivation trap: substitute phidot = (n/r) d^T qdot into T, apply Lagrange
+    to (x, y, theta) alone, and the velocity terms vanish; the true C does not."""
+    t = sp.Symbol("t")
+    funcs = [sp.Function(str(s))(t) for s in Q]
+    to_t = {**dict(zip(Q, funcs)), **{d: f.diff(t) for d, f in zip(DQ, funcs)}}
+    phidot = model.wheel_map * sp.Matrix(DQ)
+    T_naive = model.kinetic_energy.subs(dict(zip(model.phi_dots, phidot))).subs(to_t)
+    lagrange = sp.Matrix([T_naive.diff(f.diff(t)).diff(t) - T_naive.diff(f) for f in funcs])
+    velocity_terms = lagrange.subs({f.diff(t, 2): 0 for f in funcs}).applyfunc(lambda e: sp.simplify(sp.expand_trig(e)))
+    assert velocity_terms == sp.zeros(3, 1), "the naive reduction should give C = 0"
+    assert not is_zero(model.C * sp.Matrix(DQ)), "the nonholonomic derivation must keep C"
+
+
+def test_eom_residual_is_linear_in_inputs(model):
+    res = model.eom_residual()
+    assert res.jacobian(sp.Matrix(U)) == -model.B
+
+
+def test_derive_is_cached_and_pure():
+    assert derive() is derive()
