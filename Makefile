@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: all setup test bench clean
+.PHONY: all setup test bench regenerate clean
 
 all: $(STAMP)
 	$(BIN)/omr-codegen all
@@ -24,6 +24,11 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_derive_verify.py
+	$(BIN)/python benchmarks/bench_controller_step.py
+
+# Rewrite generated/ from the built-in robot and controller (the golden test's fix).
+regenerate: $(STAMP)
+	$(BIN)/omr-codegen generate
 
 clean:
 	rm -rf $(VENV) build .pytest_cache

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 import time
 from typing import Any, Callable, Sequence
@@ -152,12 +153,46 @@ def cmd_gains(args: argparse.Namespace) -> int:
     return 0 if cert.holds else 1
 
 
+def cmd_generate(args: argparse.Namespace) -> int:
+    from omr_codegen.emit import DEFAULT_OUT, generate
+    from omr_codegen.spec import load_controller, load_robot
+
+    robot = load_robot(args.robot)
+    controller = load_controller(args.controller_config)
+    paths = generate(robot, controller, args.out or DEFAULT_OUT)
+    print(f"wrote {len(paths.files)} files to {paths.root} (inputs sha256 {paths.inputs_sha256[:12]})")
+    for name in paths.files:
+        print(f"  {name}")
+    return 0
+
+
+def cmd_compile(args: argparse.Namespace) -> int:
+    """Build the generated controller library and example with the generated Makefile."""
+    import subprocess
+    from pathlib import Path
+
+    from omr_codegen.emit import DEFAULT_OUT
+
+    src = Path(args.out or DEFAULT_OUT) / "controller"
+    if not (src / "Makefile").is_file():
+        raise ConfigError("--out", str(src.parent), "a generated tree (run `omr-codegen generate` first)")
+    build = Path(args.build or "build/controller").resolve()
+    proc = subprocess.run(["make", "-s", "-C", str(src), f"O={build}"], capture_output=True, text=True)
+    sys.stdout.write(proc.stdout)
+    sys.stderr.write(proc.stderr)
+    if proc.returncode == 0:
+        print(f"built {build / 'libomr_controller.a'} and {build / 'example'}")
+    return 1 if proc.returncode else 0
+
+
 def cmd_all(args: argparse.Namespace) -> int:
     """The whole pipeline on the given (default: built-in) robot, a line per stage."""
     status = 0
     stages: list[tuple[str, Callable[[], int]]] = [
         ("derive", lambda: _quiet(cmd_derive, args)),
         ("verify", lambda: _quiet(cmd_verify, args)),
+        ("generate", lambda: _quiet(cmd_generate, args)),
+        ("compile", lambda: _quiet(cmd_compile, args)),
     ]
     for name, run in stages:
         start = time.perf_counter()
@@ -218,15 +253,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_gains)
 
+    def out_opt(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--out", metavar="DIR", help="generated tree (default: generated/)")
+
+    p = sub.add_parser("generate", help="emit the POFC and RAC controller C into the generated tree")
+    robot_opt(p)
+    controller_opt(p)
+    out_opt(p)
+    p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("compile", help="build the generated controller C (static library + example)")
+    out_opt(p)
+    p.add_argument("--build", metavar="DIR", help="build directory (default: build/controller)")
+    p.set_defaults(func=cmd_compile)
+
     p = sub.add_parser("all", help="run the whole pipeline on the robot, a line per stage")
     robot_opt(p)
     controller_opt(p)
+    out_opt(p)
+    p.add_argument("--build", metavar="DIR", help="build directory (default: build/controller)")
     p.set_defaults(func=cmd_all)
     return parser
 
 
+def _terminate(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
@@ -234,5 +290,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: {exc.line()}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=sys.stderr)
+        print(f"{PROG}: interrupted; outputs left as they were", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)

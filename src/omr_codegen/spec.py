@@ -191,6 +191,10 @@ class ControllerSpec:
     def from_table(cls, table: Mapping[str, Any], where: str = "") -> "ControllerSpec":
         """Validate a parsed TOML table; raises :class:`ConfigError`."""
         _refuse_unknown(table, {"T_s", "u_max", "pofc", "rac"}, where)
+        T_s = _number(table, "T_s", where)
+        if T_s > 1.0:
+            raise ConfigError("T_s", T_s, "a sample time in seconds, 0 < T_s <= 1", where)
+        u_max = _number(table, "u_max", where)
         for section in ("pofc", "rac"):
             if not isinstance(table.get(section), dict):
                 raise ConfigError(f"[{section}]", table.get(section, "<missing>"), "a table", where)
@@ -200,12 +204,9 @@ class ControllerSpec:
         order = p.get("order", "<missing>")
         if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= 8:
             raise ConfigError("pofc.order", order, "an integer observer order from 1 to 8", where)
-        T_s = _number(table, "T_s", where)
-        if T_s > 1.0:
-            raise ConfigError("T_s", T_s, "a sample time in seconds, 0 < T_s <= 1", where)
         return cls(
             T_s=T_s,
-            u_max=_number(table, "u_max", where),
+            u_max=u_max,
             pofc=PofcGains(
                 order=order,
                 Lambda=_vector(p, "Lambda", where, prefix="pofc."),

@@ -1,0 +1,119 @@
+"""ns per omr_pofc_step at -O2 over 1e6 steps, against the NumPy reference step and
+the CasADi Function called from Python, measured in the same run (issue 3).
+
+Targets: <= 70 ns per step, >= 1000x the NumPy step. Also prints .text sizes.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from omr_codegen.lower import pofc_step  # noqa: E402
+from omr_codegen.spec import load_controller, load_robot  # noqa: E402
+from reference import PofcReference  # noqa: E402
+
+GENERATED = ROOT / "generated" / "controller"
+STEPS = 1_000_000
+
+DRIVER = r"""
+#include <stdio.h>
+#include <math.h>
+#include <time.h>
+#include "omr_pofc.h"
+#include "omr_rac.h"
+
+static double now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+
+int main(void) {
+    omr_pofc c;
+    omr_rac r;
+    double q[3], q_d[3], u[3], z[3] = {0.0, 0.0, 0.0}, acc = 0.0, t0, t1, t2;
+    long k, n = %(steps)d;
+    omr_pofc_init(&c);
+    omr_rac_init(&r);
+    t0 = now();
+    for (k = 0; k < n; ++k) {
+        double t = 0.01 * (double)(k %% 3000);
+        q_d[0] = 0.8 * cos(0.2 * t); q_d[1] = 0.8 * sin(0.2 * t); q_d[2] = 0.35 * t;
+        q[0] = q_d[0] + 1e-3; q[1] = q_d[1] - 1e-3; q[2] = q_d[2] + 2e-3;
+        omr_pofc_step(&c, q, q_d, u);
+        acc += u[0];
+    }
+    t1 = now();
+    for (k = 0; k < n; ++k) {
+        double t = 0.01 * (double)(k %% 3000);
+        q_d[0] = 0.8 * cos(0.2 * t); q_d[1] = 0.8 * sin(0.2 * t); q_d[2] = 0.35 * t;
+        q[0] = q_d[0] + 1e-3; q[1] = q_d[1] - 1e-3; q[2] = q_d[2] + 2e-3;
+        acc += q[0] + q[1] + q[2];
+    }
+    t2 = now();
+    for (k = 0; k < n; ++k) {
+        q[2] = 1e-6 * (double)k;
+        omr_rac_step(&r, q, z, z, z, z, u);
+        acc += u[0];
+    }
+    printf("%%.6f %%.6f %%.6f %%g\n", t1 - t0, t2 - t1, now() - t2, acc);
+    return 0;
+}
+"""
+
+
+def main() -> int:
+    robot, controller = load_robot(), load_controller()
+    with tempfile.TemporaryDirectory() as tmp:
+        exe = Path(tmp) / "bench"
+        (Path(tmp) / "bench.c").write_text(DRIVER % {"steps": STEPS})
+        subprocess.run(["gcc", "-std=c99", "-O2", "-D_POSIX_C_SOURCE=199309L", f"-I{GENERATED}",
+                        "-o", str(exe), str(Path(tmp) / "bench.c"), str(GENERATED / "omr_pofc.c"),
+                        str(GENERATED / "omr_rac.c"), "-lm"], check=True)
+        t_loop, t_inputs, t_rac = (float(v) for v in subprocess.run(
+            [str(exe)], capture_output=True, text=True, check=True).stdout.split()[:3])
+        for name in ("omr_pofc", "omr_rac"):
+            subprocess.run(["gcc", "-std=c99", "-O2", "-c", str(GENERATED / f"{name}.c"), "-o",
+                            str(Path(tmp) / f"{name}.o")], check=True)
+        sizes = subprocess.run(["size", str(Path(tmp) / "omr_pofc.o"), str(Path(tmp) / "omr_rac.o")],
+                               capture_output=True, text=True, check=True).stdout
+    c_ns = (t_loop - t_inputs) / STEPS * 1e9
+    rac_ns = t_rac / STEPS * 1e9
+
+    g = controller.pofc
+    ref = PofcReference(robot.L_0, g.Lambda, g.K_d, g.omega_o, g.order, controller.T_s, controller.u_max)
+    n_py = 20_000
+    q, q_d = np.array([0.801, -0.001, 0.002]), np.array([0.8, 0.0, 0.0])
+    start = time.perf_counter()
+    for _ in range(n_py):
+        ref.step(q, q_d)
+    numpy_ns = (time.perf_counter() - start) / n_py * 1e9
+
+    fn = pofc_step(robot, controller)
+    x = np.zeros(3 * (g.order + 2))
+    start = time.perf_counter()
+    for _ in range(n_py):
+        fn(x, q, q_d)
+    casadi_ns = (time.perf_counter() - start) / n_py * 1e9
+
+    print(f"omr_pofc_step (C, -O2, {STEPS:.0e} steps): {c_ns:8.1f} ns/step   (target <= 70 ns)")
+    print(f"omr_rac_step  (C, -O2, {STEPS:.0e} steps): {rac_ns:8.1f} ns/step")
+    print(f"NumPy reference step                : {numpy_ns:8.0f} ns/step   -> C is {numpy_ns / c_ns:,.0f}x faster "
+          "(target >= 1000x)")
+    print(f"CasADi Function from Python         : {casadi_ns:8.0f} ns/step   -> C is {casadi_ns / c_ns:,.0f}x faster")
+    print("object sizes (size, -O2):")
+    print(sizes.rstrip())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

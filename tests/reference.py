@@ -1,0 +1,101 @@
+"""Independent NumPy implementations of the discrete POFC and RAC laws.
+
+Written from READING.md and the paper's printed formulas, not from omr_codegen:
+B from eq. 1 as printed, gains from math.comb, the observer matrices typed from
+the reconstructed eq. 9, the ZOH by scipy.linalg.expm, and B^-1 by a linear solve.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg import expm
+
+
+def B_paper(theta: float, L_0: float) -> np.ndarray:
+    c, s, r3 = math.cos(theta), math.sin(theta), math.sqrt(3.0)
+    return 0.5 * np.array([[-c - r3 * s, -c + r3 * s, 2 * c],
+                           [-s + r3 * c, -s - r3 * c, 2 * s],
+                           [2 * L_0, 2 * L_0, 2 * L_0]])
+
+
+def observer_matrices(p: int, omega: float, Lam: float):
+    """Continuous observer x' = F x + G [e, tau] for one channel, states [e1, e2, w1..wp]."""
+    lam = [math.comb(p + 2, i) * omega ** (p + 2 - i) for i in range(p + 2)]
+    n = p + 2
+    F = np.zeros((n, n))
+    G = np.zeros((n, 2))
+    # e1' = e2 - Lam e1 + (lam_{p+1} - Lam)(e - e1)
+    F[0, 0] = -Lam - (lam[p + 1] - Lam)
+    F[0, 1] = 1.0
+    G[0, 0] = lam[p + 1] - Lam
+    # e2' = tau + w1 + lam_p (e - e1)
+    F[1, 0] = -lam[p]
+    F[1, 2] = 1.0
+    G[1, 0] = lam[p]
+    G[1, 1] = 1.0
+    # w_k' = w_{k+1} + lam_{p-k} (e - e1)
+    for k in range(1, p + 1):
+        row = 1 + k
+        F[row, 0] = -lam[p - k]
+        G[row, 0] = lam[p - k]
+        if k < p:
+            F[row, row + 1] = 1.0
+    return F, G, lam
+
+
+def zoh(F: np.ndarray, G: np.ndarray, Ts: float):
+    n, m = G.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n], aug[:n, n:] = F, G
+    E = expm(aug * Ts)
+    return E[:n, :n], E[:n, n:]
+
+
+class PofcReference:
+    """Discrete POFC; state per channel [e1, e2, w1..wp]."""
+
+    def __init__(self, L_0, Lambda, K_d, omega, p, Ts, u_max):
+        self.L_0, self.K_d, self.p, self.u_max = L_0, np.array(K_d), p, u_max
+        self.Phi, self.Gam, self.lam = [], [], []
+        for j in range(3):
+            F, G, lam = observer_matrices(p, omega[j], Lambda[j])
+            Phi, Gam = zoh(F, G, Ts)
+            self.Phi.append(Phi)
+            self.Gam.append(Gam)
+            self.lam.append(lam)
+        self.x = np.zeros((3, p + 2))
+
+    def step(self, q, q_d):
+        q, q_d = np.asarray(q, float), np.asarray(q_d, float)
+        e = q - q_d
+        et = e - self.x[:, 0]
+        tau = np.array([-self.K_d[j] * (self.x[j, 1] + self.lam[j][self.p + 1] * et[j]) - self.x[j, 2]
+                        for j in range(3)])
+        B = B_paper(q[2], self.L_0)
+        u = np.clip(np.linalg.solve(B, tau), -self.u_max, self.u_max)
+        tau_applied = B @ u
+        w = self.x[:, 2].copy()
+        for j in range(3):
+            self.x[j] = self.Phi[j] @ self.x[j] + self.Gam[j] @ np.array([e[j], tau_applied[j]])
+        return u, w
+
+    def state_quantity_major(self) -> np.ndarray:
+        return self.x.T.reshape(-1)
+
+
+def rac_reference(robot: dict, Kp, Kd, u_max, q, dq, q_d, dq_d, ddq_d):
+    """u = B^-1 [M (qdd_d - Kd edot - Kp e) + (C + D) dq], from eq. 1 as printed."""
+    m, I_v, r, L_0, I_0 = (robot[k] for k in ("m", "I_v", "r", "L_0", "I_0"))
+    k_t, k_b, n, b_0, R_a = (robot[k] for k in ("k_t", "k_b", "n", "b_0", "R_a"))
+    p0 = n**2 * I_0 / r**2
+    p1 = n**2 / r**2 * (b_0 + k_t * k_b / R_a)
+    p2 = n * k_t / (r * R_a)
+    M = np.diag([1.5 * p0 + m, 1.5 * p0 + m, 3 * p0 * L_0**2 + I_v]) / p2
+    C = np.array([[0, 1.5 * p0 * dq[2], 0], [-1.5 * p0 * dq[2], 0, 0], [0, 0, 0]]) / p2
+    D = np.diag([1.5 * p1, 1.5 * p1, 3 * p1 * L_0**2]) / p2
+    q, dq, q_d, dq_d, ddq_d = map(np.asarray, (q, dq, q_d, dq_d, ddq_d))
+    a = ddq_d - np.asarray(Kd) * (dq - dq_d) - np.asarray(Kp) * (q - q_d)
+    u = np.linalg.solve(B_paper(q[2], L_0), M @ a + (C + D) @ dq)
+    return np.clip(u, -u_max, u_max)

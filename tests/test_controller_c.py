@@ -1,0 +1,234 @@
+"""The generated controller C: compiled with the strict flags, loaded with ctypes,
+and compared with an independent NumPy implementation (tests/reference.py)."""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cbuild import STRICT, compile_shared, have
+from omr_codegen.emit import generate
+from omr_codegen.lower import pofc_step, rac_step
+from omr_codegen.spec import load_controller, load_robot
+from reference import PofcReference, rac_reference
+
+ROOT = Path(__file__).resolve().parents[1]
+GENERATED = ROOT / "generated" / "controller"
+D3 = ctypes.c_double * 3
+
+
+class Lib:
+    """ctypes view of omr_pofc / omr_rac compiled from a controller directory."""
+
+    def __init__(self, src: Path, out: Path, nx: int):
+        self.path = compile_shared([src / "omr_pofc.c", src / "omr_rac.c"], out / "libomr_ctrl.so")
+        self.lib = ctypes.CDLL(str(self.path))
+        self.nx = nx
+
+        class Pofc(ctypes.Structure):
+            _fields_ = [("xhat", ctypes.c_double * nx), ("u", ctypes.c_double * 3)]
+
+        class Rac(ctypes.Structure):
+            _fields_ = [("u", ctypes.c_double * 3)]
+
+        self.Pofc, self.Rac = Pofc, Rac
+        self.lib.omr_pofc_step.restype = ctypes.c_int
+        self.lib.omr_rac_step.restype = ctypes.c_int
+
+    def pofc(self):
+        c = self.Pofc()
+        self.lib.omr_pofc_init(ctypes.byref(c))
+        return c
+
+    def pofc_step(self, c, q, q_d):
+        u = D3()
+        status = self.lib.omr_pofc_step(ctypes.byref(c), D3(*q), D3(*q_d), u)
+        return status, np.array(u)
+
+    def disturbance(self, c):
+        w = D3()
+        self.lib.omr_pofc_disturbance(ctypes.byref(c), w)
+        return np.array(w)
+
+    def rac_step(self, c, *vectors):
+        u = D3()
+        status = self.lib.omr_rac_step(ctypes.byref(c), *[D3(*v) for v in vectors], u)
+        return status, np.array(u)
+
+
+@pytest.fixture(scope="module")
+def default_lib(tmp_path_factory):
+    controller = load_controller()
+    return Lib(GENERATED, tmp_path_factory.mktemp("ctrl"), 3 * (controller.pofc.order + 2))
+
+
+# A second configuration exercises another order, zero damping injection and a low
+# voltage limit (more saturated steps).
+ALT = dataclasses.replace(load_controller(), u_max=6.0).with_pofc(order=3, K_d=(0.0, 0.5, 2.0),
+                                                                    omega_o=(10.0, 12.0, 5.0), Lambda=(8.0, 9.0, 3.0))
+
+
+@pytest.fixture(scope="module")
+def alt_lib(tmp_path_factory):
+    out = tmp_path_factory.mktemp("alt")
+    generate(load_robot(), ALT, out / "gen", stages=None)
+    return Lib(out / "gen" / "controller", out, 3 * (ALT.pofc.order + 2))
+
+
+def random_sequence(rng: np.random.Generator, n: int = 1000):
+    """Measured and reference poses: a noisy tracking run with occasional large jumps."""
+    t = np.arange(n) * 0.01
+    q_d = np.stack([0.8 * np.cos(t / 5), 0.8 * np.sin(t / 5), 0.3 * t], axis=1)
+    q = q_d + 0.02 * rng.standard_normal((n, 3))
+    jumps = rng.random(n) < 0.05
+    q[jumps] += rng.uniform(-2, 2, (jumps.sum(), 3))
+    return q, q_d
+
+
+def relative_error(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1.0))
+
+
+@pytest.mark.parametrize("which", ["default", "alt"])
+def test_pofc_c_equals_numpy_reference(which, default_lib, alt_lib, request):
+    lib, controller = (default_lib, load_controller()) if which == "default" else (alt_lib, ALT)
+    robot = load_robot()
+    g = controller.pofc
+    ref = PofcReference(robot.L_0, g.Lambda, g.K_d, g.omega_o, g.order, controller.T_s, controller.u_max)
+    c = lib.pofc()
+    q, q_d = random_sequence(np.random.default_rng(7))
+    us_c, us_ref, xs_c, xs_ref, ws_c, ws_ref = [], [], [], [], [], []
+    for k in range(len(q)):
+        ws_c.append(lib.disturbance(c))
+        status, u = lib.pofc_step(c, q[k], q_d[k])
+        assert status == 0
+        u_ref, w_ref = ref.step(q[k], q_d[k])
+        us_c.append(u), us_ref.append(u_ref), ws_ref.append(w_ref)
+        xs_c.append(np.array(c.xhat)), xs_ref.append(ref.state_quantity_major())
+    us_c, us_ref = np.array(us_c), np.array(us_ref)
+    saturated = np.mean(np.abs(us_ref) >= controller.u_max)
+    assert saturated > 0.02, "the sequence must include saturated steps"
+    assert relative_error(us_c, us_ref) < 1e-12
+    assert relative_error(np.array(xs_c), np.array(xs_ref)) < 1e-12
+    assert relative_error(np.array(ws_c), np.array(ws_ref)) < 1e-12
+
+
+def test_pofc_c_equals_the_casadi_function(default_lib):
+    fn = pofc_step(load_robot(), load_controller())
+    c = default_lib.pofc()
+    x = np.zeros(default_lib.nx)
+    q, q_d = random_sequence(np.random.default_rng(3), 200)
+    for k in range(len(q)):
+        u_ca, x, _ = (np.array(v).ravel() for v in fn(x, q[k], q_d[k]))
+        _, u_c = default_lib.pofc_step(c, q[k], q_d[k])
+        assert np.max(np.abs(u_c - u_ca)) <= 1e-12 * max(1.0, np.max(np.abs(u_ca)))
+
+
+def test_rac_c_equals_numpy_reference(default_lib):
+    robot, controller = load_robot(), load_controller()
+    rng = np.random.default_rng(11)
+    c = default_lib.Rac()
+    saturated = 0
+    for _ in range(1000):
+        vecs = [rng.uniform(-1, 1, 3) * s for s in (1.0, 0.5, 1.0, 0.5, 0.3)]
+        vecs[0][2] = rng.uniform(-10, 10)
+        status, u = default_lib.rac_step(c, *vecs)
+        u_ref = rac_reference(robot.as_dict(), controller.rac.K_p, controller.rac.K_d, controller.u_max, *vecs)
+        assert status == 0
+        assert np.max(np.abs(u - u_ref)) <= 1e-12 * max(1.0, np.max(np.abs(u_ref)))
+        saturated += np.any(np.abs(u_ref) >= controller.u_max)
+    assert saturated > 20
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+@pytest.mark.parametrize("slot", [0, 2, 4])
+def test_non_finite_input_is_refused_and_state_untouched(default_lib, bad, slot):
+    c = default_lib.pofc()
+    default_lib.pofc_step(c, [0.1, 0.0, 0.2], [0.0, 0.0, 0.0])
+    before = bytes(c)
+    q, q_d = [0.1, 0.0, 0.2], [0.0, 0.0, 0.0]
+    (q if slot < 3 else q_d)[slot % 3] = bad
+    status, u = default_lib.pofc_step(c, q, q_d)
+    assert status == 2
+    assert np.all(np.isfinite(u)) and np.all(u == 0.0)
+    assert bytes(c) == before
+
+    r = default_lib.Rac()
+    vecs = [[0.0, 0.0, 0.0] for _ in range(5)]
+    vecs[slot][1] = bad
+    status, u = default_lib.rac_step(r, *vecs)
+    assert status == 2 and np.all(u == 0.0)
+
+
+def test_null_pointers_are_refused(default_lib):
+    u = D3(7.0, 7.0, 7.0)
+    assert default_lib.lib.omr_pofc_step(None, D3(), D3(), u) == 1
+    assert list(u) == [0.0, 0.0, 0.0]
+    assert default_lib.lib.omr_rac_step(None, D3(), D3(), D3(), D3(), D3(), u) == 1
+
+
+def test_two_instances_are_independent(default_lib):
+    q, q_d = random_sequence(np.random.default_rng(5), 100)
+    solo = default_lib.pofc()
+    solo_u = [default_lib.pofc_step(solo, q[k], q_d[k])[1] for k in range(100)]
+    a, b = default_lib.pofc(), default_lib.pofc()
+    for k in range(100):
+        _, ua = default_lib.pofc_step(a, q[k], q_d[k])
+        default_lib.pofc_step(b, q_d[k], q[k])  # different inputs, interleaved
+        assert np.array_equal(ua, solo_u[k])
+
+
+def test_init_resets(default_lib):
+    c = default_lib.pofc()
+    fresh = bytes(c)
+    for k in range(10):
+        default_lib.pofc_step(c, [0.1 * k, 0.0, 0.0], [0.0, 0.0, 0.0])
+    assert bytes(c) != fresh
+    default_lib.lib.omr_pofc_init(ctypes.byref(c))
+    assert bytes(c) == fresh
+
+
+def _objects(tmp_path: Path) -> list[Path]:
+    objs = []
+    for name in ("omr_pofc", "omr_rac"):
+        obj = tmp_path / f"{name}.o"
+        subprocess.run(["gcc", *STRICT, "-c", str(GENERATED / f"{name}.c"), "-o", str(obj)], check=True)
+        objs.append(obj)
+    return objs
+
+
+def test_no_heap_no_mutable_globals(tmp_path):
+    allowed = {"sin", "cos", "sincos", "fmin", "fmax", "memcpy", "memset", "sqrt", "fabs"}
+    for obj in _objects(tmp_path):
+        rows = [line.split() for line in subprocess.run(["nm", str(obj)], capture_output=True, text=True,
+                                                        check=True).stdout.splitlines()]
+        undefined = {r[1] for r in rows if len(r) == 2 and r[0] == "U"}
+        assert undefined <= allowed, f"{obj.name} calls {undefined - allowed}"
+        writable = [r for r in rows if len(r) == 3 and r[1] in "dDbB"]
+        assert not writable, f"{obj.name} has mutable globals {writable}"
+    for path in GENERATED.glob("*.c"):
+        text = path.read_text()
+        for word in ("malloc(", "calloc(", "realloc(", "free("):
+            assert word not in text, f"{path.name} uses {word}"
+
+
+@pytest.mark.skipif(not have("clang"), reason="clang is not installed on this machine")
+def test_compiles_with_clang(tmp_path):
+    compile_shared([GENERATED / "omr_pofc.c", GENERATED / "omr_rac.c"], tmp_path / "lib.so", compiler="clang")
+
+
+def test_generated_makefile_builds_library_and_example(tmp_path):
+    subprocess.run(["make", "-s", "-C", str(GENERATED), f"O={tmp_path}"], check=True, capture_output=True)
+    assert (tmp_path / "libomr_controller.a").is_file()
+    run = subprocess.run([str(tmp_path / "example"), str(GENERATED / "example_input.csv")],
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    rows = run.stdout.strip().splitlines()
+    assert rows[0].startswith("t,u1") and len(rows) > 100
+    u = np.array([[float(v) for v in row.split(",")[1:4]] for row in rows[1:]])
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 24.0)

@@ -1,0 +1,74 @@
+"""Lowering: the exact ZOH observer against the continuous one, and the kernels'
+structure (only L_0 of the robot enters POFC)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from omr_codegen.lower import discrete_observers, pofc_step, zoh
+from omr_codegen.spec import load_controller, load_robot
+from reference import observer_matrices, zoh as zoh_scipy
+
+
+def test_zoh_matches_scipy_expm():
+    controller = load_controller()
+    for j, obs in enumerate(discrete_observers(controller)):
+        F, G, lam = observer_matrices(2, controller.pofc.omega_o[j], controller.pofc.Lambda[j])
+        Phi, Gam = zoh_scipy(F, G, controller.T_s)
+        assert np.allclose(obs.Phi, Phi, rtol=1e-13, atol=1e-13)
+        assert np.allclose(obs.Gamma_e, Gam[:, 0], rtol=1e-12, atol=1e-12)
+        assert np.allclose(obs.Gamma_tau, Gam[:, 1], rtol=1e-13, atol=1e-13)
+        assert list(obs.gains) == lam
+
+
+def discrete_vs_continuous(T_s: float) -> float:
+    """Max error of the discrete observer against the continuous one over 2 s."""
+    controller = dataclasses.replace(load_controller(), T_s=T_s)
+    obs = discrete_observers(controller)[0]
+    F, G, _ = observer_matrices(2, controller.pofc.omega_o[0], controller.pofc.Lambda[0])
+    e = lambda t: 0.1 * np.sin(3 * t) + 0.05 * t  # noqa: E731
+    tau = lambda t: np.cos(2 * t)  # noqa: E731
+    n = int(round(2.0 / T_s))
+    sol = solve_ivp(lambda t, x: F @ x + G @ [e(t), tau(t)], (0, n * T_s), np.zeros(4),
+                    t_eval=np.arange(n + 1) * T_s, rtol=1e-11, atol=1e-12, method="DOP853")
+    x = np.zeros(4)
+    err = 0.0
+    Phi, Ge, Gt = np.array(obs.Phi), np.array(obs.Gamma_e), np.array(obs.Gamma_tau)
+    for k in range(n):
+        x = Phi @ x + Ge * e(k * T_s) + Gt * tau(k * T_s)
+        err = max(err, float(np.max(np.abs(x - sol.y[:, k + 1]) / (np.max(np.abs(sol.y), axis=1) + 1e-12))))
+    return err
+
+
+def test_discrete_observer_converges_to_the_continuous_one_as_Ts_shrinks():
+    errors = [discrete_vs_continuous(ts) for ts in (0.01, 0.005, 0.0025)]
+    assert errors[0] > errors[1] > errors[2]
+    # A zero-order hold of smooth inputs is first-order accurate: halving T_s halves the error.
+    assert 1.6 < errors[0] / errors[1] < 2.4 and 1.6 < errors[1] / errors[2] < 2.4
+    assert errors[-1] < 0.05
+
+
+def test_pofc_uses_only_L0():
+    """Changing every robot parameter but L_0 leaves the POFC kernel unchanged."""
+    robot, controller = load_robot(), load_controller()
+    other = dataclasses.replace(robot, m=105.0, I_v=3.0, r=0.05, I_0=1e-4, k_t=0.05, k_b=0.05, n=100.0,
+                                b_0=1e-3, R_a=1.0)
+    x = np.linspace(-1, 1, 12)
+    a = pofc_step(robot, controller)(x, [0.1, 0.2, 0.3], [0.0, 0.1, 0.0])
+    b = pofc_step(other, controller)(x, [0.1, 0.2, 0.3], [0.0, 0.1, 0.0])
+    assert all(np.array_equal(np.array(u), np.array(v)) for u, v in zip(a, b))
+    c = pofc_step(dataclasses.replace(robot, L_0=0.3), controller)(x, [0.1, 0.2, 0.3], [0.0, 0.1, 0.0])
+    assert not np.array_equal(np.array(a[0]), np.array(c[0]))
+
+
+def test_zoh_of_a_known_system():
+    """x' = -a x + v: Phi = exp(-a T), Gamma = (1 - exp(-a T)) / a."""
+    import sympy as sp
+
+    Phi, Gam = zoh(sp.Matrix([[-2]]), sp.Matrix([[1]]), 0.1)
+    assert Phi[0][0] == pytest.approx(np.exp(-0.2), rel=1e-15)
+    assert Gam[0][0] == pytest.approx((1 - np.exp(-0.2)) / 2, rel=1e-15)
