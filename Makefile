@@ -25,6 +25,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_derive_verify.py
 	$(BIN)/python benchmarks/bench_controller_step.py
+	$(BIN)/python benchmarks/bench_plant_rtf.py
 
 # Rewrite generated/ from the built-in robot and controller (the golden test's fix).
 regenerate: $(STAMP)

@@ -185,6 +185,17 @@ def cmd_compile(args: argparse.Namespace) -> int:
     return 1 if proc.returncode else 0
 
 
+def cmd_fmu(args: argparse.Namespace) -> int:
+    from omr_codegen.fmu import DEFAULT_FMU_DIR, build_fmus
+    from omr_codegen.spec import load_controller, load_robot
+
+    built = build_fmus(load_robot(args.robot), load_controller(args.controller_config),
+                       getattr(args, "fmu_out", None) or DEFAULT_FMU_DIR)
+    for path in built.fmus.values():
+        print(f"built {path}")
+    return 0
+
+
 def cmd_all(args: argparse.Namespace) -> int:
     """The whole pipeline on the given (default: built-in) robot, a line per stage."""
     status = 0
@@ -193,6 +204,7 @@ def cmd_all(args: argparse.Namespace) -> int:
         ("verify", lambda: _quiet(cmd_verify, args)),
         ("generate", lambda: _quiet(cmd_generate, args)),
         ("compile", lambda: _quiet(cmd_compile, args)),
+        ("fmu", lambda: _quiet(cmd_fmu, args)),
     ]
     for name, run in stages:
         start = time.perf_counter()
@@ -266,6 +278,12 @@ def build_parser() -> argparse.ArgumentParser:
     out_opt(p)
     p.add_argument("--build", metavar="DIR", help="build directory (default: build/controller)")
     p.set_defaults(func=cmd_compile)
+
+    p = sub.add_parser("fmu", help="build the plant, POFC and RAC FMUs (FMI 2.0 Co-Simulation)")
+    robot_opt(p)
+    controller_opt(p)
+    p.add_argument("--out", dest="fmu_out", metavar="DIR", help="where the .fmu files go (default: build/fmu)")
+    p.set_defaults(func=cmd_fmu)
 
     p = sub.add_parser("all", help="run the whole pipeline on the robot, a line per stage")
     robot_opt(p)

@@ -69,7 +69,7 @@ def provenance(template: str, digest: str) -> list[str]:
     ]
 
 
-def _c_comment(lines: list[str]) -> str:
+def c_comment(lines: list[str]) -> str:
     return "/*\n" + "".join(f" * {line}\n" for line in lines) + " */\n"
 
 
@@ -83,7 +83,7 @@ def casadi_kernel(fn: ca.Function, out: Path, digest: str) -> list[str]:
     written = []
     for suffix in (".c", ".h"):
         path = out / f"{name}{suffix}"
-        header = _c_comment(provenance(f"CasADi CodeGenerator ({name}{suffix})", digest))
+        header = c_comment(provenance(f"CasADi CodeGenerator ({name}{suffix})", digest))
         write_text(path, header + path.read_text())
         written.append(path.name)
     return written
@@ -192,12 +192,8 @@ def generate(robot: RobotSpec, controller: ControllerSpec, out_dir: str | Path =
 
 def default_stages() -> dict[str, Stage]:
     """The subtrees of ``generated/``: controller C, then FMU sources."""
-    stages: dict[str, Stage] = {"controller": render_controller}
-    try:
-        from omr_codegen.fmu import render_fmu_sources
-    except ImportError:  # before the FMU stage exists
-        return stages
-    stages["fmu"] = render_fmu_sources
-    return stages
+    from omr_codegen.fmu import render_fmu_sources  # fmu builds on this module
+
+    return {"controller": render_controller, "fmu": render_fmu_sources}
 
 

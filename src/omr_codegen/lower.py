@@ -48,8 +48,8 @@ def to_casadi(exprs: sp.Matrix, symbols: list[sp.Symbol], values: list[ca.SX]) -
     return ca.vertcat(*[ca.SX(v) if not isinstance(v, ca.SX) else v for v in out])
 
 
-def clip(x: ca.SX, limit: float) -> ca.SX:
-    """Elementwise saturation to ``+-limit`` as branch-free selects (no libm calls)."""
+def clip(x: ca.SX, limit: float | ca.SX) -> ca.SX:
+    """Elementwise saturation to ``+-limit`` (a number or an SX) as branch-free selects."""
     return ca.vertcat(*[ca.if_else(x[i] > limit, limit, ca.if_else(x[i] < -limit, -limit, x[i]))
                         for i in range(x.numel())])
 
@@ -230,3 +230,89 @@ def rac_step(robot: RobotSpec, controller: ControllerSpec, name: str = "omr_rac_
                       [ca.sin(q[2]), ca.cos(q[2]), dq[0], dq[1], dq[2], a[0], a[1], a[2]])
     u = ca.cse(clip(u_raw, controller.u_max))
     return ca.Function(name, [q, dq, q_d, dq_d, ddq_d], [u], ["q", "dq", "q_d", "dq_d", "ddq_d"], ["u"])
+
+
+# --------------------------------------------------------------------------- #
+# The plant
+# --------------------------------------------------------------------------- #
+
+#: Standard gravity, m/s^2 (normal load on the wheels).
+GRAVITY = 9.80665
+
+#: Run-time parameters of the plant kernel, in the order of its ``p`` input. The
+#: robot's parameters come first, then the effects eq. 1 leaves out.
+PLANT_PARAMS = (*RobotSpec.names(), "tau_coulomb", "omega_coulomb", "c_roll", "v_roll",
+                "payload_mass", "payload_inertia", "u_max", "u_deadband")
+
+
+def plant_acceleration() -> tuple[sp.Matrix, dict[str, sp.Symbol], sp.Symbol, tuple[sp.Symbol, ...]]:
+    """``qdd`` of the plant, symbolically: eq. 1 plus the unmodeled effects.
+
+    - voltage saturation at ``u_max`` and a symmetric driver dead band ``u_deadband``
+      (the inputs ``u`` here are the voltages *after* those, ``u_eff``);
+    - Coulomb friction ``tau_coulomb`` at each motor shaft with a smooth sign,
+      ``-tau_coulomb phidot / sqrt(phidot^2 + omega_coulomb^2)``, mapped to the pose
+      through the rolling constraint (virtual power: ``Q = W^T tau``);
+    - roller-floor rolling resistance at each contact point, opposing the contact
+      point's velocity: ``F_i = -c_roll N_i v_i / sqrt(|v_i|^2 + v_roll^2)`` with
+      ``N_i = (m + payload) g / 3``;
+    - the payload: ``m -> m + payload_mass``, ``I_v -> I_v + payload_inertia`` when on.
+
+    Returns ``(qdd, symbols, payload_on, u_eff)`` over :data:`Q`, :data:`DQ`.
+    """
+    model = derive()
+    sym = {name: PARAMS.get(name, sp.Symbol(name, positive=True)) for name in PLANT_PARAMS}
+    on = sp.Symbol("payload_on", nonnegative=True)
+    u_eff = sp.symbols("u_eff1:4", real=True)
+    m_eff = sym["m"] + on * sym["payload_mass"]
+    I_eff = sym["I_v"] + on * sym["payload_inertia"]
+    grow = {PARAMS["m"]: m_eff, PARAMS["I_v"]: I_eff}
+    M = model.M.subs(grow)
+    dq = sp.Matrix(DQ)
+    phidot = model.wheel_map * dq
+    tau_c = sp.Matrix([-sym["tau_coulomb"] * w / sp.sqrt(w**2 + sym["omega_coulomb"] ** 2) for w in phidot])
+    forces = model.wheel_map.T * tau_c
+    normal = m_eff * GRAVITY / 3
+    for J in model.contact_jacobians:
+        v = J * dq
+        speed = sp.sqrt(v.dot(v) + sym["v_roll"] ** 2)
+        forces += J.T * (-sym["c_roll"] * normal / speed * v)
+    rhs = model.B * sp.Matrix(u_eff) - (model.C + model.D) * dq + forces / model.p2
+    qdd = sp.Matrix([rhs[i] / M[i, i] for i in range(3)])
+    if not (M - sp.diag(*M.diagonal())).is_zero_matrix:
+        qdd = M.LUsolve(rhs)
+    return qdd, sym, on, u_eff
+
+
+def plant_rhs(name: str = "omr_plant_rhs") -> ca.Function:
+    """The plant's right-hand side ``(x[6], u[3], p[NP], payload_on) -> xdot[6]``.
+
+    ``x = [x, y, theta, vx, vy, omega]`` (world frame), ``p`` ordered as
+    :data:`PLANT_PARAMS`. The voltages ``u`` are saturated to ``u_max`` and passed
+    through the dead band ``u_deadband`` first.
+    """
+    qdd, sym, on, u_eff = plant_acceleration()
+    qdd, s_sym, c_sym = trig_of(qdd.applyfunc(lambda e: sp.expand_trig(e)), Q[2])
+    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 3)
+    p, flag = ca.SX.sym("p", len(PLANT_PARAMS)), ca.SX.sym("payload_on")
+    pv = {n: p[i] for i, n in enumerate(PLANT_PARAMS)}
+    u_sat, db = clip(u, pv["u_max"]), pv["u_deadband"]
+    u_db = [ca.if_else(u_sat[i] > db, u_sat[i] - db, ca.if_else(u_sat[i] < -db, u_sat[i] + db, 0)) for i in range(3)]
+    symbols = [s_sym, c_sym, *Q, *DQ, *u_eff, on, *sym.values()]
+    values = [ca.sin(x[2]), ca.cos(x[2]), *[x[i] for i in range(6)], *u_db, flag, *[pv[n] for n in sym]]
+    xdot = ca.cse(ca.vertcat(x[3:6], to_casadi(qdd, symbols, values)))
+    return ca.Function(name, [x, u, p, flag], [xdot], ["x", "u", "p", "payload_on"], ["xdot"])
+
+
+def plant_rk4(name: str = "omr_plant_kernel") -> ca.Function:
+    """One classical RK4 step of :func:`plant_rhs` with ``u`` held:
+    ``(x[6], u[3], p[NP], payload_on, h) -> x_next[6]``."""
+    xdot = plant_rhs()
+    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 3)
+    p, flag, h = ca.SX.sym("p", len(PLANT_PARAMS)), ca.SX.sym("payload_on"), ca.SX.sym("h")
+    k1 = xdot(x, u, p, flag)
+    k2 = xdot(x + h / 2 * k1, u, p, flag)
+    k3 = xdot(x + h / 2 * k2, u, p, flag)
+    k4 = xdot(x + h * k3, u, p, flag)
+    x_next = ca.cse(x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
+    return ca.Function(name, [x, u, p, flag, h], [x_next], ["x", "u", "p", "payload_on", "h"], ["x_next"])

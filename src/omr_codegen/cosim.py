@@ -1,0 +1,187 @@
+"""The FMI master: FMPy's low-level FMI 2.0 API drives the plant FMU and a controller FMU.
+
+The loop, per sample k at ``t_k = k T_s``::
+
+    read the plant's outputs (pose, velocities) at t_k
+    set the controller's inputs for sample k; get u_k (direct feedthrough)
+    step the plant over [t_k, t_k + T_s] with u_k held; step the controller
+
+POFC receives the measured position only; RAC also receives the plant's world-frame
+velocity outputs (the ideal measurement: the paper's RAC differentiated encoder
+positions, so this flatters RAC, not POFC). Every signal is recorded at every sample.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, \
+    fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.fmi1 import calloc, free
+
+from omr_codegen.scenarios import Reference
+
+fmi2Real = ctypes.c_double
+fmi2VR = ctypes.c_uint
+
+
+class Slave:
+    """One FMU instance through FMPy's low-level API, with variables by name.
+
+    Log messages are collected in :attr:`messages` as ``(status, text)``. The FMU is
+    extracted into a private temporary directory, removed by :meth:`close`.
+    """
+
+    def __init__(self, fmu: str | Path, instance_name: str | None = None, logging_on: bool = False):
+        self.path = Path(fmu)
+        self._tmp = tempfile.mkdtemp(prefix="omr-fmu-")
+        with zipfile.ZipFile(self.path) as zf:
+            zf.extractall(self._tmp)
+        self.md = read_model_description(self._tmp)
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.identifier = self.md.coSimulation.modelIdentifier
+        self.messages: list[tuple[int, str]] = []
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._tmp, modelIdentifier=self.identifier,
+                             instanceName=instance_name or self.identifier)
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        from fmpy.logging import addLoggerProxy
+
+        addLoggerProxy(ctypes.byref(self._callbacks))
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
+        self._open = True
+
+    def _log(self, env, name, status, category, message) -> None:
+        self.messages.append((int(status), message.decode("utf-8", "replace")))
+
+    def vrs(self, names: list[str]) -> ctypes.Array:
+        return (fmi2VR * len(names))(*[self.vr[n] for n in names])
+
+    def set(self, values: Mapping[str, float]) -> None:
+        self.fmu.setReal([self.vr[n] for n in values], [float(v) for v in values.values()])
+
+    def get(self, names: list[str]) -> list[float]:
+        return self.fmu.getReal([self.vr[n] for n in names])
+
+    def initialize(self, start_values: Mapping[str, float] | None = None, start_time: float = 0.0) -> None:
+        self.fmu.setupExperiment(startTime=start_time)
+        if start_values:
+            self.set(start_values)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+
+    def close(self) -> None:
+        if self._open:
+            self._open = False
+            try:
+                self.fmu.terminate()
+            except Exception:  # noqa: BLE001 - terminating an instance in error state may fail
+                pass
+            self.fmu.freeInstance()
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __enter__(self) -> "Slave":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class _Port:
+    """Preallocated value-reference and value arrays for the hot loop."""
+
+    def __init__(self, slave: Slave, names: list[str]):
+        self.slave, self.n = slave, len(names)
+        self.vr = slave.vrs(names)
+        self.values = (fmi2Real * len(names))()
+
+    def set(self, values) -> None:
+        for i, v in enumerate(values):
+            self.values[i] = v
+        self.slave.fmu.fmi2SetReal(self.slave.fmu.component, self.vr, self.n, self.values)
+
+    def get(self) -> list[float]:
+        self.slave.fmu.fmi2GetReal(self.slave.fmu.component, self.vr, self.n, self.values)
+        return list(self.values)
+
+
+POSE = ["x", "y", "theta"]
+VELOCITY = ["vx", "vy", "omega"]
+U = ["u1", "u2", "u3"]
+SIGNALS = ("t", "x_d", "y_d", "theta_d", "x", "y", "theta", "vx", "vy", "omega",
+           "e_x", "e_y", "e_theta", "u1", "u2", "u3", "w_x", "w_y", "w_theta")
+
+
+@dataclass
+class Run:
+    """A co-simulation's record: every signal at every sample, as a structured array."""
+
+    controller: str
+    data: np.ndarray
+    plant_parameters: dict[str, float] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[name]
+
+
+def closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, controller: str, reference: Reference,
+                duration: float, T_s: float, plant_parameters: Mapping[str, float] | None = None,
+                progress: Callable[[float], None] | None = None) -> Run:
+    """Co-simulate ``controller`` ("pofc" or "rac") on the plant for ``duration`` seconds.
+
+    ``plant_parameters`` are start values of the plant FMU's parameters (initial
+    posture, unmodeled effects, payload). Returns a :class:`Run`.
+    """
+    n = int(round(duration / T_s))
+    params = dict(plant_parameters or {})
+    out = np.zeros(n + 1, dtype=[(s, "f8") for s in SIGNALS])
+    t_all = np.arange(n + 1) * T_s
+    q_d_all, dq_d_all, ddq_d_all = reference(t_all)
+    with Slave(plant_fmu, "plant") as plant, Slave(controller_fmu, controller) as ctrl:
+        plant.initialize(params)
+        ctrl.initialize()
+        plant_out = _Port(plant, POSE + VELOCITY)
+        plant_in = _Port(plant, U)
+        if controller == "pofc":
+            ctrl_in = _Port(ctrl, POSE + [f"{s}_d" for s in POSE])
+            ctrl_out = _Port(ctrl, U + ["w_x", "w_y", "w_theta"])
+        elif controller == "rac":
+            ctrl_in = _Port(ctrl, POSE + VELOCITY + [f"{s}_d" for s in POSE] + ["vx_d", "vy_d", "omega_d"]
+                            + ["ax_d", "ay_d", "alpha_d"])
+            ctrl_out = _Port(ctrl, U)
+        else:
+            raise ValueError(controller)
+        do_plant, do_ctrl = plant.fmu.fmi2DoStep, ctrl.fmu.fmi2DoStep
+        cp, cc = plant.fmu.component, ctrl.fmu.component
+        report_every = max(1, n // 20)
+        for k in range(n + 1):
+            t = k * T_s
+            y = plant_out.get()
+            q_d = q_d_all[:, k]
+            if controller == "pofc":
+                ctrl_in.set([*y[:3], *q_d])
+                u_w = ctrl_out.get()
+            else:
+                ctrl_in.set([*y, *q_d, *dq_d_all[:, k], *ddq_d_all[:, k]])
+                u_w = ctrl_out.get() + [0.0, 0.0, 0.0]
+            out[k] = (t, *q_d, *y, y[0] - q_d[0], y[1] - q_d[1], y[2] - q_d[2], *u_w)
+            if k == n:
+                break
+            plant_in.set(u_w[:3])
+            do_plant(cp, t, T_s, 1)
+            do_ctrl(cc, t, T_s, 1)
+            if progress and k % report_every == 0:
+                progress(k / n)
+    if progress:
+        progress(1.0)
+    return Run(controller, out, params)

@@ -1,0 +1,354 @@
+"""Package the plant and both controllers as FMI 2.0 Co-Simulation FMUs.
+
+One :class:`FmuSpec` per FMU holds every variable's name, value reference,
+causality, unit, start value and bounds; ``modelDescription.xml`` and the C
+``config.h`` both render from it, so they cannot drift apart. The FMI glue
+(state machine, argument checks, logging, FMU state) is one invariant C file
+under ``templates/fmu/``; each FMU adds a small model file (plant, POFC, RAC)
+and its CasADi kernel or the generated controller C, copied unchanged.
+
+:func:`render_fmu_sources` writes the sources (part of ``generated/``);
+:func:`build_fmus` compiles them with gcc against the FMI 2.0 headers shipped in
+FMPy and zips each FMU deterministically.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import uuid
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import fmpy
+
+from omr_codegen import __version__
+from omr_codegen.emit import DEFAULT_OUT, c_comment, casadi_kernel, environment, provenance
+from omr_codegen.errors import ConfigError
+from omr_codegen.fsutil import staged_directory, write_text
+from omr_codegen.lower import PLANT_PARAMS, plant_rk4
+from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
+
+#: Where `omr-codegen fmu` writes by default.
+DEFAULT_FMU_DIR = Path("build/fmu")
+
+#: The FMI 2.0 headers that ship inside FMPy (no vendored copies).
+FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
+
+#: Files of the invariant FMI runtime, copied unchanged into every FMU's sources.
+RUNTIME = ("fmi2_glue.c", "omr_fmu.h")
+
+CFLAGS = ["-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Wpedantic", "-Werror"]
+
+UNITS = {  # name -> SI base-unit exponents (FMI 2.0 UnitDefinitions)
+    "V": {"kg": 1, "m": 2, "s": -3, "A": -1}, "m": {"m": 1}, "rad": {"rad": 1}, "s": {"s": 1},
+    "m/s": {"m": 1, "s": -1}, "rad/s": {"rad": 1, "s": -1}, "m/s2": {"m": 1, "s": -2},
+    "rad/s2": {"rad": 1, "s": -2}, "kg": {"kg": 1}, "kg.m2": {"kg": 1, "m": 2},
+    "N.m": {"kg": 1, "m": 2, "s": -2}, "N.m/A": {"kg": 1, "m": 2, "s": -2, "A": -1},
+    "V.s/rad": {"kg": 1, "m": 2, "s": -2, "A": -1, "rad": -1}, "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "Ohm": {"kg": 1, "m": 2, "s": -3, "A": -2},
+}
+
+ROBOT_UNITS = {"m": "kg", "I_v": "kg.m2", "r": "m", "L_0": "m", "I_0": "kg.m2", "k_t": "N.m/A",
+               "k_b": "V.s/rad", "n": "", "b_0": "N.m.s/rad", "R_a": "Ohm"}
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One FMI scalar variable (all are Real). ``minimum`` is exclusive when ``strict``."""
+
+    name: str
+    causality: str
+    description: str
+    unit: str = ""
+    start: float | None = None
+    minimum: float | None = None
+    strict: bool = False
+    maximum: float | None = None
+    variability: str = "continuous"
+
+    @property
+    def initial(self) -> str | None:
+        if self.causality == "output":
+            return "calculated"
+        if self.causality in ("parameter",) or self.variability == "constant":
+            return "exact"
+        return None
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """An FMU: identifier, description, model kind and its variables (vr = position)."""
+
+    identifier: str
+    description: str
+    kind: str
+    variables: tuple[Variable, ...]
+    feedthrough: bool
+    sources: tuple[str, ...]
+    stop_time: float = 30.0
+    step_size: float = 0.01
+
+    def vr(self, name: str) -> int:
+        for i, v in enumerate(self.variables):
+            if v.name == name:
+                return i
+        raise KeyError(name)
+
+    def names(self, causality: str) -> list[str]:
+        return [v.name for v in self.variables if v.causality == causality]
+
+
+def _param(name: str, start: float, unit: str, description: str, minimum: float | None = 0.0,
+           strict: bool = False, maximum: float | None = None) -> Variable:
+    return Variable(name, "parameter", description, unit, start, minimum, strict, maximum, "fixed")
+
+
+def plant_spec(robot: RobotSpec) -> FmuSpec:
+    """The plant FMU: eq. 1 plus the effects it leaves out, all defaulting to off."""
+    from dataclasses import fields
+
+    pose = [("x", "m", "x position, world frame"), ("y", "m", "y position, world frame"),
+            ("theta", "rad", "heading, world frame")]
+    variables = [Variable(f"u{i}", "input", f"voltage of motor {i}", "V", 0.0) for i in (1, 2, 3)]
+    variables += [Variable(n, "output", d, u) for n, u, d in pose]
+    variables += [Variable("vx", "output", "x velocity, world frame", "m/s"),
+                  Variable("vy", "output", "y velocity, world frame", "m/s"),
+                  Variable("omega", "output", "angular rate", "rad/s")]
+    for f in fields(RobotSpec):
+        variables.append(_param(f.name, getattr(robot, f.name), ROBOT_UNITS[f.name], f.metadata["doc"], strict=True))
+    variables += [
+        _param("x0", 0.0, "m", "initial x position", None), _param("y0", 0.0, "m", "initial y position", None),
+        _param("theta0", 0.0, "rad", "initial heading", None),
+        _param("tau_coulomb", 0.0, "N.m", "Coulomb friction torque at each motor shaft, "
+               "-tau_coulomb phidot/sqrt(phidot^2 + omega_coulomb^2)"),
+        _param("omega_coulomb", 1.0, "rad/s", "motor-shaft speed that regularises the Coulomb friction sign", strict=True),
+        _param("c_roll", 0.0, "", "roller-floor rolling-resistance coefficient: force per normal load at each "
+               "contact, opposing the contact point's velocity"),
+        _param("v_roll", 1e-3, "m/s", "contact speed that regularises the rolling-resistance direction", strict=True),
+        _param("payload_mass", 0.0, "kg", "payload mass added at payload_time"),
+        _param("payload_inertia", 0.0, "kg.m2", "payload moment of inertia about the centre, added at payload_time"),
+        _param("payload_time", 0.0, "s", "time at which the payload is added", None),
+        _param("u_max", 24.0, "V", "motor voltage saturation", strict=True),
+        _param("u_deadband", 0.0, "V", "symmetric dead band of the motor drivers"),
+        _param("h_max", 1e-3, "s", "largest internal RK4 step", strict=True, maximum=1e-3),
+    ]
+    return FmuSpec("omr_plant", "Three-wheeled omnidirectional robot, eq. 1 plus unmodeled effects (RK4)",
+                   "plant", tuple(variables), False, ("fmi2_glue.c", "model_plant.c"))
+
+
+def _pose_inputs(suffix: str, what: str) -> list[Variable]:
+    units = ("m", "m", "rad")
+    return [Variable(f"{n}{suffix}", "input", f"{what} {n}", u, 0.0) for n, u in zip(("x", "y", "theta"), units)]
+
+
+def pofc_spec(controller: ControllerSpec) -> FmuSpec:
+    """The POFC controller FMU, sampled at T_s, outputs depending directly on inputs."""
+    variables = _pose_inputs("", "measured") + _pose_inputs("_d", "reference")
+    variables += [Variable(f"u{i}", "output", f"voltage command of motor {i}", "V") for i in (1, 2, 3)]
+    variables += [Variable(f"w_{n}", "output", f"disturbance estimate w1_hat, {n} channel", "V")
+                  for n in ("x", "y", "theta")]
+    variables += [Variable("T_s", "local", "sample time (baked into the controller)", "s", controller.T_s,
+                           variability="constant")]
+    return FmuSpec("omr_pofc", "Passivity-based output-feedback controller (POFC) with GPI observer", "pofc",
+                   tuple(variables), True, ("fmi2_glue.c", "model_pofc.c", "omr_pofc.c"),
+                   step_size=controller.T_s)
+
+
+def rac_spec(controller: ControllerSpec) -> FmuSpec:
+    """The RAC baseline controller FMU (state feedback)."""
+    variables = _pose_inputs("", "measured")
+    variables += [Variable(n, "input", d, u, 0.0) for n, u, d in (
+        ("vx", "m/s", "measured x velocity"), ("vy", "m/s", "measured y velocity"),
+        ("omega", "rad/s", "measured angular rate"))]
+    variables += _pose_inputs("_d", "reference")
+    variables += [Variable(n, "input", d, u, 0.0) for n, u, d in (
+        ("vx_d", "m/s", "reference x velocity"), ("vy_d", "m/s", "reference y velocity"),
+        ("omega_d", "rad/s", "reference angular rate"), ("ax_d", "m/s2", "reference x acceleration"),
+        ("ay_d", "m/s2", "reference y acceleration"), ("alpha_d", "rad/s2", "reference angular acceleration"))]
+    variables += [Variable(f"u{i}", "output", f"voltage command of motor {i}", "V") for i in (1, 2, 3)]
+    variables += [Variable("T_s", "local", "sample time", "s", controller.T_s, variability="constant")]
+    return FmuSpec("omr_rac", "Resolved acceleration control (RAC) on the nominal model", "rac",
+                   tuple(variables), True, ("fmi2_glue.c", "model_rac.c", "omr_rac.c"), step_size=controller.T_s)
+
+
+def fmu_specs(robot: RobotSpec, controller: ControllerSpec) -> list[FmuSpec]:
+    return [plant_spec(robot), pofc_spec(controller), rac_spec(controller)]
+
+
+# --------------------------------------------------------------------------- #
+# Rendering
+# --------------------------------------------------------------------------- #
+
+
+def _c_double(value: float | None, default: str) -> str:
+    if value is None:
+        return default
+    return repr(float(value)) if value == value else "NAN"
+
+
+def _guid(spec: FmuSpec, digest: str, sources: dict[str, str]) -> str:
+    h = hashlib.sha256(f"{spec.identifier}:{digest}".encode())
+    for name in sorted(sources):
+        h.update(name.encode())
+        h.update(sources[name].encode())
+    return "{" + str(uuid.UUID(bytes=h.digest()[:16])) + "}"
+
+
+def _context(spec: FmuSpec, guid: str, digest: str, template: str) -> dict[str, object]:
+    rows = []
+    for i, v in enumerate(spec.variables):
+        rows.append({
+            "index": i + 1, "vr": i, "name": v.name, "causality": v.causality, "variability": v.variability,
+            "initial": v.initial, "description": v.description, "unit": v.unit,
+            "start": None if v.start is None else repr(float(v.start)),
+            "min": None if v.minimum is None else repr(float(v.minimum)),
+            "max": None if v.maximum is None else repr(float(v.maximum)),
+            "c_start": _c_double(v.start, "0.0"), "c_min": _c_double(v.minimum, "-HUGE_VAL"),
+            "c_max": _c_double(v.maximum, "HUGE_VAL"), "c_strict": int(v.strict),
+            "c_causality": "OMR_" + v.causality.upper(),
+        })
+    inputs = [str(r["index"]) for r in rows if r["causality"] == "input"]
+    used = sorted({v.unit for v in spec.variables if v.unit})
+    return {
+        "header": provenance(template, digest), "id": spec.identifier, "guid": guid, "spec": spec,
+        "version": __version__, "variables": rows, "outputs": [r for r in rows if r["causality"] == "output"],
+        "output_dependencies": " ".join(inputs) if spec.feedthrough else "",
+        "output_kinds": " ".join("dependent" for _ in inputs) if spec.feedthrough else "",
+        "units": [{"name": u, "base": UNITS[u]} for u in used], "kind": spec.kind,
+        "plant_param_vrs": [spec.vr(n) for n in PLANT_PARAMS] if spec.kind == "plant" else [],
+        "magic": int(guid.strip("{}").replace("-", "")[:8], 16),
+    }
+
+
+def render_fmu_sources(robot: RobotSpec, controller: ControllerSpec, out: Path, digest: str) -> list[str]:
+    """Write each FMU's ``modelDescription.xml`` and ``sources/`` under ``out/<identifier>/``.
+
+    Returns the written paths relative to ``out``.
+    """
+    from omr_codegen.emit import render_controller
+
+    env = environment()
+    written: list[str] = []
+    controller_dir = out / "_controller"
+    render_controller(robot, controller, controller_dir, digest)
+    casadi_kernel(plant_rk4(), out / "_plant", digest)
+    copies = {
+        "plant": [out / "_plant" / f for f in ("omr_plant_kernel.c", "omr_plant_kernel.h")],
+        "pofc": [controller_dir / f for f in ("omr_pofc.c", "omr_pofc.h", "omr_pofc_kernel.c",
+                                              "omr_pofc_kernel.h", "omr_status.h")],
+        "rac": [controller_dir / f for f in ("omr_rac.c", "omr_rac.h", "omr_rac_kernel.c",
+                                             "omr_rac_kernel.h", "omr_status.h")],
+    }
+    for spec in fmu_specs(robot, controller):
+        root = out / spec.identifier
+        src = root / "sources"
+        files: dict[str, str] = {}
+        for name in (*RUNTIME, f"model_{spec.kind}.c"):
+            text = env.loader.get_source(env, f"fmu/{name}")[0]  # type: ignore[union-attr]
+            files[name] = c_comment(provenance(f"fmu/{name} (copied unchanged)", digest)) + text
+        for path in copies[spec.kind]:
+            files[path.name] = path.read_text()
+        guid = _guid(spec, digest, files)
+        for name, text in files.items():
+            write_text(src / name, text)
+        for template, target in (("fmu/config.h.jinja", src / "config.h"),
+                                 ("fmu/buildDescription.xml.jinja", src / "buildDescription.xml"),
+                                 ("fmu/modelDescription.xml.jinja", root / "modelDescription.xml")):
+            write_text(target, env.get_template(template).render(**_context(spec, guid, digest, template)))
+        written += [str(p.relative_to(out)) for p in sorted(root.rglob("*")) if p.is_file()]
+    shutil.rmtree(controller_dir)
+    shutil.rmtree(out / "_plant")
+    return written
+
+
+# --------------------------------------------------------------------------- #
+# Building
+# --------------------------------------------------------------------------- #
+
+
+def compile_fmu(source_root: Path, work: Path) -> Path:
+    """Compile one FMU's sources into ``work/binaries/linux64/<id>.so``; returns the .so."""
+    identifier = source_root.name
+    sources = [source_root / "sources" / name for name in _listed_sources(source_root)]
+    binary = work / "binaries" / "linux64" / f"{identifier}.so"
+    binary.parent.mkdir(parents=True, exist_ok=True)
+    cmd = ["gcc", *CFLAGS, "-shared", f"-I{source_root / 'sources'}", f"-I{FMI_HEADERS}", "-o", str(binary),
+           *map(str, sources), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise ConfigError("gcc", proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode,
+                          f"a clean compile of {identifier}")
+    return binary
+
+
+def _listed_sources(source_root: Path) -> list[str]:
+    import xml.etree.ElementTree as ET
+
+    tree = ET.parse(source_root / "sources" / "buildDescription.xml")
+    return [f.get("name") for f in tree.iter("SourceFile")]  # type: ignore[misc]
+
+
+def zip_fmu(source_root: Path, binary: Path, target: Path) -> None:
+    """Zip modelDescription.xml, sources/ and the binary, deterministically."""
+    entries = [("modelDescription.xml", source_root / "modelDescription.xml")]
+    entries += [(f"sources/{p.name}", p) for p in sorted((source_root / "sources").iterdir())]
+    entries.append((f"binaries/linux64/{binary.name}", binary))
+    with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as zf:
+        for arcname, path in entries:
+            info = zipfile.ZipInfo(arcname, date_time=(1980, 1, 1, 0, 0, 0))
+            info.external_attr = 0o644 << 16
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, path.read_bytes())
+
+
+@dataclass(frozen=True)
+class BuiltFmus:
+    """What :func:`build_fmus` wrote: the FMU paths by identifier."""
+
+    root: Path
+    fmus: dict[str, Path]
+    inputs_sha256: str
+
+
+def _checked_in_sources(robot: RobotSpec, controller: ControllerSpec) -> Path | None:
+    manifest = DEFAULT_OUT / "manifest.json"
+    if not manifest.is_file():
+        return None
+    try:
+        digest = json.loads(manifest.read_text())["inputs_sha256"]
+    except (ValueError, KeyError):
+        return None
+    return DEFAULT_OUT / "fmu" if digest == inputs_digest(robot, controller) else None
+
+
+def build_fmus(robot: RobotSpec, controller: ControllerSpec, out_dir: str | Path = DEFAULT_FMU_DIR) -> BuiltFmus:
+    """Build ``omr_plant.fmu``, ``omr_pofc.fmu`` and ``omr_rac.fmu`` into ``out_dir``.
+
+    For the built-in robot and controller the checked-in ``generated/fmu`` sources are
+    used; other specs are rendered into a temporary directory first. The output
+    directory is staged and moved into place only when every FMU is complete.
+    """
+    import tempfile
+
+    digest = inputs_digest(robot, controller)
+    out_dir = Path(out_dir)
+    with tempfile.TemporaryDirectory() as scratch, staged_directory(out_dir) as tmp:
+        sources = _checked_in_sources(robot, controller)
+        if sources is None:
+            sources = Path(scratch) / "fmu"
+            render_fmu_sources(robot, controller, sources, digest)
+        fmus = {}
+        for spec in fmu_specs(robot, controller):
+            work = Path(scratch) / "build" / spec.identifier
+            binary = compile_fmu(sources / spec.identifier, work)
+            target = tmp / f"{spec.identifier}.fmu"
+            zip_fmu(sources / spec.identifier, binary, target)
+            fmus[spec.identifier] = out_dir.resolve() / target.name
+    return BuiltFmus(out_dir.resolve(), fmus, digest)
+
+

@@ -1,0 +1,70 @@
+/*
+ * omr_codegen's POFC controller model for the FMI runtime. The controller is sampled
+ * at T_s: after the master sets the inputs for sample k, the outputs are u_k (direct
+ * feedthrough, computed on a copy of the state); fmi2DoStep then executes sample k,
+ * advancing the observer to k + 1. Between samples the last command is held.
+ * Copied unchanged into sources/.
+ */
+#include <math.h>
+
+#include "omr_fmu.h"
+
+static int omr_at_sample(const omr_instance *m) {
+    double ts = m->r[OMR_VR_T_s];
+    return fabs(m->time - (m->start_time + (double)m->data.sample * ts)) <= 1e-9 * ts;
+}
+
+static void omr_read_inputs(const omr_instance *m, double q[3], double q_d[3]) {
+    q[0] = m->r[OMR_VR_x];
+    q[1] = m->r[OMR_VR_y];
+    q[2] = m->r[OMR_VR_theta];
+    q_d[0] = m->r[OMR_VR_x_d];
+    q_d[1] = m->r[OMR_VR_y_d];
+    q_d[2] = m->r[OMR_VR_theta_d];
+}
+
+void omr_model_reset(omr_instance *m) {
+    omr_pofc_init(&m->data.ctrl);
+    m->data.u[0] = m->data.u[1] = m->data.u[2] = 0.0;
+    m->data.sample = 0;
+}
+
+fmi2Status omr_model_start(omr_instance *m) {
+    omr_model_reset(m);
+    return fmi2OK;
+}
+
+void omr_model_outputs(omr_instance *m) {
+    double q[3], q_d[3], u[3], w[3];
+    if (m->state & OMR_STEP_COMPLETE && omr_at_sample(m)) {
+        omr_pofc probe = m->data.ctrl;
+        omr_read_inputs(m, q, q_d);
+        if (omr_pofc_step(&probe, q, q_d, u) != OMR_OK) {
+            u[0] = u[1] = u[2] = 0.0;
+        }
+    } else {
+        u[0] = m->data.u[0];
+        u[1] = m->data.u[1];
+        u[2] = m->data.u[2];
+    }
+    omr_pofc_disturbance(&m->data.ctrl, w);
+    m->r[OMR_VR_u1] = u[0];
+    m->r[OMR_VR_u2] = u[1];
+    m->r[OMR_VR_u3] = u[2];
+    m->r[OMR_VR_w_x] = w[0];
+    m->r[OMR_VR_w_y] = w[1];
+    m->r[OMR_VR_w_theta] = w[2];
+}
+
+fmi2Status omr_model_do_step(omr_instance *m, double t, double h) {
+    double ts = m->r[OMR_VR_T_s], q[3], q_d[3];
+    omr_read_inputs(m, q, q_d);
+    while (m->start_time + (double)m->data.sample * ts < t + h - 1e-9 * ts) {
+        if (omr_pofc_step(&m->data.ctrl, q, q_d, m->data.u) != OMR_OK) {
+            omr_log(m, fmi2Error, "omr_pofc_step refused its inputs at t = %g", t);
+            return fmi2Error;
+        }
+        m->data.sample += 1;
+    }
+    return fmi2OK;
+}
