@@ -26,6 +26,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_derive_verify.py
 	$(BIN)/python benchmarks/bench_controller_step.py
 	$(BIN)/python benchmarks/bench_plant_rtf.py
+	$(BIN)/python benchmarks/bench_report.py
 
 # Rewrite generated/ from the built-in robot and controller (the golden test's fix).
 regenerate: $(STAMP)

@@ -86,3 +86,37 @@ def test_module_entry_point_runs_without_traceback():
     proc = subprocess.run([sys.executable, "-m", "omr_codegen", "gains", "--order", "1", "--omega", "0"],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "--omega" in proc.stderr
+
+
+def test_simulate_json(cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = cli("simulate", "--scenario", "circle", "--controller", "rac", "--json", "--out", str(tmp_path / "o"))
+    assert res.code == 0, res.err
+    data = res.json()
+    assert data["scenario"] == "circle" and data["controller"] == "rac"
+    assert [w["name"] for w in data["windows"]] == ["whole run", "steady"]
+    assert set(data["windows"][0]) == {"name", "t_start", "t_end", "IAE_xy", "IAE_theta", "MAE_xy", "MAE_theta"}
+    assert (tmp_path / "o" / "circle_rac.csv").is_file()
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (("simulate", "--scenario", "square", "--controller", "pofc"), "--scenario = 'square'"),
+    (("simulate", "--scenario", "circle", "--controller", "pid"), "--controller = 'pid'"),
+    (("simulate", "--scenario", "circle"), "--controller"),
+])
+def test_simulate_bad_input(cli, argv, needle):
+    res = cli(*argv)
+    assert res.code == 2 and len(res.err.strip().splitlines()) == 1 and needle in res.err, res.err
+
+
+def test_all_runs_every_stage_from_a_clean_directory(tmp_path):
+    """The README's first command's job, end to end, in an empty working directory."""
+    proc = subprocess.run([sys.executable, "-m", "omr_codegen", "all"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    stages = [line.split()[0] for line in proc.stdout.splitlines()]
+    assert stages == ["derive", "verify", "generate", "compile", "fmu", "report"]
+    assert all(" ok " in line for line in proc.stdout.splitlines())
+    for path in ("generated/manifest.json", "build/controller/libomr_controller.a", "build/fmu/omr_plant.fmu",
+                 "report/report.md"):
+        assert (tmp_path / path).is_file(), path

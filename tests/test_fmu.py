@@ -14,7 +14,7 @@ from scipy.integrate import solve_ivp
 
 from omr_codegen.cosim import Slave, closed_loop
 from omr_codegen.fmu import build_fmus
-from omr_codegen.scenarios import CIRCLE
+from omr_codegen.scenarios import load_scenario
 from omr_codegen.spec import load_controller, load_robot
 from reference import eq1_rhs
 
@@ -211,7 +211,7 @@ def test_controller_output_depends_directly_on_its_inputs(fmus):
 
 
 def test_closed_loop_smoke_pofc_drives_the_plant_around_the_circle(fmus):
-    run = closed_loop(fmus["omr_plant"], fmus["omr_pofc"], "pofc", CIRCLE, 12.0, 0.01, {"x0": 0.8})
+    run = closed_loop(fmus["omr_plant"], fmus["omr_pofc"], "pofc", load_scenario("circle").reference, 12.0, 0.01, {"x0": 0.8})
     err = np.hypot(run["e_x"], run["e_y"])
     assert np.all(np.isfinite(err)) and np.max(err) < 0.1
     assert np.max(np.abs(run["e_theta"])) < 0.3
@@ -222,7 +222,7 @@ def test_closed_loop_smoke_pofc_drives_the_plant_around_the_circle(fmus):
 def test_other_specs_are_rendered_into_a_temporary_tree(tmp_path):
     robot = dataclasses.replace(load_robot(), L_0=0.25)
     built = build_fmus(robot, load_controller(), tmp_path / "fmu")
-    assert sorted(p.name for p in (tmp_path / "fmu").iterdir()) == ["omr_plant.fmu", "omr_pofc.fmu", "omr_rac.fmu"]
+    assert sorted(p.name for p in (tmp_path / "fmu").iterdir()) == ["omr_plant.fmu", "omr_pofc.fmu", "omr_rac.fmu", "sources.sha256"]
     with Slave(built.fmus["omr_plant"]) as s:
         s.initialize()
         assert s.get(["L_0"]) == [0.25]

@@ -196,6 +196,55 @@ def cmd_fmu(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from omr_codegen.cosim import simulate
+    from omr_codegen.fmu import DEFAULT_FMU_DIR, build_fmus
+    from omr_codegen.fsutil import staged_directory
+    from omr_codegen.metrics import run_indices
+    from omr_codegen.report import write_run_csv
+    from omr_codegen.scenarios import load_scenario
+    from omr_codegen.spec import load_controller, load_robot
+
+    if args.controller not in ("pofc", "rac"):
+        raise ConfigError("--controller", args.controller, "pofc or rac")
+    scenario = load_scenario(args.scenario)
+    robot, controller = load_robot(args.robot), load_controller(args.controller_config)
+    fmus = build_fmus(robot, controller, DEFAULT_FMU_DIR, reuse=True).fmus
+    run = simulate(scenario, args.controller, fmus, payload=args.payload)
+    windows = run_indices(run.data, scenario.all_windows())
+    if args.out:
+        with staged_directory(args.out) as tmp:
+            write_run_csv(run, tmp / f"{scenario.name}_{args.controller}.csv")
+    if args.json:
+        _print_json({"scenario": scenario.name, "controller": args.controller,
+                     "payload": bool(args.payload and scenario.payload),
+                     "windows": [w.as_dict() for w in windows]})
+        return 0
+    rows = [("window", "t (s)", "IAE_xy (m)", "IAE_theta (rad)", "MAE_xy (m)", "MAE_theta (rad)")]
+    rows += [(w.name, f"{w.t_start:g}-{w.t_end:g}", f"{w.IAE_xy:.4f}", f"{w.IAE_theta:.4f}", f"{w.MAE_xy:.4f}",
+              f"{w.MAE_theta:.4f}") for w in windows]
+    print(f"{scenario.name}, {args.controller.upper()}, payload {'on' if args.payload and scenario.payload else 'off'}")
+    print(_table(rows))
+    if args.out:
+        print(f"wrote {Path(args.out) / f'{scenario.name}_{args.controller}.csv'}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from omr_codegen.report import DEFAULT_REPORT_DIR, make_report
+    from omr_codegen.spec import load_controller, load_robot
+
+    def progress(line: str) -> None:
+        print(f"  {line}", file=sys.stderr, flush=True)
+
+    result = make_report(load_robot(args.robot), load_controller(args.controller_config),
+                         getattr(args, "report_out", None) or DEFAULT_REPORT_DIR, progress)
+    print(f"wrote {result.root / 'report.md'} ({len(result.files)} files)")
+    return 0
+
+
 def cmd_all(args: argparse.Namespace) -> int:
     """The whole pipeline on the given (default: built-in) robot, a line per stage."""
     status = 0
@@ -205,6 +254,7 @@ def cmd_all(args: argparse.Namespace) -> int:
         ("generate", lambda: _quiet(cmd_generate, args)),
         ("compile", lambda: _quiet(cmd_compile, args)),
         ("fmu", lambda: _quiet(cmd_fmu, args)),
+        ("report", lambda: _quiet(cmd_report, args)),
     ]
     for name, run in stages:
         start = time.perf_counter()
@@ -284,6 +334,23 @@ def build_parser() -> argparse.ArgumentParser:
     controller_opt(p)
     p.add_argument("--out", dest="fmu_out", metavar="DIR", help="where the .fmu files go (default: build/fmu)")
     p.set_defaults(func=cmd_fmu)
+
+    p = sub.add_parser("simulate", help="co-simulate one scenario with one controller through the FMUs")
+    p.add_argument("--scenario", required=True, metavar="NAME|FILE", help="circle, lemniscate, or a TOML file")
+    p.add_argument("--controller", required=True, metavar="pofc|rac", help="the controller FMU to use")
+    p.add_argument("--payload", action=argparse.BooleanOptionalAction, default=True,
+                   help="add the scenario's payload (default: yes)")
+    robot_opt(p)
+    controller_opt(p)
+    p.add_argument("--out", metavar="DIR", help="write the recorded signals as CSV into DIR")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("report", help="reproduce the paper's Tables 2 and 3 and Figs. 4, 6, 7 as one report")
+    robot_opt(p)
+    controller_opt(p)
+    p.add_argument("--out", dest="report_out", metavar="DIR", help="report directory (default: report/)")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("all", help="run the whole pipeline on the robot, a line per stage")
     robot_opt(p)

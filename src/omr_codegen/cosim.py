@@ -27,7 +27,8 @@ from fmpy.fmi2 import FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFre
     fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.fmi1 import calloc, free
 
-from omr_codegen.scenarios import Reference
+from omr_codegen.errors import ConfigError
+from omr_codegen.scenarios import Reference, Scenario
 
 fmi2Real = ctypes.c_double
 fmi2VR = ctypes.c_uint
@@ -185,3 +186,24 @@ def closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, controller: s
     if progress:
         progress(1.0)
     return Run(controller, out, params)
+
+
+def simulate(scenario: Scenario, controller: str, fmus: Mapping[str, Path], payload: bool = True,
+             progress: Callable[[float], None] | None = None) -> Run:
+    """Run a scenario with ``controller`` ("pofc" or "rac") through the FMUs.
+
+    ``fmus`` maps ``omr_plant``, ``omr_pofc``, ``omr_rac`` to built FMUs (see
+    :func:`omr_codegen.fmu.build_fmus`); ``payload=False`` leaves the payload out.
+    The plant carries the scenario's unmodeled effects; the controllers were generated
+    from the nominal robot spec.
+    """
+    if controller not in ("pofc", "rac"):
+        raise ConfigError("--controller", controller, "pofc or rac")
+    return closed_loop(fmus["omr_plant"], fmus[f"omr_{controller}"], controller, scenario.reference,
+                       scenario.duration, _sample_time(fmus[f"omr_{controller}"]),
+                       scenario.plant_parameters(payload), progress)
+
+
+def _sample_time(controller_fmu: Path) -> float:
+    md = read_model_description(str(controller_fmu))
+    return float(next(v.start for v in md.modelVariables if v.name == "T_s"))

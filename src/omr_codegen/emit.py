@@ -25,7 +25,7 @@ from omr_codegen.errors import ConfigError
 from omr_codegen.fsutil import staged_directory, write_text
 from omr_codegen.lower import CHANNELS, discrete_observers, pofc_state_layout, pofc_state_size, pofc_step, rac_step
 from omr_codegen.model import WHEEL_DRIVE_ANGLES
-from omr_codegen.scenarios import CIRCLE
+from omr_codegen.scenarios import load_scenario
 from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
 
 #: The repository's templates/ (override with OMR_CODEGEN_TEMPLATES).
@@ -119,8 +119,9 @@ def example_trajectory(controller: ControllerSpec, duration: float = 10.0, lag: 
     measured pose that lags it by ``lag`` seconds (starting at rest at its start)."""
     n = int(round(duration / controller.T_s)) + 1
     t = np.arange(n) * controller.T_s
-    q_d, _, _ = CIRCLE(t)
-    q, _, _ = CIRCLE(np.maximum(t - lag, 0.0))
+    circle = load_scenario("circle").reference
+    q_d, _, _ = circle(t)
+    q, _, _ = circle(np.maximum(t - lag, 0.0))
     rows = ["# Synthetic recording: circle reference (paper section 4.1); measured pose lags it by "
             f"{lag:g} s.", "t,x,y,theta,x_d,y_d,theta_d"]
     for k in range(n):

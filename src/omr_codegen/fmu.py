@@ -225,18 +225,20 @@ def _context(spec: FmuSpec, guid: str, digest: str, template: str) -> dict[str, 
     }
 
 
-def render_fmu_sources(robot: RobotSpec, controller: ControllerSpec, out: Path, digest: str) -> list[str]:
-    """Write each FMU's ``modelDescription.xml`` and ``sources/`` under ``out/<identifier>/``.
-
-    Returns the written paths relative to ``out``.
+def render_fmu_sources(robot: RobotSpec, controller: ControllerSpec, out: Path, digest: str,
+                       only: tuple[str, ...] | None = None) -> list[str]:
+    """Write each FMU's ``modelDescription.xml`` and ``sources/`` under ``out/<identifier>/``
+    (all three, or the identifiers in ``only``). Returns the paths relative to ``out``.
     """
     from omr_codegen.emit import render_controller
 
     env = environment()
     written: list[str] = []
     controller_dir = out / "_controller"
+    specs = [spec for spec in fmu_specs(robot, controller) if only is None or spec.identifier in only]
     render_controller(robot, controller, controller_dir, digest)
-    casadi_kernel(plant_rk4(), out / "_plant", digest)
+    if any(spec.kind == "plant" for spec in specs):
+        casadi_kernel(plant_rk4(), out / "_plant", digest)
     copies = {
         "plant": [out / "_plant" / f for f in ("omr_plant_kernel.c", "omr_plant_kernel.h")],
         "pofc": [controller_dir / f for f in ("omr_pofc.c", "omr_pofc.h", "omr_pofc_kernel.c",
@@ -244,7 +246,7 @@ def render_fmu_sources(robot: RobotSpec, controller: ControllerSpec, out: Path, 
         "rac": [controller_dir / f for f in ("omr_rac.c", "omr_rac.h", "omr_rac_kernel.c",
                                              "omr_rac_kernel.h", "omr_status.h")],
     }
-    for spec in fmu_specs(robot, controller):
+    for spec in specs:
         root = out / spec.identifier
         src = root / "sources"
         files: dict[str, str] = {}
@@ -262,7 +264,7 @@ def render_fmu_sources(robot: RobotSpec, controller: ControllerSpec, out: Path, 
             write_text(target, env.get_template(template).render(**_context(spec, guid, digest, template)))
         written += [str(p.relative_to(out)) for p in sorted(root.rglob("*")) if p.is_file()]
     shutil.rmtree(controller_dir)
-    shutil.rmtree(out / "_plant")
+    shutil.rmtree(out / "_plant", ignore_errors=True)
     return written
 
 
@@ -326,29 +328,43 @@ def _checked_in_sources(robot: RobotSpec, controller: ControllerSpec) -> Path | 
     return DEFAULT_OUT / "fmu" if digest == inputs_digest(robot, controller) else None
 
 
-def build_fmus(robot: RobotSpec, controller: ControllerSpec, out_dir: str | Path = DEFAULT_FMU_DIR) -> BuiltFmus:
+def _tree_digest(root: Path) -> str:
+    h = hashlib.sha256()
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def build_fmus(robot: RobotSpec, controller: ControllerSpec, out_dir: str | Path = DEFAULT_FMU_DIR,
+               reuse: bool = False, only: tuple[str, ...] | None = None) -> BuiltFmus:
     """Build ``omr_plant.fmu``, ``omr_pofc.fmu`` and ``omr_rac.fmu`` into ``out_dir``.
 
     For the built-in robot and controller the checked-in ``generated/fmu`` sources are
     used; other specs are rendered into a temporary directory first. The output
-    directory is staged and moved into place only when every FMU is complete.
+    directory is staged and moved into place only when every FMU is complete. With
+    ``reuse``, FMUs already in ``out_dir`` built from identical sources are kept;
+    ``only`` restricts the build to some identifiers (rendered into a temporary tree).
     """
     import tempfile
 
     digest = inputs_digest(robot, controller)
     out_dir = Path(out_dir)
-    with tempfile.TemporaryDirectory() as scratch, staged_directory(out_dir) as tmp:
-        sources = _checked_in_sources(robot, controller)
+    specs = [spec for spec in fmu_specs(robot, controller) if only is None or spec.identifier in only]
+    fmus = {spec.identifier: out_dir.resolve() / f"{spec.identifier}.fmu" for spec in specs}
+    with tempfile.TemporaryDirectory() as scratch:
+        sources = _checked_in_sources(robot, controller) if only is None else None
         if sources is None:
             sources = Path(scratch) / "fmu"
-            render_fmu_sources(robot, controller, sources, digest)
-        fmus = {}
-        for spec in fmu_specs(robot, controller):
-            work = Path(scratch) / "build" / spec.identifier
-            binary = compile_fmu(sources / spec.identifier, work)
-            target = tmp / f"{spec.identifier}.fmu"
-            zip_fmu(sources / spec.identifier, binary, target)
-            fmus[spec.identifier] = out_dir.resolve() / target.name
+            render_fmu_sources(robot, controller, sources, digest, only)
+        stamp = _tree_digest(sources)
+        stamp_file = out_dir / "sources.sha256"
+        if reuse and stamp_file.is_file() and stamp_file.read_text().strip() == stamp and \
+                all(p.is_file() for p in fmus.values()):
+            return BuiltFmus(out_dir.resolve(), fmus, digest)
+        with staged_directory(out_dir) as tmp:
+            for spec in specs:
+                binary = compile_fmu(sources / spec.identifier, Path(scratch) / "build" / spec.identifier)
+                zip_fmu(sources / spec.identifier, binary, tmp / f"{spec.identifier}.fmu")
+            write_text(tmp / "sources.sha256", stamp + "\n")
     return BuiltFmus(out_dir.resolve(), fmus, digest)
-
-

@@ -1,4 +1,6 @@
-"""Reference trajectories of the paper's experiments, with their derivatives.
+"""The paper's experiments: reference trajectories with their derivatives, and the
+shipped scenarios (``data/scenarios/*.toml``) that also carry the plant's unmodeled
+effects, the payload and the metric windows.
 
 One module owns the references so the controllers, the co-simulation master, the
 example data and the tests all see the same signals. A reference is a planar path
@@ -10,8 +12,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+from omr_codegen.errors import ConfigError
+from omr_codegen.spec import number, read_toml, refuse_unknown
 
 
 @dataclass(frozen=True)
@@ -41,10 +47,87 @@ class Reference:
         return q, dq, ddq
 
 
-#: Section 4.1: a 0.8 m circle in 30 s; heading held for 10 s, then 0.35 rad/s.
-CIRCLE = Reference(ax=0.8, wx=math.pi / 15, ay=0.8, wy=math.pi / 15, t_rotate=10.0, rate=0.35)
+@dataclass(frozen=True)
+class Scenario:
+    """A shipped or user-supplied experiment: reference, duration, initial posture, the
+    plant's unmodeled effects, an optional payload and named metric windows."""
 
-#: Section 4.2: the lemniscate; heading held for 40 s, then pi/40 rad/s.
-LEMNISCATE = Reference(ax=0.4, wx=math.pi / 40, ay=0.4, wy=math.pi / 20, t_rotate=40.0, rate=math.pi / 40)
+    name: str
+    duration: float
+    reference: Reference
+    initial: dict[str, float]
+    plant: dict[str, float]
+    payload: dict[str, float] | None
+    windows: tuple[tuple[str, float, float], ...]
 
-REFERENCES = {"circle": CIRCLE, "lemniscate": LEMNISCATE}
+    def plant_parameters(self, payload: bool = True) -> dict[str, float]:
+        """Start values for the plant FMU: initial posture, effects, and the payload."""
+        params = {**self.initial, **self.plant}
+        if payload and self.payload:
+            params.update(payload_mass=self.payload["mass"], payload_inertia=self.payload["inertia"],
+                          payload_time=self.payload["time"])
+        return params
+
+    def all_windows(self) -> list[tuple[str, float, float]]:
+        """The whole run first, then the scenario's named windows."""
+        return [("whole run", 0.0, self.duration), *self.windows]
+
+
+SHIPPED = ("circle", "lemniscate")
+
+_SECTIONS = {
+    "reference": {"ax", "x_period", "ay", "y_period", "t_rotate", "rate"},
+    "initial": {"x0", "y0", "theta0"},
+    "plant": {"tau_coulomb", "omega_coulomb", "c_roll", "v_roll", "u_deadband"},
+    "payload": {"mass", "inertia", "time"},
+}
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a shipped scenario by name (``circle``, ``lemniscate``) or a TOML file.
+
+    Raises :class:`ConfigError` naming the key for anything missing, unknown,
+    non-finite or out of range.
+    """
+    text_name = str(name_or_path)
+    if text_name in SHIPPED:
+        table, _, where = read_toml(None, f"scenarios/{text_name}.toml")
+        name = text_name
+    else:
+        path = Path(name_or_path)
+        if path.suffix != ".toml" and not path.exists():
+            raise ConfigError("--scenario", text_name, f"one of {', '.join(SHIPPED)} or a TOML file")
+        table, _, where = read_toml(path, "")
+        name = path.stem
+    refuse_unknown(table, {"duration", "windows", *_SECTIONS}, where)
+    for section in ("reference", "initial", "plant"):
+        if not isinstance(table.get(section), dict):
+            raise ConfigError(f"[{section}]", table.get(section, "<missing>"), "a table", where)
+    sections: dict[str, dict[str, float]] = {}
+    for section, keys in _SECTIONS.items():
+        if section not in table:
+            continue
+        sub = table[section]
+        if not isinstance(sub, dict):
+            raise ConfigError(f"[{section}]", sub, "a table", where)
+        refuse_unknown(sub, keys, where, f"{section}.")
+        sections[section] = {}
+        for key in sorted(keys):
+            signed = section == "initial" or key == "t_rotate" or key == "rate"
+            positive = key in ("x_period", "y_period", "omega_coulomb", "v_roll", "ax", "ay")
+            sections[section][key] = number(sub, key, where, minimum=-math.inf if signed else 0.0,
+                                            strict=positive or signed, prefix=f"{section}.")
+    duration = number(table, "duration", where)
+    windows = []
+    for wname, span in (table.get("windows") or {}).items():
+        if (not isinstance(span, list) or len(span) != 2 or not all(isinstance(v, (int, float)) and
+                                                                     not isinstance(v, bool) for v in span)
+                or not 0 <= span[0] < span[1] <= duration):
+            raise ConfigError(f"windows.{wname}", span, f"[t_start, t_end] with 0 <= t_start < t_end <= {duration:g}",
+                              where)
+        windows.append((wname, float(span[0]), float(span[1])))
+    ref = sections["reference"]
+    reference = Reference(ax=ref["ax"], wx=2 * math.pi / ref["x_period"], ay=ref["ay"],
+                          wy=2 * math.pi / ref["y_period"], t_rotate=ref["t_rotate"], rate=ref["rate"])
+    return Scenario(name=name, duration=duration, reference=reference, initial=sections["initial"],
+                    plant=sections["plant"], payload=sections.get("payload"), windows=tuple(windows))

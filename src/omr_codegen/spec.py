@@ -56,7 +56,7 @@ def read_toml(path: str | Path | None, default: str) -> tuple[dict[str, Any], st
     return table, text, where
 
 
-def _number(table: Mapping[str, Any], key: str, where: str, *, minimum: float = 0.0,
+def number(table: Mapping[str, Any], key: str, where: str, *, minimum: float = 0.0,
             strict: bool = True, prefix: str = "") -> float:
     """Return ``table[key]`` as a finite float ``> minimum`` (``>=`` when not strict)."""
     name = prefix + key
@@ -66,11 +66,11 @@ def _number(table: Mapping[str, Any], key: str, where: str, *, minimum: float = 
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(name, value, "a number", where)
     value = float(value)
-    bound = f"> {minimum:g}" if strict else f">= {minimum:g}"
+    bound = "" if minimum == -math.inf else (f" > {minimum:g}" if strict else f" >= {minimum:g}")
     if not math.isfinite(value):
-        raise ConfigError(name, value, f"a finite number {bound}", where)
+        raise ConfigError(name, value, f"a finite number{bound}", where)
     if (value <= minimum) if strict else (value < minimum):
-        raise ConfigError(name, value, f"a finite number {bound}", where)
+        raise ConfigError(name, value, f"a finite number{bound}", where)
     return value
 
 
@@ -84,10 +84,10 @@ def _vector(table: Mapping[str, Any], key: str, where: str, *, strict: bool = Tr
     if not isinstance(value, list) or len(value) != 3:
         raise ConfigError(name, value, "an array of 3 numbers [x, y, theta]", where)
     items = {f"{i}]": v for i, v in enumerate(value)}
-    return tuple(_number(items, f"{i}]", where, strict=strict, prefix=f"{name}[") for i in range(3))  # type: ignore[return-value]
+    return tuple(number(items, f"{i}]", where, strict=strict, prefix=f"{name}[") for i in range(3))  # type: ignore[return-value]
 
 
-def _refuse_unknown(table: Mapping[str, Any], known: set[str], where: str, prefix: str = "") -> None:
+def refuse_unknown(table: Mapping[str, Any], known: set[str], where: str, prefix: str = "") -> None:
     for key in table:
         if key not in known:
             raise ConfigError(prefix + key, table[key], f"one of the known keys ({', '.join(sorted(known))})", where)
@@ -129,8 +129,8 @@ class RobotSpec:
     @classmethod
     def from_table(cls, table: Mapping[str, Any], where: str = "") -> "RobotSpec":
         """Validate a parsed TOML table; raises :class:`ConfigError`."""
-        _refuse_unknown(table, set(cls.names()), where)
-        return cls(**{name: _number(table, name, where) for name in cls.names()})
+        refuse_unknown(table, set(cls.names()), where)
+        return cls(**{name: number(table, name, where) for name in cls.names()})
 
     def as_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -190,17 +190,17 @@ class ControllerSpec:
     @classmethod
     def from_table(cls, table: Mapping[str, Any], where: str = "") -> "ControllerSpec":
         """Validate a parsed TOML table; raises :class:`ConfigError`."""
-        _refuse_unknown(table, {"T_s", "u_max", "pofc", "rac"}, where)
-        T_s = _number(table, "T_s", where)
+        refuse_unknown(table, {"T_s", "u_max", "pofc", "rac"}, where)
+        T_s = number(table, "T_s", where)
         if T_s > 1.0:
             raise ConfigError("T_s", T_s, "a sample time in seconds, 0 < T_s <= 1", where)
-        u_max = _number(table, "u_max", where)
+        u_max = number(table, "u_max", where)
         for section in ("pofc", "rac"):
             if not isinstance(table.get(section), dict):
                 raise ConfigError(f"[{section}]", table.get(section, "<missing>"), "a table", where)
         p, r = table["pofc"], table["rac"]
-        _refuse_unknown(p, {"order", "Lambda", "K_d", "omega_o"}, where, "pofc.")
-        _refuse_unknown(r, {"K_p", "K_d"}, where, "rac.")
+        refuse_unknown(p, {"order", "Lambda", "K_d", "omega_o"}, where, "pofc.")
+        refuse_unknown(r, {"K_p", "K_d"}, where, "rac.")
         order = p.get("order", "<missing>")
         if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= 8:
             raise ConfigError("pofc.order", order, "an integer observer order from 1 to 8", where)

@@ -1,0 +1,72 @@
+"""The full report's wall time and each run's real-time factor (issue 5: target, the
+whole report, 7 runs, in under 10 s), beside a pure NumPy/SciPy simulation of the same
+closed loop (the NumPy POFC of tests/reference.py on eq. 1 integrated by solve_ivp,
+sample by sample), measured in the same run.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from omr_codegen.report import RUNS, make_report  # noqa: E402
+from omr_codegen.scenarios import load_scenario  # noqa: E402
+from omr_codegen.spec import load_controller, load_robot  # noqa: E402
+from reference import PofcReference, eq1_rhs  # noqa: E402
+
+
+def numpy_closed_loop(duration: float) -> float:
+    """Wall time of the circle with the NumPy POFC and a SciPy plant (eq. 1)."""
+    robot, controller = load_robot(), load_controller()
+    g = controller.pofc
+    ctrl = PofcReference(robot.L_0, g.Lambda, g.K_d, g.omega_o, g.order, controller.T_s, controller.u_max)
+    ref = load_scenario("circle").reference
+    state = np.array([0.8, 0.0, 0.0, 0.0, 0.0, 0.0])
+    n = int(round(duration / controller.T_s))
+    params = robot.as_dict()
+    start = time.perf_counter()
+    for k in range(n):
+        t = k * controller.T_s
+        q_d, _, _ = ref(t)
+        u, _ = ctrl.step(state[:3], q_d)
+        sol = solve_ivp(eq1_rhs(params, u), (t, t + controller.T_s), state, rtol=1e-8, atol=1e-10)
+        state = sol.y[:, -1]
+    return time.perf_counter() - start
+
+
+def main() -> int:
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "omr_codegen", "report", "--out", str(Path(tmp) / "cold")], check=True,
+                       cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        cold = time.perf_counter() - start
+        start = time.perf_counter()
+        result = make_report(load_robot(), load_controller(), Path(tmp) / "warm")
+        warm = time.perf_counter() - start
+    robot_time = sum(result.robot_time.values())
+    print(f"whole report, cold process (imports, derivation, FMU builds, 7 runs, figures): {cold:.2f} s "
+          f"(target < 10 s) for {robot_time:g} s of robot time")
+    print(f"whole report, in a warm process: {warm:.2f} s")
+    for spec in RUNS:
+        w, r = result.wall_time[spec.key], result.robot_time[spec.key]
+        print(f"  {spec.label:<45} {r:5.0f} s robot time in {w:5.2f} s: {r / w:6,.0f}x real time")
+    baseline_duration = 10.0
+    base = numpy_closed_loop(baseline_duration)
+    fmu_rtf = result.robot_time["circle_pofc"] / result.wall_time["circle_pofc"]
+    print(f"NumPy/SciPy closed loop (circle, POFC, {baseline_duration:g} s): {baseline_duration / base:,.0f}x real time "
+          f"-> the FMU loop is {fmu_rtf / (baseline_duration / base):,.0f}x faster; the report's "
+          f"{robot_time:g} s would take about {robot_time / (baseline_duration / base):,.0f} s that way")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
