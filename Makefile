@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: all setup test bench regenerate clean
+.PHONY: all setup test bench regenerate hardening fuzz clean
 
 all: $(STAMP)
 	$(BIN)/omr-codegen all
@@ -27,6 +27,18 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_controller_step.py
 	$(BIN)/python benchmarks/bench_plant_rtf.py
 	$(BIN)/python benchmarks/bench_report.py
+
+# Sanitizers, fuzzing, leak checks, static analysis, property tests, interruption
+# (also part of `make test`; this runs them alone and prints their figures).
+hardening: $(STAMP)
+	$(BIN)/python -m pytest -q tests/test_hardening.py tests/test_properties.py tests/test_interrupt.py
+	$(BIN)/python tests/hardening_summary.py
+
+# The same fuzzers with long budgets.
+fuzz: $(STAMP)
+	OMR_FUZZ_SECONDS=600 OMR_FUZZ_RUNS=5000000 OMR_FMI_SEQUENCES=3000 \
+		$(BIN)/python -m pytest -q tests/test_hardening.py -k "fuzz or random"
+	$(BIN)/python tests/hardening_summary.py
 
 # Rewrite generated/ from the built-in robot and controller (the golden test's fix).
 regenerate: $(STAMP)

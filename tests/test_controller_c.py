@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import os
 import subprocess
 from pathlib import Path
 
@@ -76,8 +77,13 @@ ALT = dataclasses.replace(load_controller(), u_max=6.0).with_pofc(order=3, K_d=(
 @pytest.fixture(scope="module")
 def alt_lib(tmp_path_factory):
     out = tmp_path_factory.mktemp("alt")
-    generate(load_robot(), ALT, out / "gen", stages=None)
-    return Lib(out / "gen" / "controller", out, 3 * (ALT.pofc.order + 2))
+    # Under sanitizers CasADi's code generator cannot run (it dlopens a plugin with
+    # RTLD_DEEPBIND); the hardening test then generates this tree first and passes it.
+    tree = os.environ.get("OMR_ALT_GENERATED")
+    if not tree:
+        tree = out / "gen"
+        generate(load_robot(), ALT, tree)
+    return Lib(Path(tree) / "controller", out, 3 * (ALT.pofc.order + 2))
 
 
 def random_sequence(rng: np.random.Generator, n: int = 1000):
@@ -232,3 +238,10 @@ def test_generated_makefile_builds_library_and_example(tmp_path):
     assert rows[0].startswith("t,u1") and len(rows) > 100
     u = np.array([[float(v) for v in row.split(",")[1:4]] for row in rows[1:]])
     assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 24.0)
+
+
+@pytest.mark.skipif("-fsanitize" not in os.environ.get("OMR_EXTRA_CFLAGS", ""),
+                    reason="runs in the sanitizer pass of tests/test_hardening.py only")
+def test_the_sanitizer_pass_really_loads_instrumented_code(default_lib):
+    symbols = subprocess.run(["nm", "-D", str(default_lib.path)], capture_output=True, text=True).stdout
+    assert "__asan_" in symbols and "__ubsan_" in symbols

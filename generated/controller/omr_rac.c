@@ -9,11 +9,16 @@
 #include <math.h>
 #include <string.h>
 
-/* CasADi's calling convention passes work arrays and a memory index to every kernel,
- * used or not: that one warning is silenced, for the kernel only. */
+/* Two warnings are silenced, for the CasADi kernel only: its calling convention passes
+ * work arrays and a memory index to every kernel, used or not (-Wunused-parameter), and
+ * its selects test a double that is exactly 0.0 or 1.0, as in (a?b:0) (clang's
+ * -Wfloat-conversion). */
 #if defined(__GNUC__)
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wunused-parameter"
+#endif
+#if defined(__clang__)
+#pragma clang diagnostic ignored "-Wfloat-conversion"
 #endif
 #include "omr_rac_kernel.h"
 #include "omr_rac_kernel.c"
@@ -22,6 +27,24 @@
 #endif
 
 #define OMR_FINITE3(v) (isfinite((v)[0]) && isfinite((v)[1]) && isfinite((v)[2]))
+
+/* The status for n input vectors of 3: OMR_ERR_NONFINITE if any entry is NaN or
+ * infinite (it outranks a range error), else OMR_ERR_RANGE if any magnitude exceeds
+ * OMR_INPUT_LIMIT, else OMR_OK. */
+static int omr_check_inputs(const double *const v[], int n) {
+    int i, j, status = OMR_OK;
+    for (i = 0; i < n; ++i) {
+        for (j = 0; j < 3; ++j) {
+            if (!isfinite(v[i][j])) {
+                return OMR_ERR_NONFINITE;
+            }
+            if (fabs(v[i][j]) > OMR_INPUT_LIMIT) {
+                status = OMR_ERR_RANGE;
+            }
+        }
+    }
+    return status;
+}
 
 static void omr_zero3(double u[3]) {
     if (u) {
@@ -43,15 +66,23 @@ int omr_rac_step(omr_rac *c, const double q[3], const double dq[3], const double
     casadi_real *res[omr_rac_kernel_SZ_RES];
     casadi_int iw[omr_rac_kernel_SZ_IW + 1];
     casadi_real w[omr_rac_kernel_SZ_W + 1];
+    const double *inputs[5];
     double u_new[3];
+    int status;
 
     if (!c || !q || !dq || !q_d || !dq_d || !ddq_d || !u) {
         omr_zero3(u);
         return OMR_ERR_NULL;
     }
-    if (!OMR_FINITE3(q) || !OMR_FINITE3(dq) || !OMR_FINITE3(q_d) || !OMR_FINITE3(dq_d) || !OMR_FINITE3(ddq_d)) {
+    inputs[0] = q;
+    inputs[1] = dq;
+    inputs[2] = q_d;
+    inputs[3] = dq_d;
+    inputs[4] = ddq_d;
+    status = omr_check_inputs(inputs, 5);
+    if (status != OMR_OK) {
         omr_zero3(u);
-        return OMR_ERR_NONFINITE;
+        return status;
     }
     arg[0] = q;
     arg[1] = dq;

@@ -274,16 +274,21 @@ def render_fmu_sources(robot: RobotSpec, controller: ControllerSpec, out: Path, 
 
 
 def compile_fmu(source_root: Path, work: Path) -> Path:
-    """Compile one FMU's sources into ``work/binaries/linux64/<id>.so``; returns the .so."""
+    """Compile one FMU's sources into ``work/binaries/linux64/<id>.so``; returns the .so.
+
+    ``OMR_CC`` (default gcc) and ``OMR_EXTRA_CFLAGS`` in the environment select the
+    compiler and add flags (the hardening tests build with sanitizers this way).
+    """
     identifier = source_root.name
     sources = [source_root / "sources" / name for name in _listed_sources(source_root)]
     binary = work / "binaries" / "linux64" / f"{identifier}.so"
     binary.parent.mkdir(parents=True, exist_ok=True)
-    cmd = ["gcc", *CFLAGS, "-shared", f"-I{source_root / 'sources'}", f"-I{FMI_HEADERS}", "-o", str(binary),
-           *map(str, sources), "-lm"]
+    compiler, extra = os.environ.get("OMR_CC", "gcc"), os.environ.get("OMR_EXTRA_CFLAGS", "").split()
+    cmd = [compiler, *CFLAGS, *extra, "-shared", f"-I{source_root / 'sources'}", f"-I{FMI_HEADERS}", "-o",
+           str(binary), *map(str, sources), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise ConfigError("gcc", proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode,
+        raise ConfigError(compiler, proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode,
                           f"a clean compile of {identifier}")
     return binary
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import signal
 import tempfile
 from pathlib import Path
 from typing import Iterator
@@ -33,11 +34,17 @@ def staged_directory(target: str | Path) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     backup = target.parent / f".{target.name}.old"
-    if backup.exists():
-        shutil.rmtree(backup)
-    if target.exists():
-        os.rename(target, backup)
-    os.rename(tmp, target)
+    # The swap is two renames; no SIGINT/SIGTERM may land between them.
+    blocked = {signal.SIGINT, signal.SIGTERM}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, blocked)
+    try:
+        if backup.exists():
+            shutil.rmtree(backup)
+        if target.exists():
+            os.rename(target, backup)
+        os.rename(tmp, target)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
     shutil.rmtree(backup, ignore_errors=True)
 
 

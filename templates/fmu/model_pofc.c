@@ -35,9 +35,10 @@ fmi2Status omr_model_start(omr_instance *m) {
 }
 
 void omr_model_outputs(omr_instance *m) {
-    double q[3], q_d[3], u[3], w[3];
+    double u[3], w[3];
     if (m->state & OMR_STEP_COMPLETE && omr_at_sample(m)) {
         omr_pofc probe = m->data.ctrl;
+        double q[3], q_d[3];
         omr_read_inputs(m, q, q_d);
         if (omr_pofc_step(&probe, q, q_d, u) != OMR_OK) {
             u[0] = u[1] = u[2] = 0.0;

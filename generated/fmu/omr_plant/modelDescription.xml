@@ -8,7 +8,7 @@
 <fmiModelDescription
   fmiVersion="2.0"
   modelName="omr_plant"
-  guid="{a32b9e12-f01e-3ba8-2a47-98b82ff87c11}"
+  guid="{db804ddb-d3d5-34c5-c73b-294d10760644}"
   description="Three-wheeled omnidirectional robot, eq. 1 plus unmodeled effects (RK4)"
   generationTool="omr_codegen 0.1.0"
   variableNamingConvention="flat"

@@ -8,7 +8,7 @@
 <fmiModelDescription
   fmiVersion="2.0"
   modelName="omr_pofc"
-  guid="{d3535517-46a7-83ff-cc5a-9272f83b94f9}"
+  guid="{9cdb6ade-55f8-994d-f79e-812a11950269}"
   description="Passivity-based output-feedback controller (POFC) with GPI observer"
   generationTool="omr_codegen 0.1.0"
   variableNamingConvention="flat"

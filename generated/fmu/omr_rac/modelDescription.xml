@@ -8,7 +8,7 @@
 <fmiModelDescription
   fmiVersion="2.0"
   modelName="omr_rac"
-  guid="{6d63d992-0d82-d6e8-17d9-02d18adb3bcd}"
+  guid="{70f7b8cc-da82-96c9-e92c-bbcfe18c9a13}"
   description="Resolved acceleration control (RAC) on the nominal model"
   generationTool="omr_codegen 0.1.0"
   variableNamingConvention="flat"

@@ -10,8 +10,8 @@
 #include <math.h>
 
 #define OMR_MODEL_IDENTIFIER "omr_plant"
-#define OMR_MODEL_GUID "{a32b9e12-f01e-3ba8-2a47-98b82ff87c11}"
-#define OMR_MODEL_MAGIC 2737544722UL
+#define OMR_MODEL_GUID "{db804ddb-d3d5-34c5-c73b-294d10760644}"
+#define OMR_MODEL_MAGIC 3682618843UL
 #define OMR_MODEL_PLANT 1
 
 /* Value references: the index of each variable in omr_vars. */

@@ -14,11 +14,16 @@
 #include "omr_fmu.h"
 #include "omr_plant_kernel.h"
 
-/* CasADi's calling convention passes work arrays and a memory index to every kernel,
- * used or not: that one warning is silenced, for the kernel only. */
+/* Two warnings are silenced, for the CasADi kernel only: its calling convention passes
+ * work arrays and a memory index to every kernel, used or not (-Wunused-parameter), and
+ * its selects test a double that is exactly 0.0 or 1.0, as in (a?b:0) (clang's
+ * -Wfloat-conversion). */
 #if defined(__GNUC__)
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wunused-parameter"
+#endif
+#if defined(__clang__)
+#pragma clang diagnostic ignored "-Wfloat-conversion"
 #endif
 #include "omr_plant_kernel.c"
 #if defined(__GNUC__)

@@ -51,7 +51,6 @@ typedef struct omr_instance {
     omr_state state;
     double start_time;
     double time;
-    int outputs_stale;              /* inputs changed since outputs were computed */
     double r[OMR_NVR];              /* every Real variable, indexed by value reference */
     omr_model_data data;
 } omr_instance;

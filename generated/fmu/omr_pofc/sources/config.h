@@ -10,8 +10,8 @@
 #include <math.h>
 
 #define OMR_MODEL_IDENTIFIER "omr_pofc"
-#define OMR_MODEL_GUID "{d3535517-46a7-83ff-cc5a-9272f83b94f9}"
-#define OMR_MODEL_MAGIC 3545453847UL
+#define OMR_MODEL_GUID "{9cdb6ade-55f8-994d-f79e-812a11950269}"
+#define OMR_MODEL_MAGIC 2631625438UL
 #define OMR_MODEL_POFC 1
 
 /* Value references: the index of each variable in omr_vars. */

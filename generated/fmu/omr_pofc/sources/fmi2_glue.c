@@ -23,6 +23,7 @@
 
 #define OMR_ANY_STATE (OMR_INSTANTIATED | OMR_INITIALIZATION | OMR_STEP_COMPLETE | OMR_TERMINATED | OMR_ERROR)
 
+
 typedef struct omr_snapshot {
     unsigned long magic;
     omr_instance copy;
@@ -45,12 +46,12 @@ void omr_log(const omr_instance *m, fmi2Status status, const char *fmt, ...) {
 }
 
 /* Check the instance pointer and that the call is allowed in the current state. */
-static fmi2Status omr_begin(fmi2Component c, int allowed, const char *function) {
+static fmi2Status omr_begin(fmi2Component c, unsigned allowed, const char *function) {
     omr_instance *m = (omr_instance *)c;
     if (!m || m->magic != OMR_MODEL_MAGIC) {
         return fmi2Error;
     }
-    if (!(m->state & allowed)) {
+    if (!((unsigned)m->state & allowed)) {
         omr_log(m, fmi2Error, "%s: not allowed in the current state (%d)", function, (int)m->state);
         return fmi2Error;
     }
@@ -75,7 +76,6 @@ static void omr_set_start_values(omr_instance *m) {
     for (i = 0; i < OMR_NVR; ++i) {
         m->r[i] = omr_vars[i].start;
     }
-    m->outputs_stale = 1;
     omr_model_reset(m);
 }
 
@@ -170,7 +170,6 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     OMR_BEGIN(OMR_INSTANTIATED)
     m->state = OMR_INITIALIZATION;
-    m->outputs_stale = 1;
     return fmi2OK;
 }
 
@@ -204,12 +203,12 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
         m->state = OMR_INITIALIZATION;
         return fmi2Error;
     }
-    m->outputs_stale = 1;
     return fmi2OK;
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
     OMR_BEGIN(OMR_INITIALIZATION | OMR_STEP_COMPLETE)
+    omr_model_outputs(m);
     m->state = OMR_TERMINATED;
     return fmi2OK;
 }
@@ -251,9 +250,10 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     if (nvr > 0) {
         OMR_NOT_NULL(value)
     }
-    if (m->outputs_stale) {
+    /* Outputs are a function of the state and the inputs, computed on every read;
+     * after fmi2Terminate they keep the values they had then. */
+    if (m->state & (OMR_INITIALIZATION | OMR_STEP_COMPLETE)) {
         omr_model_outputs(m);
-        m->outputs_stale = 0;
     }
     for (i = 0; i < nvr; ++i) {
         value[i] = m->r[vr[i]];
@@ -291,7 +291,6 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     for (i = 0; i < nvr; ++i) {
         m->r[vr[i]] = value[i];
     }
-    m->outputs_stale = 1;
     return fmi2OK;
 }
 
@@ -480,7 +479,6 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
         return status;
     }
     m->time = currentCommunicationPoint + communicationStepSize;
-    m->outputs_stale = 1;
     return fmi2OK;
 }
 

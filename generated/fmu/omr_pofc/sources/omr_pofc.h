@@ -58,7 +58,9 @@ typedef struct omr_pofc {
 void omr_pofc_init(omr_pofc *c);
 
 /* One sample: measured q and reference q_d in, voltages u out; advances the observer
- * to the next sample. Returns OMR_OK, or an error with u = 0 and the state untouched. */
+ * to the next sample. Returns OMR_OK, or an error with u = 0 and the state untouched:
+ * OMR_ERR_NONFINITE for a NaN or infinite input, OMR_ERR_RANGE for one beyond
+ * +-OMR_INPUT_LIMIT. */
 int omr_pofc_step(omr_pofc *c, const double q[3], const double q_d[3], double u[3]);
 
 /* The disturbance estimate w1_hat held in the state. */

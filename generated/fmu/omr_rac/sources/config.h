@@ -10,8 +10,8 @@
 #include <math.h>
 
 #define OMR_MODEL_IDENTIFIER "omr_rac"
-#define OMR_MODEL_GUID "{6d63d992-0d82-d6e8-17d9-02d18adb3bcd}"
-#define OMR_MODEL_MAGIC 1835260306UL
+#define OMR_MODEL_GUID "{70f7b8cc-da82-96c9-e92c-bbcfe18c9a13}"
+#define OMR_MODEL_MAGIC 1895282892UL
 #define OMR_MODEL_RAC 1
 
 /* Value references: the index of each variable in omr_vars. */

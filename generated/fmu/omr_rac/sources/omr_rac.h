@@ -44,7 +44,8 @@ typedef struct omr_rac {
 /* Reset: zero command. */
 void omr_rac_init(omr_rac *c);
 
-/* One sample. Returns OMR_OK, or an error with u = 0 and the state untouched. */
+/* One sample. Returns OMR_OK, or an error with u = 0 and the state untouched
+ * (OMR_ERR_NONFINITE, OMR_ERR_RANGE beyond +-OMR_INPUT_LIMIT). */
 int omr_rac_step(omr_rac *c, const double q[3], const double dq[3], const double q_d[3],
                  const double dq_d[3], const double ddq_d[3], double u[3]);
 

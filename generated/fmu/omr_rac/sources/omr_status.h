@@ -12,5 +12,10 @@
 #define OMR_ERR_NULL 1      /* a pointer argument was NULL */
 #define OMR_ERR_NONFINITE 2 /* an input (or the result) was NaN or infinite: u = 0, state untouched */
 #define OMR_ERR_KERNEL 3    /* the numeric kernel reported a failure: u = 0, state untouched */
+#define OMR_ERR_RANGE 4     /* an input's magnitude exceeds OMR_INPUT_LIMIT: u = 0, state untouched */
+
+/* Largest accepted input magnitude (m, rad and their rates): beyond it a reading is a
+ * sensor fault, and refusing it keeps every intermediate result finite. */
+#define OMR_INPUT_LIMIT 1e6
 
 #endif /* OMR_STATUS_H */

@@ -1,0 +1,207 @@
+"""Hardening (issue 6): sanitizers, fuzzing, leak checks, static analysis.
+
+Budgets come from the environment so CI runs short ones and `make fuzz` long ones:
+OMR_FUZZ_SECONDS (libFuzzer time, default 10), OMR_FUZZ_RUNS (the random driver's
+executions without clang, default 200000), OMR_FMI_SEQUENCES (random FMI call sequences
+per FMU, default 150). Each test writes its figures to build/hardening/<name>.json.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from cbuild import have
+from omr_codegen.fmu import FMI_HEADERS, build_fmus, fmu_specs
+from omr_codegen.spec import load_controller, load_robot
+
+ROOT = Path(__file__).resolve().parents[1]
+GENERATED = ROOT / "generated"
+CONTROLLER = GENERATED / "controller"
+FIGURES = ROOT / "build" / "hardening"
+SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
+COMPILERS = ["gcc", pytest.param("clang", marks=pytest.mark.skipif(not have("clang"), reason="clang not installed"))]
+
+
+def record(name: str, figures: dict) -> None:
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    (FIGURES / f"{name}.json").write_text(json.dumps(figures, indent=2) + "\n")
+
+
+def budget(name: str, default: int) -> int:
+    return int(os.environ.get(name, default))
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    return build_fmus(load_robot(), load_controller(), tmp_path_factory.mktemp("fmu") / "fmu").fmus
+
+
+def c_sources() -> list[Path]:
+    """Every generated translation unit (kernels are included by these)."""
+    files = [CONTROLLER / "omr_pofc.c", CONTROLLER / "omr_rac.c", CONTROLLER / "example.c"]
+    for spec_dir in sorted((GENERATED / "fmu").iterdir()):
+        files += [p for p in sorted((spec_dir / "sources").glob("*.c")) if "kernel" not in p.name]
+    return files
+
+
+# --------------------------------------------------------------------------- #
+# Sanitizers over the existing equivalence and co-simulation tests
+# --------------------------------------------------------------------------- #
+
+
+def asan_runtime(compiler: str) -> list[str]:
+    if compiler == "gcc":
+        return [subprocess.check_output(["gcc", f"-print-file-name={lib}"], text=True).strip()
+                for lib in ("libasan.so", "libubsan.so")]
+    return [subprocess.check_output(["clang", "-print-file-name=libclang_rt.asan-x86_64.so"], text=True).strip()]
+
+
+@pytest.mark.parametrize("compiler", COMPILERS)
+def test_equivalence_and_cosimulation_under_sanitizers(compiler, tmp_path):
+    """The controller C and the FMU C built with ASan + UBSan (no recovery) pass the
+    equivalence, FMU and co-simulation tests."""
+    from omr_codegen.emit import generate
+    from test_controller_c import ALT
+
+    # CasADi's code generator cannot run under a sanitizer runtime (it dlopens a plugin
+    # with RTLD_DEEPBIND), so every tree the tests need is generated here first.
+    generate(load_robot(), ALT, tmp_path / "alt")
+    flags = SANITIZE + (["-shared-libasan"] if compiler == "clang" else [])
+    env = {**os.environ, "OMR_CC": compiler, "OMR_EXTRA_CFLAGS": " ".join(flags),
+           "OMR_ALT_GENERATED": str(tmp_path / "alt"),
+           "LD_PRELOAD": " ".join(asan_runtime(compiler)),
+           "ASAN_OPTIONS": "detect_leaks=0:abort_on_error=1", "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1"}
+    tests = ["tests/test_controller_c.py", "tests/test_cosim.py", "tests/test_fmu.py"]
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rA", "-p", "no:cacheprovider", *tests,
+                           "-k", "not fmpy_rebuilds and not no_heap and not other_specs"],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-4000:]
+    assert "runtime error" not in out and "AddressSanitizer" not in out
+    assert "PASSED tests/test_controller_c.py::test_the_sanitizer_pass_really_loads_instrumented_code" in out
+    passed = int(re.search(r"(\d+) passed", out).group(1))
+    assert passed >= 40
+    record(f"sanitizers_{compiler}", {"compiler": compiler, "flags": flags, "tests_passed": passed})
+
+
+# --------------------------------------------------------------------------- #
+# Fuzzing the controller
+# --------------------------------------------------------------------------- #
+
+FUZZ_SOURCES = [ROOT / "tests" / "fuzz" / "fuzz_controller.c", CONTROLLER / "omr_pofc.c", CONTROLLER / "omr_rac.c"]
+
+
+@pytest.mark.skipif(not have("clang"), reason="clang not installed: the random driver below runs instead")
+def test_libfuzzer_controller(tmp_path):
+    exe = tmp_path / "fuzz"
+    subprocess.run(["clang", "-std=c99", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
+                    "-fno-sanitize-recover=all", f"-I{CONTROLLER}", "-o", str(exe), *map(str, FUZZ_SOURCES), "-lm"],
+                   check=True, capture_output=True)
+    seconds = budget("OMR_FUZZ_SECONDS", 10)
+    proc = subprocess.run([str(exe), f"-max_total_time={seconds}", "-print_final_stats=1", "-rss_limit_mb=2048",
+                           f"-artifact_prefix={tmp_path}/"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=seconds + 120)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-3000:]
+    execs = int(re.search(r"stat::number_of_executed_units:\s+(\d+)", out).group(1))
+    cov = int(re.findall(r"cov: (\d+)", out)[-1])
+    assert execs > 1000 and cov > 50
+    record("fuzz_controller_libfuzzer", {"seconds": seconds, "executions": execs, "coverage_edges": cov,
+                                         "features": int(re.findall(r"ft: (\d+)", out)[-1])})
+
+
+def test_random_driver_controller(tmp_path):
+    """The bounded random driver (gcc, sanitizers): the same properties without clang."""
+    exe = tmp_path / "drive"
+    subprocess.run(["gcc", "-std=c99", "-O1", "-DOMR_FUZZ_STANDALONE", *SANITIZE, f"-I{CONTROLLER}", "-o", str(exe),
+                    *map(str, FUZZ_SOURCES), "-lm"], check=True, capture_output=True)
+    runs = budget("OMR_FUZZ_RUNS", 200_000)
+    proc = subprocess.run([str(exe), str(runs), "7"], capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"executions: {runs}" in proc.stdout
+    record("fuzz_controller_random", {"executions": runs, "compiler": "gcc", "sanitizers": SANITIZE[0]})
+
+
+# --------------------------------------------------------------------------- #
+# Fuzzing the FMUs' API
+# --------------------------------------------------------------------------- #
+
+
+def test_random_fmi_call_sequences(fmus, tmp_path):
+    build_dir = Path(fmus["omr_plant"]).parent
+    sequences = budget("OMR_FMI_SEQUENCES", 150)
+    proc = subprocess.run([sys.executable, str(ROOT / "tests" / "fmi_fuzz.py"), str(build_dir), "--sequences",
+                           str(sequences), "--cycles", "100", "--seed", "11"], capture_output=True, text=True,
+                          timeout=1800, cwd=ROOT)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["sequences"] == 3 * sequences and summary["refused"] > 0 and summary["replays"] > sequences
+    record("fuzz_fmi_api", summary)
+
+
+# --------------------------------------------------------------------------- #
+# Leaks
+# --------------------------------------------------------------------------- #
+
+
+@pytest.mark.skipif(not have("valgrind"), reason="valgrind not installed")
+def test_no_leaks_over_cosimulation_and_1000_instantiate_free_cycles(fmus, tmp_path):
+    specs = {s.identifier: s for s in fmu_specs(load_robot(), load_controller())}
+    plant, pofc = specs["omr_plant"], specs["omr_pofc"]
+    # The driver's value references, checked against the spec they come from.
+    assert [plant.vr(n) for n in ("u1", "u2", "u3", "x", "y", "theta", "x0")] == [0, 1, 2, 3, 4, 5, 19]
+    assert [pofc.vr(n) for n in ("x", "y", "theta", "x_d", "y_d", "theta_d", "u1", "u2", "u3")] == list(range(9))
+    args = []
+    for name in ("omr_plant", "omr_pofc"):
+        with zipfile.ZipFile(fmus[name]) as zf:
+            zf.extractall(tmp_path / name)
+            guid = re.search(r'guid="([^"]+)"', zf.read("modelDescription.xml").decode()).group(1)
+        args += [str(tmp_path / name / "binaries" / "linux64" / f"{name}.so"), guid]
+    exe = tmp_path / "leakcheck"
+    subprocess.run(["gcc", "-std=c99", "-D_GNU_SOURCE", "-O1", "-g", "-Wall", "-Wextra", "-Werror", f"-I{FMI_HEADERS}",
+                    "-o", str(exe), str(ROOT / "tests" / "c" / "fmu_leakcheck.c"), "-ldl", "-lm"], check=True)
+    proc = subprocess.run(["valgrind", "--leak-check=full", "--errors-for-leak-kinds=definite,indirect",
+                           "--error-exitcode=3", str(exe), *args, "1000", "1000"],
+                          capture_output=True, text=True, timeout=900)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-3000:]
+    assert "samples: 1000, cycles: 1000" in out
+    assert "ERROR SUMMARY: 0 errors" in out
+    assert "All heap blocks were freed" in out or ("definitely lost: 0 bytes" in out and "indirectly lost: 0 bytes" in out)
+    record("valgrind", {"cosimulation_samples": 1000, "instantiate_free_cycles": 1000, "definitely_lost": 0,
+                        "indirectly_lost": 0, "memcheck_errors": 0})
+
+
+# --------------------------------------------------------------------------- #
+# Static analysis and strict warnings
+# --------------------------------------------------------------------------- #
+
+
+@pytest.mark.skipif(not have("cppcheck"), reason="cppcheck not installed")
+def test_cppcheck_is_clean():
+    proc = subprocess.run(["cppcheck", "--enable=warning,style,performance,portability", "--std=c99",
+                           "--inline-suppr", "--error-exitcode=1", "--quiet", "--suppress=missingIncludeSystem",
+                           f"-I{CONTROLLER}", f"-I{FMI_HEADERS}", *map(str, c_sources())],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    version = subprocess.check_output(["cppcheck", "--version"], text=True).strip()
+    record("cppcheck", {"version": version, "files": len(c_sources()), "findings": 0, "suppressions": 0})
+
+
+@pytest.mark.parametrize("compiler", COMPILERS)
+def test_generated_c_is_warning_free_with_conversion_shadow_double_promotion(compiler):
+    flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow", "-Wdouble-promotion",
+             "-Werror", "-fsyntax-only"]
+    for path in c_sources():
+        proc = subprocess.run([compiler, *flags, f"-I{path.parent}", f"-I{FMI_HEADERS}", str(path)],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, f"{compiler} {path.relative_to(ROOT)}:\n{proc.stderr}"
+    record(f"warnings_{compiler}", {"files": len(c_sources()), "flags": flags[2:-1]})
