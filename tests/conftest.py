@@ -7,7 +7,16 @@ import io
 import json
 from dataclasses import dataclass
 
+import os
+
 import pytest
+from hypothesis import settings
+
+# CI runs the property tests on a fixed sequence of examples (a red CI must be
+# reproducible); locally they explore new examples on every run.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 from omr_codegen.cli import main
 from omr_codegen.model import derive

@@ -85,37 +85,36 @@ class PofcReference:
         return self.x.T.reshape(-1)
 
 
-def rac_reference(robot: dict, Kp, Kd, u_max, q, dq, q_d, dq_d, ddq_d):
-    """u = B^-1 [M (qdd_d - Kd edot - Kp e) + (C + D) dq], from eq. 1 as printed."""
+def eq1_matrices(robot: dict, theta: float, dtheta: float):
+    """M, C, D, B of eq. 1 as printed in the paper, at one state."""
     m, I_v, r, L_0, I_0 = (robot[k] for k in ("m", "I_v", "r", "L_0", "I_0"))
     k_t, k_b, n, b_0, R_a = (robot[k] for k in ("k_t", "k_b", "n", "b_0", "R_a"))
     p0 = n**2 * I_0 / r**2
     p1 = n**2 / r**2 * (b_0 + k_t * k_b / R_a)
     p2 = n * k_t / (r * R_a)
     M = np.diag([1.5 * p0 + m, 1.5 * p0 + m, 3 * p0 * L_0**2 + I_v]) / p2
-    C = np.array([[0, 1.5 * p0 * dq[2], 0], [-1.5 * p0 * dq[2], 0, 0], [0, 0, 0]]) / p2
+    C = np.array([[0, 1.5 * p0 * dtheta, 0], [-1.5 * p0 * dtheta, 0, 0], [0, 0, 0]]) / p2
     D = np.diag([1.5 * p1, 1.5 * p1, 3 * p1 * L_0**2]) / p2
+    return M, C, D, B_paper(theta, L_0)
+
+
+def rac_reference(robot: dict, Kp, Kd, u_max, q, dq, q_d, dq_d, ddq_d):
+    """u = B^-1 [M (qdd_d - Kd edot - Kp e) + (C + D) dq], from eq. 1 as printed."""
     q, dq, q_d, dq_d, ddq_d = map(np.asarray, (q, dq, q_d, dq_d, ddq_d))
+    M, C, D, B = eq1_matrices(robot, q[2], dq[2])
     a = ddq_d - np.asarray(Kd) * (dq - dq_d) - np.asarray(Kp) * (q - q_d)
-    u = np.linalg.solve(B_paper(q[2], L_0), M @ a + (C + D) @ dq)
+    u = np.linalg.solve(B, M @ a + (C + D) @ dq)
     return np.clip(u, -u_max, u_max)
 
 
 def eq1_rhs(robot: dict, u):
     """qdot, qddot of eq. 1 as printed, for constant voltages ``u`` (for solve_ivp)."""
-    m, I_v, r, L_0, I_0 = (robot[k] for k in ("m", "I_v", "r", "L_0", "I_0"))
-    k_t, k_b, n, b_0, R_a = (robot[k] for k in ("k_t", "k_b", "n", "b_0", "R_a"))
-    p0 = n**2 * I_0 / r**2
-    p1 = n**2 / r**2 * (b_0 + k_t * k_b / R_a)
-    p2 = n * k_t / (r * R_a)
-    M = np.array([1.5 * p0 + m, 1.5 * p0 + m, 3 * p0 * L_0**2 + I_v]) / p2
-    D = np.array([1.5 * p1, 1.5 * p1, 3 * p1 * L_0**2]) / p2
     u = np.asarray(u, float)
 
     def f(t, s):
         q, dq = s[:3], s[3:]
-        C = np.array([[0, 1.5 * p0 * dq[2], 0], [-1.5 * p0 * dq[2], 0, 0], [0, 0, 0]]) / p2
-        ddq = (B_paper(q[2], L_0) @ u - C @ dq - D * dq) / M
+        M, C, D, B = eq1_matrices(robot, q[2], dq[2])
+        ddq = np.linalg.solve(M, B @ u - (C + D) @ dq)
         return np.concatenate([dq, ddq])
 
     return f

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -15,7 +14,7 @@ from omr_codegen.errors import ConfigError
 from omr_codegen.model import DQ, PARAMS, Q
 from omr_codegen.observer import observer_gains, observer_matrix, observer_system
 from omr_codegen.spec import RobotSpec, load_robot
-from reference import B_paper
+from reference import eq1_matrices
 
 positive = st.floats(min_value=1e-3, max_value=1e3, allow_nan=False, allow_infinity=False)
 robots = st.fixed_dictionaries({name: positive for name in RobotSpec.names()})
@@ -29,25 +28,13 @@ def numeric(model):
     return {name: sp.lambdify(args, mat, "numpy") for name, mat in model.matrices().items()}
 
 
-def eq1(p: dict, theta: float, dtheta: float) -> dict:
-    p0 = p["n"] ** 2 * p["I_0"] / p["r"] ** 2
-    p1 = p["n"] ** 2 / p["r"] ** 2 * (p["b_0"] + p["k_t"] * p["k_b"] / p["R_a"])
-    p2 = p["n"] * p["k_t"] / (p["r"] * p["R_a"])
-    return {
-        "M": np.diag([1.5 * p0 + p["m"], 1.5 * p0 + p["m"], 3 * p0 * p["L_0"] ** 2 + p["I_v"]]) / p2,
-        "C": np.array([[0, 1.5 * p0 * dtheta, 0], [-1.5 * p0 * dtheta, 0, 0], [0, 0, 0]]) / p2,
-        "D": np.diag([1.5 * p1, 1.5 * p1, 3 * p1 * p["L_0"] ** 2]) / p2,
-        "B": B_paper(theta, p["L_0"]),
-    }
-
-
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(p=robots, x=states, tau=st.tuples(*[st.floats(-50, 50, allow_nan=False)] * 3))
 def test_derived_model_equals_eq1_and_is_passive_for_random_parameters(numeric, p, x, tau):
     theta, dtheta = x[2], x[5]
     args = [theta, dtheta, *(p[n] for n in RobotSpec.names())]
     got = {name: np.array(fn(*args), dtype=float) for name, fn in numeric.items()}
-    want = eq1(p, theta, dtheta)
+    want = dict(zip("MCDB", eq1_matrices(p, theta, dtheta)))
     for name in got:
         assert np.allclose(got[name], want[name], rtol=1e-10, atol=1e-12 * np.max(np.abs(want[name]) + 1)), name
     M, C, D = got["M"], got["C"], got["D"]
@@ -84,8 +71,9 @@ def toml_value(v) -> str:
         return "true" if v else "false"
     if isinstance(v, float):
         return "nan" if v != v else ("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
-    if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)  # JSON's escapes are valid TOML basic-string escapes
+    if isinstance(v, str):  # a TOML basic string: escape quotes, backslashes, controls and DEL
+        return '"' + "".join(f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F or c in '"\\' else c
+                             for c in v) + '"'
     return str(v)
 
 

@@ -247,7 +247,6 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_all(args: argparse.Namespace) -> int:
     """The whole pipeline on the given (default: built-in) robot, a line per stage."""
-    status = 0
     stages: list[tuple[str, Callable[[], int]]] = [
         ("derive", lambda: _quiet(cmd_derive, args)),
         ("verify", lambda: _quiet(cmd_verify, args)),
@@ -262,7 +261,7 @@ def cmd_all(args: argparse.Namespace) -> int:
         print(f"{name:<10} {'ok' if rc == 0 else f'FAILED ({rc})'}  {time.perf_counter() - start:6.2f} s", flush=True)
         if rc:
             return rc
-    return status
+    return 0
 
 
 def _quiet(cmd: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
@@ -284,7 +283,8 @@ def _quiet(cmd: Callable[[argparse.Namespace], int], args: argparse.Namespace) -
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    parser = _Parser(prog=PROG, description="From a three-wheeled omnidirectional robot's physics to a verified "
+                     "POFC controller in C and FMUs: one verb per pipeline stage.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 

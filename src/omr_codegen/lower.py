@@ -14,8 +14,8 @@ Three discrete-time kernels come out of here:
   robot enters.
 - :func:`rac_step`: resolved acceleration control, the model-based baseline
   (READING.md section 4), with every nominal parameter of the robot.
-- :func:`plant_functions`: the plant of eq. 1 plus the effects it leaves out
-  (see :mod:`omr_codegen.fmu`), with the parameters as run-time inputs.
+- :func:`plant_rhs` and :func:`plant_rk4`: the plant of eq. 1 plus the effects it
+  leaves out (see :func:`plant_acceleration`), with the parameters as run-time inputs.
 """
 
 from __future__ import annotations
@@ -261,7 +261,7 @@ def plant_acceleration() -> tuple[sp.Matrix, dict[str, sp.Symbol], sp.Symbol, tu
     Returns ``(qdd, symbols, payload_on, u_eff)`` over :data:`Q`, :data:`DQ`.
     """
     model = derive()
-    sym = {name: PARAMS.get(name, sp.Symbol(name, positive=True)) for name in PLANT_PARAMS}
+    sym = {name: PARAMS.get(name, sp.Symbol(name, nonnegative=True)) for name in PLANT_PARAMS}
     on = sp.Symbol("payload_on", nonnegative=True)
     u_eff = sp.symbols("u_eff1:4", real=True)
     m_eff = sym["m"] + on * sym["payload_mass"]
@@ -278,9 +278,8 @@ def plant_acceleration() -> tuple[sp.Matrix, dict[str, sp.Symbol], sp.Symbol, tu
         speed = sp.sqrt(v.dot(v) + sym["v_roll"] ** 2)
         forces += J.T * (-sym["c_roll"] * normal / speed * v)
     rhs = model.B * sp.Matrix(u_eff) - (model.C + model.D) * dq + forces / model.p2
-    qdd = sp.Matrix([rhs[i] / M[i, i] for i in range(3)])
-    if not (M - sp.diag(*M.diagonal())).is_zero_matrix:
-        qdd = M.LUsolve(rhs)
+    diagonal = (M - sp.diag(*M.diagonal())).is_zero_matrix
+    qdd = sp.Matrix([rhs[i] / M[i, i] for i in range(3)]) if diagonal else M.LUsolve(rhs)
     return qdd, sym, on, u_eff
 
 
