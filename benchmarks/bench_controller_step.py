@@ -1,11 +1,13 @@
 """ns per omr_pofc_step at -O2 over 1e6 steps, against the NumPy reference step and
 the CasADi Function called from Python, measured in the same run (issue 3).
 
-Targets: <= 70 ns per step, >= 1000x the NumPy step. Also prints .text sizes.
+Targets: <= 70 ns per step, >= 1000x the NumPy step. Also prints .text sizes. This
+machine is shared, so each figure is the median of REPEATS runs, with the best beside it.
 """
 
 from __future__ import annotations
 
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -23,6 +25,7 @@ from reference import PofcReference  # noqa: E402
 
 GENERATED = ROOT / "generated" / "controller"
 STEPS = 1_000_000
+REPEATS = 7
 
 DRIVER = r"""
 #include <stdio.h>
@@ -79,34 +82,36 @@ def main() -> int:
         subprocess.run(["gcc", "-std=c99", "-O2", "-D_POSIX_C_SOURCE=199309L", f"-I{GENERATED}",
                         "-o", str(exe), str(Path(tmp) / "bench.c"), str(GENERATED / "omr_pofc.c"),
                         str(GENERATED / "omr_rac.c"), "-lm"], check=True)
-        t_loop, t_inputs, t_rac = (float(v) for v in subprocess.run(
-            [str(exe)], capture_output=True, text=True, check=True).stdout.split()[:3])
+        runs = [[float(v) for v in subprocess.run([str(exe)], capture_output=True, text=True,
+                                                  check=True).stdout.split()[:3]] for _ in range(REPEATS)]
         for name in ("omr_pofc", "omr_rac"):
             subprocess.run(["gcc", "-std=c99", "-O2", "-c", str(GENERATED / f"{name}.c"), "-o",
                             str(Path(tmp) / f"{name}.o")], check=True)
         sizes = subprocess.run(["size", str(Path(tmp) / "omr_pofc.o"), str(Path(tmp) / "omr_rac.o")],
                                capture_output=True, text=True, check=True).stdout
-    c_ns = (t_loop - t_inputs) / STEPS * 1e9
-    rac_ns = t_rac / STEPS * 1e9
+    pofc_runs = sorted((loop - inputs) / STEPS * 1e9 for loop, inputs, _ in runs)
+    rac_runs = sorted(rac / STEPS * 1e9 for _, _, rac in runs)
+    c_ns, rac_ns = statistics.median(pofc_runs), statistics.median(rac_runs)
 
     g = controller.pofc
     ref = PofcReference(robot.L_0, g.Lambda, g.K_d, g.omega_o, g.order, controller.T_s, controller.u_max)
-    n_py = 20_000
+    n_py = 10_000
     q, q_d = np.array([0.801, -0.001, 0.002]), np.array([0.8, 0.0, 0.0])
-    start = time.perf_counter()
-    for _ in range(n_py):
-        ref.step(q, q_d)
-    numpy_ns = (time.perf_counter() - start) / n_py * 1e9
-
     fn = pofc_step(robot, controller)
     x = np.zeros(3 * (g.order + 2))
-    start = time.perf_counter()
-    for _ in range(n_py):
-        fn(x, q, q_d)
-    casadi_ns = (time.perf_counter() - start) / n_py * 1e9
 
-    print(f"omr_pofc_step (C, -O2, {STEPS:.0e} steps): {c_ns:8.1f} ns/step   (target <= 70 ns)")
-    print(f"omr_rac_step  (C, -O2, {STEPS:.0e} steps): {rac_ns:8.1f} ns/step")
+    def per_call(call) -> float:
+        start = time.perf_counter()
+        for _ in range(n_py):
+            call()
+        return (time.perf_counter() - start) / n_py * 1e9
+
+    numpy_ns = statistics.median(per_call(lambda: ref.step(q, q_d)) for _ in range(3))
+    casadi_ns = statistics.median(per_call(lambda: fn(x, q, q_d)) for _ in range(3))
+
+    print(f"omr_pofc_step (C, -O2, {STEPS:.0e} steps): {c_ns:8.1f} ns/step   (target <= 70 ns; "
+          f"median of {REPEATS}, best {pofc_runs[0]:.1f})")
+    print(f"omr_rac_step  (C, -O2, {STEPS:.0e} steps): {rac_ns:8.1f} ns/step   (best {rac_runs[0]:.1f})")
     print(f"NumPy reference step                : {numpy_ns:8.0f} ns/step   -> C is {numpy_ns / c_ns:,.0f}x faster "
           "(target >= 1000x)")
     print(f"CasADi Function from Python         : {casadi_ns:8.0f} ns/step   -> C is {casadi_ns / c_ns:,.0f}x faster")
