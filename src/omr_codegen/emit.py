@@ -195,6 +195,10 @@ def default_stages() -> dict[str, Stage]:
     """The subtrees of ``generated/``: controller C, then FMU sources."""
     from omr_codegen.fmu import render_fmu_sources  # fmu builds on this module
 
-    return {"controller": render_controller, "fmu": render_fmu_sources}
+    def fmu_stage(robot: RobotSpec, controller: ControllerSpec, out: Path, digest: str) -> list[str]:
+        # The controller stage ran first (stages run in order): copy its C, do not redo it.
+        return render_fmu_sources(robot, controller, out, digest, controller_dir=out.parent / "controller")
+
+    return {"controller": render_controller, "fmu": fmu_stage}
 
 

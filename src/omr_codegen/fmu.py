@@ -226,17 +226,21 @@ def _context(spec: FmuSpec, guid: str, digest: str, template: str) -> dict[str, 
 
 
 def render_fmu_sources(robot: RobotSpec, controller: ControllerSpec, out: Path, digest: str,
-                       only: tuple[str, ...] | None = None) -> list[str]:
+                       only: tuple[str, ...] | None = None, controller_dir: Path | None = None) -> list[str]:
     """Write each FMU's ``modelDescription.xml`` and ``sources/`` under ``out/<identifier>/``
-    (all three, or the identifiers in ``only``). Returns the paths relative to ``out``.
+    (all three, or the identifiers in ``only``). ``controller_dir`` is an already rendered
+    controller tree for the same inputs to copy from (else it is rendered here). Returns
+    the paths relative to ``out``.
     """
     from omr_codegen.emit import render_controller
 
     env = environment()
     written: list[str] = []
-    controller_dir = out / "_controller"
     specs = [spec for spec in fmu_specs(robot, controller) if only is None or spec.identifier in only]
-    render_controller(robot, controller, controller_dir, digest)
+    own_controller = controller_dir is None
+    if own_controller:
+        controller_dir = out / "_controller"
+        render_controller(robot, controller, controller_dir, digest)
     if any(spec.kind == "plant" for spec in specs):
         casadi_kernel(plant_rk4(), out / "_plant", digest)
     copies = {
@@ -263,7 +267,8 @@ def render_fmu_sources(robot: RobotSpec, controller: ControllerSpec, out: Path, 
                                  ("fmu/modelDescription.xml.jinja", root / "modelDescription.xml")):
             write_text(target, env.get_template(template).render(**_context(spec, guid, digest, template)))
         written += [str(p.relative_to(out)) for p in sorted(root.rglob("*")) if p.is_file()]
-    shutil.rmtree(controller_dir)
+    if own_controller:
+        shutil.rmtree(controller_dir)
     shutil.rmtree(out / "_plant", ignore_errors=True)
     return written
 
