@@ -7,11 +7,6 @@
 
 #include "omr_fmu.h"
 
-static int omr_at_sample(const omr_instance *m) {
-    double ts = m->r[OMR_VR_T_s];
-    return fabs(m->time - (m->start_time + (double)m->data.sample * ts)) <= 1e-9 * ts;
-}
-
 static int omr_rac_eval(const omr_instance *m, omr_rac *c, double u[3]) {
     const double *r = m->r;
     double q[3] = {r[OMR_VR_x], r[OMR_VR_y], r[OMR_VR_theta]};
@@ -51,8 +46,7 @@ void omr_model_outputs(omr_instance *m) {
 }
 
 fmi2Status omr_model_do_step(omr_instance *m, double t, double h) {
-    double ts = m->r[OMR_VR_T_s];
-    while (m->start_time + (double)m->data.sample * ts < t + h - 1e-9 * ts) {
+    while (omr_sample_due(m, t + h)) {
         if (omr_rac_eval(m, &m->data.ctrl, m->data.u) != OMR_OK) {
             omr_log(m, fmi2Error, "omr_rac_step refused its inputs at t = %g", t);
             return fmi2Error;

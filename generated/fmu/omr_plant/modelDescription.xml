@@ -8,7 +8,7 @@
 <fmiModelDescription
   fmiVersion="2.0"
   modelName="omr_plant"
-  guid="{db804ddb-d3d5-34c5-c73b-294d10760644}"
+  guid="{f4ba5276-0fec-4f3f-a6f8-e30725741d69}"
   description="Three-wheeled omnidirectional robot, eq. 1 plus unmodeled effects (RK4)"
   generationTool="omr_codegen 0.1.0"
   variableNamingConvention="flat"

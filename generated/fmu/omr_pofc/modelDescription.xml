@@ -8,7 +8,7 @@
 <fmiModelDescription
   fmiVersion="2.0"
   modelName="omr_pofc"
-  guid="{9cdb6ade-55f8-994d-f79e-812a11950269}"
+  guid="{7687148b-24a2-1c3e-c2a4-8b1eb8e5ae85}"
   description="Passivity-based output-feedback controller (POFC) with GPI observer"
   generationTool="omr_codegen 0.1.0"
   variableNamingConvention="flat"

@@ -8,7 +8,7 @@
 <fmiModelDescription
   fmiVersion="2.0"
   modelName="omr_rac"
-  guid="{70f7b8cc-da82-96c9-e92c-bbcfe18c9a13}"
+  guid="{dd122f53-404a-eab1-36f3-b442c548663f}"
   description="Resolved acceleration control (RAC) on the nominal model"
   generationTool="omr_codegen 0.1.0"
   variableNamingConvention="flat"

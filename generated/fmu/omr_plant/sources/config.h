@@ -10,8 +10,8 @@
 #include <math.h>
 
 #define OMR_MODEL_IDENTIFIER "omr_plant"
-#define OMR_MODEL_GUID "{db804ddb-d3d5-34c5-c73b-294d10760644}"
-#define OMR_MODEL_MAGIC 3682618843UL
+#define OMR_MODEL_GUID "{f4ba5276-0fec-4f3f-a6f8-e30725741d69}"
+#define OMR_MODEL_MAGIC 4105851510UL
 #define OMR_MODEL_PLANT 1
 
 /* Value references: the index of each variable in omr_vars. */

@@ -10,8 +10,8 @@
 #include <math.h>
 
 #define OMR_MODEL_IDENTIFIER "omr_pofc"
-#define OMR_MODEL_GUID "{9cdb6ade-55f8-994d-f79e-812a11950269}"
-#define OMR_MODEL_MAGIC 2631625438UL
+#define OMR_MODEL_GUID "{7687148b-24a2-1c3e-c2a4-8b1eb8e5ae85}"
+#define OMR_MODEL_MAGIC 1988564107UL
 #define OMR_MODEL_POFC 1
 
 /* Value references: the index of each variable in omr_vars. */

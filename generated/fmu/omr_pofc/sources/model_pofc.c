@@ -15,11 +15,6 @@
 
 #include "omr_fmu.h"
 
-static int omr_at_sample(const omr_instance *m) {
-    double ts = m->r[OMR_VR_T_s];
-    return fabs(m->time - (m->start_time + (double)m->data.sample * ts)) <= 1e-9 * ts;
-}
-
 static void omr_read_inputs(const omr_instance *m, double q[3], double q_d[3]) {
     q[0] = m->r[OMR_VR_x];
     q[1] = m->r[OMR_VR_y];
@@ -64,9 +59,9 @@ void omr_model_outputs(omr_instance *m) {
 }
 
 fmi2Status omr_model_do_step(omr_instance *m, double t, double h) {
-    double ts = m->r[OMR_VR_T_s], q[3], q_d[3];
+    double q[3], q_d[3];
     omr_read_inputs(m, q, q_d);
-    while (m->start_time + (double)m->data.sample * ts < t + h - 1e-9 * ts) {
+    while (omr_sample_due(m, t + h)) {
         if (omr_pofc_step(&m->data.ctrl, q, q_d, m->data.u) != OMR_OK) {
             omr_log(m, fmi2Error, "omr_pofc_step refused its inputs at t = %g", t);
             return fmi2Error;

@@ -10,8 +10,8 @@
 #include <math.h>
 
 #define OMR_MODEL_IDENTIFIER "omr_rac"
-#define OMR_MODEL_GUID "{70f7b8cc-da82-96c9-e92c-bbcfe18c9a13}"
-#define OMR_MODEL_MAGIC 1895282892UL
+#define OMR_MODEL_GUID "{dd122f53-404a-eab1-36f3-b442c548663f}"
+#define OMR_MODEL_MAGIC 3708956499UL
 #define OMR_MODEL_RAC 1
 
 /* Value references: the index of each variable in omr_vars. */

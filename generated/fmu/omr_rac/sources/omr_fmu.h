@@ -11,6 +11,8 @@
 #ifndef OMR_FMU_H
 #define OMR_FMU_H
 
+#include <math.h>
+
 #include "fmi2Functions.h"
 #include "config.h"
 
@@ -57,6 +59,20 @@ typedef struct omr_instance {
 
 /* Log through the environment's logger: errors always, the rest when logging is on. */
 void omr_log(const omr_instance *m, fmi2Status status, const char *fmt, ...);
+
+#if defined(OMR_MODEL_POFC) || defined(OMR_MODEL_RAC)
+/* Sampled controllers: sample k is at start_time + k T_s; data.sample is the next one. */
+static inline int omr_at_sample(const omr_instance *m) {
+    double ts = m->r[OMR_VR_T_s];
+    return fabs(m->time - (m->start_time + (double)m->data.sample * ts)) <= 1e-9 * ts;
+}
+
+/* Is the next sample due before t_end? */
+static inline int omr_sample_due(const omr_instance *m, double t_end) {
+    double ts = m->r[OMR_VR_T_s];
+    return m->start_time + (double)m->data.sample * ts < t_end - 1e-9 * ts;
+}
+#endif
 
 /* Hooks implemented by model_<kind>.c. */
 void omr_model_reset(omr_instance *m);                      /* data to its initial state */
