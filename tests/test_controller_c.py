@@ -14,7 +14,7 @@ import pytest
 
 from cbuild import STRICT, compile_shared, have
 from omr_codegen.emit import generate
-from omr_codegen.lower import pofc_step, rac_step
+from omr_codegen.lower import pofc_step
 from omr_codegen.spec import load_controller, load_robot
 from reference import PofcReference, rac_reference
 

@@ -211,7 +211,7 @@ def test_controller_output_depends_directly_on_its_inputs(fmus):
 
 
 def test_closed_loop_smoke_pofc_drives_the_plant_around_the_circle(fmus):
-    run = closed_loop(fmus["omr_plant"], fmus["omr_pofc"], "pofc", load_scenario("circle").reference, 12.0, 0.01, {"x0": 0.8})
+    run = closed_loop(fmus["omr_plant"], fmus["omr_pofc"], "pofc", load_scenario("circle").reference, 12.0, {"x0": 0.8})
     err = np.hypot(run["e_x"], run["e_y"])
     assert np.all(np.isfinite(err)) and np.max(err) < 0.1
     assert np.max(np.abs(run["e_theta"])) < 0.3

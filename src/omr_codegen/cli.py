@@ -199,7 +199,7 @@ def cmd_fmu(args: argparse.Namespace) -> int:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from omr_codegen.cosim import simulate
+    from omr_codegen.cosim import check_controller, simulate
     from omr_codegen.fmu import DEFAULT_FMU_DIR, build_fmus
     from omr_codegen.fsutil import staged_directory
     from omr_codegen.metrics import run_indices
@@ -207,8 +207,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from omr_codegen.scenarios import load_scenario
     from omr_codegen.spec import load_controller, load_robot
 
-    if args.controller not in ("pofc", "rac"):
-        raise ConfigError("--controller", args.controller, "pofc or rac")
+    check_controller(args.controller)  # before the FMUs are built
     scenario = load_scenario(args.scenario)
     robot, controller = load_robot(args.robot), load_controller(args.controller_config)
     fmus = build_fmus(robot, controller, DEFAULT_FMU_DIR, reuse=True).fmus

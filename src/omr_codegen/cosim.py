@@ -136,19 +136,21 @@ class Run:
 
 
 def closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, controller: str, reference: Reference,
-                duration: float, T_s: float, plant_parameters: Mapping[str, float] | None = None,
+                duration: float, plant_parameters: Mapping[str, float] | None = None,
                 progress: Callable[[float], None] | None = None) -> Run:
     """Co-simulate ``controller`` ("pofc" or "rac") on the plant for ``duration`` seconds.
 
-    ``plant_parameters`` are start values of the plant FMU's parameters (initial
-    posture, unmodeled effects, payload). Returns a :class:`Run`.
+    The sample time is the controller FMU's own (baked into its C). ``plant_parameters``
+    are start values of the plant FMU's parameters (initial posture, unmodeled effects,
+    payload). Returns a :class:`Run`.
     """
-    n = int(round(duration / T_s))
+    check_controller(controller)
     params = dict(plant_parameters or {})
-    out = np.zeros(n + 1, dtype=[(s, "f8") for s in SIGNALS])
-    t_all = np.arange(n + 1) * T_s
-    q_d_all, dq_d_all, ddq_d_all = reference(t_all)
     with Slave(plant_fmu, "plant") as plant, Slave(controller_fmu, controller) as ctrl:
+        T_s = float(next(v.start for v in ctrl.md.modelVariables if v.name == "T_s"))
+        n = int(round(duration / T_s))
+        out = np.zeros(n + 1, dtype=[(s, "f8") for s in SIGNALS])
+        q_d_all, dq_d_all, ddq_d_all = reference(np.arange(n + 1) * T_s)
         plant.initialize(params)
         ctrl.initialize()
         plant_out = _Port(plant, POSE + VELOCITY)
@@ -156,12 +158,10 @@ def closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, controller: s
         if controller == "pofc":
             ctrl_in = _Port(ctrl, POSE + [f"{s}_d" for s in POSE])
             ctrl_out = _Port(ctrl, U + ["w_x", "w_y", "w_theta"])
-        elif controller == "rac":
+        else:
             ctrl_in = _Port(ctrl, POSE + VELOCITY + [f"{s}_d" for s in POSE] + ["vx_d", "vy_d", "omega_d"]
                             + ["ax_d", "ay_d", "alpha_d"])
             ctrl_out = _Port(ctrl, U)
-        else:
-            raise ValueError(controller)
         do_plant, do_ctrl = plant.fmu.fmi2DoStep, ctrl.fmu.fmi2DoStep
         cp, cc = plant.fmu.component, ctrl.fmu.component
         report_every = max(1, n // 20)
@@ -188,6 +188,15 @@ def closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, controller: s
     return Run(controller, out, params)
 
 
+CONTROLLERS = ("pofc", "rac")
+
+
+def check_controller(controller: str) -> None:
+    """Raise :class:`ConfigError` unless ``controller`` is one of :data:`CONTROLLERS`."""
+    if controller not in CONTROLLERS:
+        raise ConfigError("--controller", controller, " or ".join(CONTROLLERS))
+
+
 def simulate(scenario: Scenario, controller: str, fmus: Mapping[str, Path], payload: bool = True,
              progress: Callable[[float], None] | None = None) -> Run:
     """Run a scenario with ``controller`` ("pofc" or "rac") through the FMUs.
@@ -197,13 +206,6 @@ def simulate(scenario: Scenario, controller: str, fmus: Mapping[str, Path], payl
     The plant carries the scenario's unmodeled effects; the controllers were generated
     from the nominal robot spec.
     """
-    if controller not in ("pofc", "rac"):
-        raise ConfigError("--controller", controller, "pofc or rac")
+    check_controller(controller)
     return closed_loop(fmus["omr_plant"], fmus[f"omr_{controller}"], controller, scenario.reference,
-                       scenario.duration, _sample_time(fmus[f"omr_{controller}"]),
-                       scenario.plant_parameters(payload), progress)
-
-
-def _sample_time(controller_fmu: Path) -> float:
-    md = read_model_description(str(controller_fmu))
-    return float(next(v.start for v in md.modelVariables if v.name == "T_s"))
+                       scenario.duration, scenario.plant_parameters(payload), progress)

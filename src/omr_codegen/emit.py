@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -23,7 +23,7 @@ import sympy as sp
 from omr_codegen import __version__
 from omr_codegen.errors import ConfigError
 from omr_codegen.fsutil import staged_directory, write_text
-from omr_codegen.lower import CHANNELS, discrete_observers, pofc_state_layout, pofc_state_size, pofc_step, rac_step
+from omr_codegen.lower import discrete_observers, pofc_state_layout, pofc_state_size, pofc_step, rac_step
 from omr_codegen.model import WHEEL_DRIVE_ANGLES
 from omr_codegen.scenarios import load_scenario
 from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
@@ -42,7 +42,6 @@ class GeneratedPaths:
     root: Path
     files: tuple[str, ...]
     inputs_sha256: str
-    extra: dict[str, str] = field(default_factory=dict)
 
 
 def environment() -> jinja2.Environment:

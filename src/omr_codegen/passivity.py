@@ -91,7 +91,7 @@ def certify(model: RobotModel, robot: RobotSpec | None = None) -> Certificate:
     balance, Property 1's eigenvalue bounds, and B invertible.
     """
     M, C, D, B = model.M, model.C, model.D, model.B
-    dq, ddq = sp.Matrix(DQ), sp.Matrix(DDQ)
+    dq = sp.Matrix(DQ)
     checks = [_symmetric("M", M), _positive_definite("M", M)]
 
     N = _time_derivative(M) - 2 * C
