@@ -28,8 +28,9 @@ from omr_codegen.model import WHEEL_DRIVE_ANGLES
 from omr_codegen.scenarios import load_scenario
 from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
 
-#: The repository's templates/ (override with OMR_CODEGEN_TEMPLATES).
-TEMPLATES = Path(os.environ.get("OMR_CODEGEN_TEMPLATES", Path(__file__).resolve().parents[2] / "templates"))
+#: The templates, shipped inside the package (so a wheel can generate); override
+#: with OMR_CODEGEN_TEMPLATES.
+TEMPLATES = Path(os.environ.get("OMR_CODEGEN_TEMPLATES", Path(__file__).resolve().parent / "templates"))
 
 #: Where `generate` writes by default, relative to the working directory.
 DEFAULT_OUT = Path("generated")
@@ -47,7 +48,7 @@ class GeneratedPaths:
 def environment() -> jinja2.Environment:
     """The Jinja2 environment: strict, whitespace-controlled, trailing newline kept."""
     if not TEMPLATES.is_dir():
-        raise ConfigError("templates", str(TEMPLATES), "the templates/ directory of an omr_codegen checkout")
+        raise ConfigError("templates", str(TEMPLATES), "the templates/ directory of the omr_codegen package")
     return jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(TEMPLATES)),
         undefined=jinja2.StrictUndefined,
