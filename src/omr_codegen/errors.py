@@ -1,14 +1,24 @@
-"""Typed domain errors.
+"""Typed domain errors, and the exit status each maps to.
 
-Every error carries the offending field, its value and what was expected, so the
-CLI can print one line and exit with status 2 without a traceback.
+Every error carries what the CLI needs to print one line without a traceback:
+the offending field, its value and what was expected (or, for a failure of a
+tool the pipeline drives, what failed and its own message).
+
+Exit statuses (one convention for every verb, documented in the README):
+0 success (the certificate holds), 1 a certificate check fails, 2 bad input
+(a file, key, value or option, or a path that cannot be read or written),
+3 a tool the pipeline drives failed (the C compiler, an FMU during co-simulation).
 """
 
 from __future__ import annotations
 
+__all__ = ["OmrError", "ConfigError", "ModelError", "CertificateError", "BuildError", "FmuError", "UsageError"]
+
 
 class OmrError(Exception):
     """Base class of the user-facing errors of omr_codegen."""
+
+    exit_status = 2
 
     def __init__(self, field: str, value: object, expected: str, where: str = ""):
         self.field = field
@@ -24,15 +34,53 @@ class OmrError(Exception):
 
 
 class ConfigError(OmrError):
-    """A robot, controller or scenario file (or a CLI option) is invalid."""
+    """A robot, controller, scenario or study file, a CLI option, or an output path is invalid."""
 
 
 class ModelError(OmrError):
     """The model cannot be derived or evaluated for the given parameters."""
 
 
-class PassivityError(OmrError):
-    """A passivity property that the pipeline relies on does not hold."""
+class CertificateError(OmrError):
+    """A stage was asked to emit output for inputs whose certificate fails."""
+
+    exit_status = 1
+
+    def __init__(self, failing: list[str], override: str = "--allow-uncertified"):
+        self.failing = list(failing)
+        self.override = override
+        super().__init__("certificate", ", ".join(failing), "every check to hold")
+
+    def line(self) -> str:
+        return (f"certificate fails ({len(self.failing)} check{'s' if len(self.failing) != 1 else ''}: "
+                f"{'; '.join(self.failing)}); nothing written. See `omr-codegen verify`; {self.override} "
+                "emits anyway, for experiments")
+
+
+class BuildError(OmrError):
+    """A compiler (or another build tool) failed on generated sources."""
+
+    exit_status = 3
+
+    def __init__(self, tool: str, what: str, message: str):
+        self.tool, self.what, self.message = tool, what, message
+        super().__init__(tool, what, "a clean build")
+
+    def line(self) -> str:
+        return f"{self.tool} failed on {self.what}: {self.message}"
+
+
+class FmuError(OmrError):
+    """An FMU returned an error during co-simulation."""
+
+    exit_status = 3
+
+    def __init__(self, fmu: str, time: float, call: str, message: str):
+        self.fmu, self.time, self.call, self.message = fmu, time, call, message
+        super().__init__(fmu, time, "a successful co-simulation")
+
+    def line(self) -> str:
+        return f"{self.fmu}: {self.call} failed at t = {self.time:.6g} s: {self.message}"
 
 
 class UsageError(ConfigError):

@@ -59,6 +59,8 @@ class Scenario:
     plant: dict[str, float]
     payload: dict[str, float] | None
     windows: tuple[tuple[str, float, float], ...]
+    warnings: tuple[str, ...] = ()
+    where: str = ""
 
     def plant_parameters(self, payload: bool = True) -> dict[str, float]:
         """Start values for the plant FMU: initial posture, effects, and the payload."""
@@ -74,6 +76,9 @@ class Scenario:
 
 
 SHIPPED = ("circle", "lemniscate")
+
+#: Longest scenario accepted, s (the co-simulation also bounds its sample count).
+MAX_DURATION = 1e5
 
 _SECTIONS = {
     "reference": {"ax", "x_period", "ay", "y_period", "t_rotate", "rate"},
@@ -97,9 +102,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         path = Path(name_or_path)
         if path.suffix != ".toml" and not path.exists():
             raise ConfigError("--scenario", text_name, f"one of {', '.join(SHIPPED)} or a TOML file")
-        table, _, where = read_toml(path, "")
+        table, _, where = read_toml(path, "", "--scenario")
         name = path.stem
     refuse_unknown(table, {"duration", "windows", *_SECTIONS}, where)
+    warnings: list[str] = []
     for section in ("reference", "initial", "plant"):
         if not isinstance(table.get(section), dict):
             raise ConfigError(f"[{section}]", table.get(section, "<missing>"), "a table", where)
@@ -117,17 +123,34 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             positive = key in ("x_period", "y_period", "omega_coulomb", "v_roll", "ax", "ay")
             sections[section][key] = number(sub, key, where, minimum=-math.inf if signed else 0.0,
                                             strict=positive or signed, prefix=f"{section}.")
-    duration = number(table, "duration", where)
+    duration = number(table, "duration", where, maximum=MAX_DURATION)
+    raw_windows = table.get("windows", {})
+    if not isinstance(raw_windows, dict):
+        raise ConfigError("[windows]", raw_windows, "a table of name = [t_start, t_end]", where)
     windows = []
-    for wname, span in (table.get("windows") or {}).items():
+    for wname, span in raw_windows.items():
         if (not isinstance(span, list) or len(span) != 2 or not all(isinstance(v, (int, float)) and
                                                                      not isinstance(v, bool) for v in span)
-                or not 0 <= span[0] < span[1] <= duration):
+                or not all(math.isfinite(float(v)) for v in span) or not 0 <= span[0] < span[1] <= duration):
             raise ConfigError(f"windows.{wname}", span, f"[t_start, t_end] with 0 <= t_start < t_end <= {duration:g}",
                               where)
         windows.append((wname, float(span[0]), float(span[1])))
+    if "payload" in sections and sections["payload"]["time"] >= duration:
+        warnings.append(f"{where}: payload.time = {sections['payload']['time']:g} s >= duration = {duration:g} s: "
+                        "the payload never applies")
     ref = sections["reference"]
     reference = Reference(ax=ref["ax"], wx=2 * math.pi / ref["x_period"], ay=ref["ay"],
                           wy=2 * math.pi / ref["y_period"], t_rotate=ref["t_rotate"], rate=ref["rate"])
     return Scenario(name=name, duration=duration, reference=reference, initial=sections["initial"],
-                    plant=sections["plant"], payload=sections.get("payload"), windows=tuple(windows))
+                    plant=sections["plant"], payload=sections.get("payload"), windows=tuple(windows),
+                    warnings=tuple(warnings), where=where)
+
+
+def check_sampling(scenario: Scenario, T_s: float) -> None:
+    """Raise :class:`ConfigError` for a window of ``scenario`` that holds no sample at
+    ``T_s`` (one lying between two samples), naming the window's key."""
+    for wname, a, b in scenario.windows:
+        first = math.ceil(a / T_s - 1e-9)
+        if first * T_s > b + 1e-9 * T_s:
+            raise ConfigError(f"windows.{wname}", [a, b], f"a window holding at least one sample of T_s = {T_s:g} s",
+                              scenario.where)

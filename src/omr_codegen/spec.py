@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import sys
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -30,12 +31,12 @@ DEFAULT_CONTROLLER = "controller.toml"
 # --------------------------------------------------------------------------- #
 
 
-def read_toml(path: str | Path | None, default: str) -> tuple[dict[str, Any], str, str]:
+def read_toml(path: str | Path | None, default: str, field: str = "file") -> tuple[dict[str, Any], str, str]:
     """Read a TOML file, or the packaged ``default`` when ``path`` is None.
 
     Returns ``(table, text, where)``; ``where`` names the file for messages.
     Raises :class:`ConfigError` for a missing file or malformed TOML (with the
-    parser's line and column).
+    parser's line and column); ``field`` is the option that named the file.
     """
     if path is None:
         text = resources.files("omr_codegen.data").joinpath(default).read_text("utf-8")
@@ -43,12 +44,7 @@ def read_toml(path: str | Path | None, default: str) -> tuple[dict[str, Any], st
     else:
         p = Path(path)
         where = str(p)
-        try:
-            text = p.read_text("utf-8")
-        except FileNotFoundError:
-            raise ConfigError("file", str(p), "an existing TOML file") from None
-        except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
-            raise ConfigError("file", str(p), f"a readable UTF-8 TOML file ({exc.__class__.__name__})") from None
+        text = read_input_text(p, field, "TOML file")
     try:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -56,21 +52,69 @@ def read_toml(path: str | Path | None, default: str) -> tuple[dict[str, Any], st
     return table, text, where
 
 
+#: Largest input file read (a spec is a few hundred bytes; this bounds a device file).
+MAX_INPUT_BYTES = 1 << 20
+
+#: Highest GPI observer order anywhere (controller files and ``gains --order``).
+MAX_OBSERVER_ORDER = 8
+
+#: Magnitudes a robot parameter may take, SI units: wide enough for any robot, narrow
+#: enough that every product the model forms stays finite and normal in double.
+ROBOT_RANGE = (1e-12, 1e12)
+
+#: Sample times accepted, s: from 1 us (beyond any motor-control loop) to 1 s.
+T_S_RANGE = (1e-6, 1.0)
+
+
+def read_input_text(p: Path, field: str, what: str = "file") -> str:
+    """The UTF-8 text of the regular file ``p``, at most :data:`MAX_INPUT_BYTES`.
+
+    Raises :class:`ConfigError` naming ``field`` and the path for anything else: a
+    missing file, a directory, a device or FIFO, a file too large, no permission,
+    bytes that are not UTF-8, or any other ``OSError`` while reading.
+    """
+    try:
+        if not p.exists():
+            raise ConfigError(field, str(p), f"an existing {what}")
+        if not p.is_file():
+            raise ConfigError(field, str(p), f"a regular {what} (not a directory, device or pipe)")
+        with open(p, "rb") as fh:
+            data = fh.read(MAX_INPUT_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(field, str(p), f"a readable {what} ({exc.strerror or exc.__class__.__name__})") from None
+    if len(data) > MAX_INPUT_BYTES:
+        raise ConfigError(field, str(p), f"a {what} of at most {MAX_INPUT_BYTES >> 20} MiB")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(field, str(p), f"a UTF-8 {what}") from None
+
+
 def number(table: Mapping[str, Any], key: str, where: str, *, minimum: float = 0.0,
-            strict: bool = True, prefix: str = "") -> float:
-    """Return ``table[key]`` as a finite float ``> minimum`` (``>=`` when not strict)."""
+            strict: bool = True, prefix: str = "", maximum: float = math.inf) -> float:
+    """Return ``table[key]`` as a finite float ``> minimum`` (``>=`` when not strict)
+    and ``<= maximum``. Integers too large for a double and subnormal numbers (which
+    lose precision and underflow downstream) are refused like any other bad value."""
     name = prefix + key
     if key not in table:
         raise ConfigError(name, "<missing>", "a required key", where)
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(name, value, "a number", where)
-    value = float(value)
+    raw = table[key]
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+        raise ConfigError(name, raw, "a number", where)
     bound = "" if minimum == -math.inf else (f" > {minimum:g}" if strict else f" >= {minimum:g}")
+    if maximum != math.inf:
+        bound += f" and <= {maximum:g}"
+    shown = float(raw) if isinstance(raw, float) or abs(raw) < 10**20 else f"<an integer of {len(str(abs(raw)))} digits>"
+    try:
+        value = float(raw)
+    except OverflowError:
+        raise ConfigError(name, shown, f"a finite number{bound}", where) from None
     if not math.isfinite(value):
-        raise ConfigError(name, value, f"a finite number{bound}", where)
-    if (value <= minimum) if strict else (value < minimum):
-        raise ConfigError(name, value, f"a finite number{bound}", where)
+        raise ConfigError(name, shown, f"a finite number{bound}", where)
+    if value != 0.0 and abs(value) < sys.float_info.min:
+        raise ConfigError(name, shown, f"a finite number{bound}, not subnormal", where)
+    if ((value <= minimum) if strict else (value < minimum)) or value > maximum:
+        raise ConfigError(name, shown, f"a finite number{bound}", where)
     return value
 
 
@@ -130,7 +174,14 @@ class RobotSpec:
     def from_table(cls, table: Mapping[str, Any], where: str = "") -> "RobotSpec":
         """Validate a parsed TOML table; raises :class:`ConfigError`."""
         refuse_unknown(table, set(cls.names()), where)
-        return cls(**{name: number(table, name, where) for name in cls.names()})
+        low, high = ROBOT_RANGE
+        values = {}
+        for name in cls.names():
+            value = number(table, name, where, maximum=high)
+            if value < low:
+                raise ConfigError(name, value, f"a number > 0 of at least {low:g} (SI units)", where)
+            values[name] = value
+        return cls(**values)
 
     def as_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -142,13 +193,13 @@ class RobotSpec:
 
 def load_robot(path: str | Path | None = None) -> RobotSpec:
     """Load and validate a robot file; ``None`` gives the paper's prototype."""
-    table, _, where = read_toml(path, DEFAULT_ROBOT)
+    table, _, where = read_toml(path, DEFAULT_ROBOT, "--robot")
     return RobotSpec.from_table(table, where)
 
 
 def robot_text(path: str | Path | None = None) -> str:
     """The text of a robot file after validating it (the built-in one by default)."""
-    table, text, where = read_toml(path, DEFAULT_ROBOT)
+    table, text, where = read_toml(path, DEFAULT_ROBOT, "--robot")
     RobotSpec.from_table(table, where)
     return text
 
@@ -191,9 +242,7 @@ class ControllerSpec:
     def from_table(cls, table: Mapping[str, Any], where: str = "") -> "ControllerSpec":
         """Validate a parsed TOML table; raises :class:`ConfigError`."""
         refuse_unknown(table, {"T_s", "u_max", "pofc", "rac"}, where)
-        T_s = number(table, "T_s", where)
-        if T_s > 1.0:
-            raise ConfigError("T_s", T_s, "a sample time in seconds, 0 < T_s <= 1", where)
+        T_s = number(table, "T_s", where, minimum=T_S_RANGE[0], strict=False, maximum=T_S_RANGE[1])
         u_max = number(table, "u_max", where)
         for section in ("pofc", "rac"):
             if not isinstance(table.get(section), dict):
@@ -202,8 +251,8 @@ class ControllerSpec:
         refuse_unknown(p, {"order", "Lambda", "K_d", "omega_o"}, where, "pofc.")
         refuse_unknown(r, {"K_p", "K_d"}, where, "rac.")
         order = p.get("order", "<missing>")
-        if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= 8:
-            raise ConfigError("pofc.order", order, "an integer observer order from 1 to 8", where)
+        if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= MAX_OBSERVER_ORDER:
+            raise ConfigError("pofc.order", order, f"an integer observer order from 1 to {MAX_OBSERVER_ORDER}", where)
         return cls(
             T_s=T_s,
             u_max=u_max,
@@ -229,7 +278,7 @@ class ControllerSpec:
 
 def load_controller(path: str | Path | None = None) -> ControllerSpec:
     """Load and validate a controller file; ``None`` gives the paper's gains."""
-    table, _, where = read_toml(path, DEFAULT_CONTROLLER)
+    table, _, where = read_toml(path, DEFAULT_CONTROLLER, "--controller-config")
     return ControllerSpec.from_table(table, where)
 
 
