@@ -24,6 +24,9 @@ class Check:
     holds: bool
     detail: str
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "holds", bool(self.holds))  # never a NumPy or SymPy boolean
+
     def as_dict(self) -> dict[str, object]:
         return {"name": self.name, "holds": self.holds, "detail": self.detail}
 
@@ -47,6 +50,21 @@ class Certificate:
 
     def as_dict(self) -> dict[str, object]:
         return {"holds": self.holds, "checks": [c.as_dict() for c in self.checks]}
+
+    def digest(self) -> str:
+        """SHA-256 of the canonical JSON of every check (name, result, detail)."""
+        import hashlib
+        import json
+
+        blob = json.dumps(self.as_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    def summary(self) -> str:
+        """One line: how many checks hold, and the failing ones by name."""
+        n, bad = len(self.checks), self.failures
+        if not bad:
+            return f"holds ({n} of {n} checks)"
+        return f"FAILS ({n - len(bad)} of {n} checks hold; failing: {', '.join(c.name for c in bad)})"
 
 
 def _is_zero(mat: sp.Matrix) -> bool:

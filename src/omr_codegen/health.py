@@ -1,0 +1,177 @@
+"""The numerical health of what will be emitted: the part of the certificate that a
+symbolic proof cannot give, because it is about the numbers baked into the C.
+
+Checks, each a :class:`~omr_codegen.passivity.Check`:
+
+- **constants finite**: every constant the controllers bake in (the observer gains
+  lambda_i, Lambda, K_d, the ZOH matrices Phi and Gamma, u_max, the geometry, and
+  RAC's nominal M, C + D and B^-1 coefficients) is finite and normal in the
+  emitted precision (double).
+- **discrete observer stable** (per channel): the eigenvalues of the emitted
+  (rounded) Phi lie inside the unit circle and match ``exp(-omega_o T_s)``, the
+  image of the continuous poles; and its characteristic polynomial matches
+  ``(z - exp(-omega_o T_s))^(p+2)`` coefficient by coefficient. The eigenvalues of
+  this defective matrix (one Jordan block) move by about ``(eps |Phi|)^(1/(p+2))``
+  under rounding, so that is their tolerance; the polynomial's coefficients are
+  well conditioned and get ``1e-9``.
+- **sample time sane** (per channel): ``omega_o T_s <= 0.5`` and ``Lambda T_s <= 0.5``,
+  and for RAC the fastest closed-loop pole times ``T_s <= 0.5``. The controllers are
+  designed in continuous time and run with a zero-order hold; the usual rule for
+  such designs is a sample rate of about 10 to 40 times the bandwidth
+  (``omega T_s`` of 0.15 to 0.6), and 0.5 is its permissive end. The paper's gains
+  give 0.16 (observer), 0.16 (Lambda) and 0.40 (RAC).
+- **kernels finite at the input limits**: both step functions, evaluated with every
+  input at ``+-OMR_INPUT_LIMIT`` (the largest the C accepts), return finite values,
+  so an accepted input can never produce inf or NaN from the constants alone.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import sys
+
+import mpmath
+import numpy as np
+import sympy as sp
+
+from omr_codegen.lower import DiscreteObserver, discrete_observers, input_map, pofc_step, rac_step
+from omr_codegen.model import RobotModel, substitutions
+from omr_codegen.passivity import Certificate, Check
+from omr_codegen.spec import ControllerSpec, RobotSpec
+
+__all__ = ["INPUT_LIMIT", "SAMPLE_BOUND", "numerical_health"]
+
+#: The largest input magnitude the generated C accepts (OMR_INPUT_LIMIT in omr_status.h).
+INPUT_LIMIT = 1e6
+
+#: Largest accepted (bandwidth x sample time) of a continuous-time design run under a ZOH.
+SAMPLE_BOUND = 0.5
+
+
+def _finite_normal(x: float) -> bool:
+    return math.isfinite(x) and (x == 0.0 or abs(x) >= sys.float_info.min)
+
+
+def _constants(robot: RobotSpec, controller: ControllerSpec, model: RobotModel,
+               observers: list[DiscreteObserver]) -> dict[str, float]:
+    """Every constant the emitted C carries, by a readable name."""
+    out: dict[str, float] = {"T_s": controller.T_s, "u_max": controller.u_max, "L_0": robot.L_0}
+    g = controller.pofc
+    for j, obs in enumerate(observers):
+        ch = obs.channel
+        out[f"Lambda[{ch}]"], out[f"K_d[{ch}]"] = g.Lambda[j], g.K_d[j]
+        out.update({f"lambda_{i}[{ch}]": v for i, v in enumerate(obs.gains)})
+        out.update({f"Phi[{ch}][{i}][{k}]": v for i, row in enumerate(obs.Phi) for k, v in enumerate(row)})
+        out.update({f"Gamma_e[{ch}][{i}]": v for i, v in enumerate(obs.Gamma_e)})
+        out.update({f"Gamma_tau[{ch}][{i}]": v for i, v in enumerate(obs.Gamma_tau)})
+    subs = substitutions(robot)
+    _, B_inv = input_map(model)
+    for name, mat in (("M", model.M), ("C+D", model.C + model.D), ("B^-1", B_inv)):
+        for i in range(mat.rows):
+            for k in range(mat.cols):
+                numbers = sp.expand(mat[i, k].subs(subs)).atoms(sp.Number)
+                for n, value in enumerate(sorted(numbers, key=str)):
+                    out[f"{name}[{i}][{k}]#{n}"] = _to_float(value)
+    for j in range(3):
+        out[f"rac.K_p[{j}]"], out[f"rac.K_d[{j}]"] = controller.rac.K_p[j], controller.rac.K_d[j]
+    return out
+
+
+def _to_float(expr: sp.Expr) -> float:
+    try:
+        return float(expr)
+    except (OverflowError, TypeError):
+        return math.inf
+
+
+def _observer_check(obs: DiscreteObserver, omega: float, T_s: float) -> Check:
+    n = len(obs.Phi)
+    name = f"discrete observer stable ({obs.channel})"
+    with mpmath.workdps(60):
+        Phi = mpmath.matrix([[mpmath.mpf(v) for v in row] for row in obs.Phi])
+        target = mpmath.exp(-mpmath.mpf(omega) * mpmath.mpf(T_s))
+        eigs = mpmath.eig(Phi, left=False, right=False)
+        radius = max(abs(z) for z in eigs)
+        deviation = max(abs(z - target) for z in eigs)
+        scale = max(abs(v) for row in obs.Phi for v in row)
+        tol = (2.0**-52 * n * scale) ** (1.0 / n)
+        # det(zI - Phi) against (z - target)^n, coefficient by coefficient.
+        coeffs = _charpoly(Phi)
+        expected = [mpmath.binomial(n, k) * (-target) ** k for k in range(n + 1)]
+        poly_err = max(abs(a - b) / max(1, abs(b)) for a, b in zip(coeffs, expected))
+    ok = radius < 1 and deviation <= tol and poly_err <= 1e-9
+    detail = (f"spectral radius {float(radius):.12g} < 1; eigenvalues within {float(deviation):.2g} of "
+              f"exp(-omega_o T_s) = {float(target):.12g} (tolerance {tol:.2g}, a {n}-fold pole); "
+              f"characteristic polynomial within {float(poly_err):.2g} of (z - exp(-omega_o T_s))^{n}")
+    return Check(name, ok, detail)
+
+
+def _charpoly(A: mpmath.matrix) -> list[mpmath.mpf]:
+    """Coefficients of det(zI - A), leading 1 first (Faddeev-LeVerrier, exact enough at 60 digits)."""
+    n = A.rows
+    coeffs = [mpmath.mpf(1)]
+    Mk = mpmath.zeros(n, n)
+    identity = mpmath.eye(n)
+    for k in range(1, n + 1):
+        Mk = A * Mk + coeffs[-1] * identity
+        AM = A * Mk
+        coeffs.append(-sum(AM[i, i] for i in range(n)) / k)
+    return coeffs
+
+
+def _kernels_finite(robot: RobotSpec, controller: ControllerSpec) -> Check:
+    """Both kernels at the corners of the accepted input box give finite outputs."""
+    pofc, rac = pofc_step(robot, controller), rac_step(robot, controller)
+    nx = pofc.size1_in(0)
+    worst = 0.0
+    bad = ""
+    corners = list(itertools.product((-INPUT_LIMIT, INPUT_LIMIT), repeat=3))
+    for q in corners:
+        for q_d in ((0.0, 0.0, 0.0), tuple(-v for v in q)):
+            out = pofc(np.zeros(nx), q, q_d)
+            vals = np.concatenate([np.asarray(o, dtype=float).ravel() for o in out])
+            if not np.all(np.isfinite(vals)):
+                bad = bad or f"omr_pofc_step(q = {q}, q_d = {q_d}) is not finite"
+            worst = max(worst, float(np.max(np.abs(vals[np.isfinite(vals)]), initial=0.0)))
+            u = np.asarray(rac(q, q, q_d, q_d, q), dtype=float).ravel()
+            if not np.all(np.isfinite(u)):
+                bad = bad or f"omr_rac_step(q = dq = ddq_d = {q}, q_d = dq_d = {q_d}) is not finite"
+    if bad:
+        return Check("kernels finite at the input limits", False, bad)
+    return Check("kernels finite at the input limits", True,
+                 f"POFC and RAC finite for every input at +-{INPUT_LIMIT:g} (largest POFC value {worst:.3g})")
+
+
+def numerical_health(robot: RobotSpec, controller: ControllerSpec, model: RobotModel) -> Certificate:
+    """The numerical-health checks of what :func:`omr_codegen.emit.generate` will bake in.
+
+    Takes the nominal robot, the controller spec and the derived model; returns a
+    :class:`Certificate`. Never raises for extreme (finite) values: a constant that
+    overflows is a failing check, not an exception.
+    """
+    observers = discrete_observers(controller)
+    constants = _constants(robot, controller, model, observers)
+    bad = {k: v for k, v in constants.items() if not _finite_normal(v)}
+    checks = [Check("constants finite", not bad,
+                    f"all {len(constants)} baked-in constants are finite and normal in double precision" if not bad
+                    else "not finite (or subnormal) in double precision: " +
+                    ", ".join(f"{k} = {v:g}" for k, v in list(bad.items())[:4]) + (" ..." if len(bad) > 4 else ""))]
+    if bad:  # nothing below is meaningful with an infinite constant
+        return Certificate(tuple(checks))
+    T_s, g = controller.T_s, controller.pofc
+    for j, obs in enumerate(observers):
+        checks.append(_observer_check(obs, g.omega_o[j], T_s))
+    for j, ch in enumerate(("x", "y", "theta")):
+        ok = g.omega_o[j] * T_s <= SAMPLE_BOUND and g.Lambda[j] * T_s <= SAMPLE_BOUND
+        checks.append(Check(
+            f"sample time sane ({ch})", ok,
+            f"omega_o T_s = {g.omega_o[j] * T_s:.3g}, Lambda T_s = {g.Lambda[j] * T_s:.3g}: "
+            f"{'both' if ok else 'not both'} <= {SAMPLE_BOUND:g} (sample rate >= about 12x the bandwidth)"))
+    kp, kd = controller.rac.K_p, controller.rac.K_d
+    fastest = max(max(abs(r) for r in np.roots([1.0, kd[j], kp[j]])) for j in range(3))
+    checks.append(Check("sample time sane (RAC)", fastest * T_s <= SAMPLE_BOUND,
+                        f"fastest RAC error pole {fastest:.4g} rad/s, times T_s = {fastest * T_s:.3g} "
+                        f"{'<=' if fastest * T_s <= SAMPLE_BOUND else '>'} {SAMPLE_BOUND:g}"))
+    checks.append(_kernels_finite(robot, controller))
+    return Certificate(tuple(checks))
