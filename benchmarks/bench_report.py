@@ -50,7 +50,10 @@ def main() -> int:
                        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         cold = time.perf_counter() - start
         start = time.perf_counter()
-        result = make_report(load_robot(), load_controller(), Path(tmp) / "warm")
+        sys.path.insert(0, str(ROOT / "tests"))
+        from test_report import report_fmus
+
+        result = make_report(load_robot(), load_controller(), *report_fmus(Path(tmp)), Path(tmp) / "warm")
         warm = time.perf_counter() - start
     robot_time = sum(result.robot_time.values())
     print(f"whole report, cold process (imports, derivation, FMU builds, 7 runs, figures): {cold:.2f} s "

@@ -114,9 +114,10 @@ def test_all_runs_every_stage_from_a_clean_directory(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "omr_codegen", "all"], cwd=tmp_path, capture_output=True,
                           text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    stages = [line.split()[0] for line in proc.stdout.splitlines()]
-    assert stages == ["derive", "verify", "generate", "compile", "fmu", "report"]
-    assert all(" ok " in line for line in proc.stdout.splitlines())
-    for path in ("generated/manifest.json", "build/controller/libomr_controller.a", "build/fmu/omr_plant.fmu",
+    *stage_lines, last = proc.stdout.splitlines()
+    assert [line.split()[0] for line in stage_lines] == ["derive", "verify", "generate", "compile", "fmu", "report"]
+    assert all(" ok " in line for line in stage_lines)
+    assert last.startswith(f"outputs under {tmp_path}")
+    for path in ("generated/.omr-manifest.json", "build/controller/libomr_controller.a", "build/fmu/omr_plant.fmu",
                  "report/report.md"):
         assert (tmp_path / path).is_file(), path

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from cbuild import STRICT, compile_shared, have
+from omr_codegen.certificate import certify_inputs
 from omr_codegen.emit import generate
 from omr_codegen.lower import pofc_step
 from omr_codegen.spec import load_controller, load_robot
@@ -82,7 +83,7 @@ def alt_lib(tmp_path_factory):
     tree = os.environ.get("OMR_ALT_GENERATED")
     if not tree:
         tree = out / "gen"
-        generate(load_robot(), ALT, tree)
+        generate(load_robot(), ALT, certify_inputs(load_robot(), ALT), tree)
     return Lib(Path(tree) / "controller", out, 3 * (ALT.pofc.order + 2))
 
 

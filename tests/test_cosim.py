@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from omr_codegen.certificate import certify_inputs
 from omr_codegen.cosim import simulate
-from omr_codegen.fmu import build_fmus
 from omr_codegen.metrics import run_indices
 from omr_codegen.scenarios import load_scenario
 from omr_codegen.spec import load_controller, load_robot
@@ -14,8 +14,8 @@ from reference import PofcReference, rac_reference
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    return build_fmus(load_robot(), load_controller(), tmp_path_factory.mktemp("fmu") / "fmu").fmus
+def fmus(default_fmus):
+    return default_fmus
 
 
 def short(name: str, tmp_path, **changes) -> "object":

@@ -12,6 +12,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
+from omr_codegen.certificate import certify_inputs
 from omr_codegen.cosim import Slave, closed_loop
 from omr_codegen.fmu import build_fmus
 from omr_codegen.scenarios import load_scenario
@@ -23,8 +24,8 @@ OUT = ["x", "y", "theta", "vx", "vy", "omega"]
 
 
 @pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return build_fmus(load_robot(), load_controller(), tmp_path_factory.mktemp("fmu") / "fmu").fmus
+def fmus(default_fmus):
+    return default_fmus
 
 
 def simulate_plant(path, duration, u, params=None, step=0.01, record=False):
@@ -219,10 +220,10 @@ def test_closed_loop_smoke_pofc_drives_the_plant_around_the_circle(fmus):
     assert np.sum(np.hypot(np.diff(run["x"]), np.diff(run["y"]))) > 1.8
 
 
-def test_other_specs_are_rendered_into_a_temporary_tree(tmp_path):
+def test_another_robot_gets_its_own_fmus(tmp_path):
     robot = dataclasses.replace(load_robot(), L_0=0.25)
-    built = build_fmus(robot, load_controller(), tmp_path / "fmu")
-    assert sorted(p.name for p in (tmp_path / "fmu").iterdir()) == ["omr_plant.fmu", "omr_pofc.fmu", "omr_rac.fmu", "sources.sha256"]
+    built = build_fmus(robot, load_controller(), certify_inputs(robot, load_controller()), tmp_path / "fmu")
+    assert sorted(p.name for p in (tmp_path / "fmu").iterdir()) == [".omr-manifest.json", "omr_plant.fmu", "omr_pofc.fmu", "omr_rac.fmu"]
     with Slave(built.fmus["omr_plant"]) as s:
         s.initialize()
         assert s.get(["L_0"]) == [0.25]

@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from cbuild import have
+from omr_codegen.certificate import certify_inputs
 from omr_codegen.fmu import FMI_HEADERS, build_fmus, fmu_specs
 from omr_codegen.spec import load_controller, load_robot
 
@@ -41,7 +42,7 @@ def budget(name: str, default: int) -> int:
 
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
-    return build_fmus(load_robot(), load_controller(), tmp_path_factory.mktemp("fmu") / "fmu").fmus
+    return build_fmus(load_robot(), load_controller(), certify_inputs(load_robot(), load_controller()), tmp_path_factory.mktemp("fmu") / "fmu").fmus
 
 
 def c_sources() -> list[Path]:
@@ -73,18 +74,19 @@ def test_equivalence_and_cosimulation_under_sanitizers(compiler, tmp_path):
 
     # CasADi's code generator cannot run under a sanitizer runtime (it dlopens a plugin
     # with RTLD_DEEPBIND), so every tree the tests need is generated here first.
-    generate(load_robot(), ALT, tmp_path / "alt")
+    generate(load_robot(), ALT, certify_inputs(load_robot(), ALT), tmp_path / "alt")
+    build_fmus(load_robot(), load_controller(), certify_inputs(load_robot(), load_controller()), tmp_path / "fmu")
     flags = SANITIZE + (["-shared-libasan"] if compiler == "clang" else [])
     env = {**os.environ, "OMR_CC": compiler, "OMR_EXTRA_CFLAGS": " ".join(flags),
-           "OMR_ALT_GENERATED": str(tmp_path / "alt"),
+           "OMR_ALT_GENERATED": str(tmp_path / "alt"), "OMR_TEST_FMUS": str(tmp_path / "fmu"),
            "LD_PRELOAD": " ".join(asan_runtime(compiler)),
            "ASAN_OPTIONS": "detect_leaks=0:abort_on_error=1", "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1"}
     tests = ["tests/test_controller_c.py", "tests/test_cosim.py", "tests/test_fmu.py"]
     proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rA", "-p", "no:cacheprovider", *tests,
-                           "-k", "not fmpy_rebuilds and not no_heap and not other_specs"],
+                           "-k", "not fmpy_rebuilds and not no_heap and not another_robot"],
                           cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
     out = proc.stdout + proc.stderr
-    assert proc.returncode == 0, out[-4000:]
+    assert proc.returncode == 0, out[:6000]
     assert "runtime error" not in out and "AddressSanitizer" not in out
     assert "PASSED tests/test_controller_c.py::test_the_sanitizer_pass_really_loads_instrumented_code" in out
     passed = int(re.search(r"(\d+) passed", out).group(1))

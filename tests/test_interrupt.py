@@ -1,9 +1,18 @@
-"""Nothing lost (issue 6): SIGINT or SIGTERM in the middle of `generate`, `fmu` or
-`report` leaves the previous output intact and no partial files in its place."""
+"""Nothing lost: an interrupted run leaves every output file old or new, never
+partial, and no temporary file behind once a later run has taken the lock.
+
+The in-process tests interrupt :func:`omr_codegen.fsutil.publish` at every step
+deterministically (no race with a timer); the subprocess tests send real signals
+to a real ``generate`` at several moments and check the same invariant whatever
+the moment turned out to be.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import json
+import os
 import signal
 import subprocess
 import sys
@@ -12,33 +21,167 @@ from pathlib import Path
 
 import pytest
 
+from omr_codegen import fsutil
+from omr_codegen.fsutil import MANIFEST, TMP_MARK, publish
+
 
 def snapshot(root: Path) -> dict[str, str]:
     return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def staging(parent: Path, name: str) -> list[Path]:
-    return [p for p in parent.iterdir() if p.name.startswith(f".{name}.")]
+def temporaries(root: Path) -> list[Path]:
+    return [p for p in root.rglob("*") if TMP_MARK in p.name]
 
 
-@pytest.mark.parametrize("verb", ["generate", "fmu", "report"])
-def test_interrupt_mid_write_leaves_previous_output(tmp_path, verb):
+OLD = {"a.c": "old a\n", "sub/b.h": "old b\n", "gone.txt": "only in the old set\n"}
+NEW = {"a.c": "new a\n", "sub/b.h": "new b\n", "sub/c.h": "only in the new set\n"}
+
+
+def digests(files: dict[str, str]) -> dict[str, str]:
+    return {k: hashlib.sha256(v.encode()).hexdigest() for k, v in files.items()}
+
+
+class Died(BaseException):
+    """Stands for the process dying (kill -9, power loss): nothing after it runs."""
+
+
+def test_interrupt_before_the_commit_changes_nothing(tmp_path, monkeypatch):
+    """Ctrl-C while the temporaries are being written: the old tree, no temporaries."""
     out = tmp_path / "out"
-    argv = [sys.executable, "-m", "omr_codegen", verb, "--out", str(out)]
-    subprocess.run(argv, cwd=tmp_path, check=True, capture_output=True, timeout=600)
+    publish(OLD, out)
+    (out / "mine.txt").write_text("the user's\n")
     before = snapshot(out)
-    assert before
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 120
-        while not staging(tmp_path, "out") and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.005)
-        assert proc.poll() is None, f"{verb} finished before it could be interrupted"
-        time.sleep(0.05)  # let it write into the staging tree
+    real = fsutil._write_atomic
+    for n in range(1, len(NEW) + 3):  # every temporary, then both manifest temporaries
+        calls = [0]
+
+        def interrupted(*args, **kwargs):
+            calls[0] += 1
+            if calls[0] == n:
+                raise KeyboardInterrupt
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(fsutil, "_write_atomic", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            publish(NEW, out)
+        assert snapshot(out) == before, f"interrupted at write {n}"
+        assert temporaries(out) == []
+    monkeypatch.setattr(fsutil, "_write_atomic", real)
+    publish(NEW, out)
+    assert snapshot(out) == {**{k: v for k, v in before.items() if k not in ("gone.txt", MANIFEST)},
+                             **digests(NEW), MANIFEST: snapshot(out)[MANIFEST]}
+
+
+def test_death_inside_the_commit_leaves_each_file_old_or_new_and_claimed(tmp_path, monkeypatch):
+    """Dying after any number of renames: every file is old or new, the manifest on
+    disk claims every file the tool may have written, and the next run completes
+    and removes the dead run's temporaries."""
+    real_replace = os.replace
+    renames = len(NEW) + 2  # claim manifest, the files, final manifest
+    for k in range(renames + 1):
+        out = tmp_path / f"out{k}"
+        publish(OLD, out)
+        (out / "mine.txt").write_text("the user's\n")
+        calls = [0]
+
+        def dying(src, dst, *args, **kwargs):
+            if calls[0] == k:
+                raise Died
+            calls[0] += 1
+            return real_replace(src, dst, *args, **kwargs)
+
+        monkeypatch.setattr(fsutil.os, "replace", dying)
+        with pytest.raises(Died):
+            publish(NEW, out)
+            raise Died  # k == renames: the run finished; nothing more to check here
+        monkeypatch.setattr(fsutil.os, "replace", real_replace)
+        now = snapshot(out)
+        old, new = digests(OLD), digests(NEW)
+        for name in set(OLD) | set(NEW):
+            if name in now:
+                assert now[name] in (old.get(name), new.get(name)), f"{name} is partial after {k} renames"
+        assert now["mine.txt"] == hashlib.sha256(b"the user's\n").hexdigest()
+        claimed = json.loads((out / MANIFEST).read_text())["files"]
+        assert {n for n in now if n in set(OLD) | set(NEW)} <= set(claimed), f"unclaimed files after {k} renames"
+        publish(NEW, out)  # the next run: takes the lock, removes the leftovers, completes
+        assert temporaries(out) == []
+        assert {n: h for n, h in snapshot(out).items() if n != MANIFEST} == {
+            **new, "mine.txt": hashlib.sha256(b"the user's\n").hexdigest()}
+
+
+def test_a_held_lock_refuses_a_second_writer(tmp_path):
+    import fcntl
+
+    from omr_codegen.fsutil import BusyError
+
+    out = tmp_path / "out"
+    publish(OLD, out)
+    fd = os.open(out, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        before = snapshot(out)
+        with pytest.raises(BusyError) as info:
+            publish(NEW, out, option="--out")
+        assert "--out" in info.value.line() and "lock" in info.value.line()
+        assert snapshot(out) == before
+    finally:
+        os.close(fd)
+    publish(NEW, out)
+
+
+# --------------------------------------------------------------------- real processes
+
+def robot_file(tmp_path: Path, L_0: float) -> Path:
+    from omr_codegen.spec import load_robot
+
+    robot = dataclasses.replace(load_robot(), L_0=L_0)
+    path = tmp_path / f"robot_{L_0}.toml"
+    path.write_text("".join(f"{k} = {v!r}\n" for k, v in robot.as_dict().items()))
+    return path
+
+
+@pytest.fixture(scope="module")
+def two_trees(tmp_path_factory):
+    """``generate`` for two robots: the per-file digests of each complete tree."""
+    tmp = tmp_path_factory.mktemp("trees")
+    trees = {}
+    start = time.monotonic()
+    for L_0 in (0.175, 0.2):
+        out = tmp / f"out_{L_0}"
+        subprocess.run([sys.executable, "-m", "omr_codegen", "generate", "--robot", str(robot_file(tmp, L_0)),
+                        "--out", str(out)], check=True, capture_output=True, timeout=600)
+        trees[L_0] = {k: v for k, v in snapshot(out).items() if k != MANIFEST}
+    assert trees[0.175].keys() == trees[0.2].keys() and trees[0.175] != trees[0.2]
+    return tmp, trees, (time.monotonic() - start) / 2
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
+def test_a_signal_at_any_moment_leaves_each_file_old_or_new(two_trees, tmp_path, sig):
+    tmp, trees, full = two_trees
+    out = tmp_path / "out"
+    base = [sys.executable, "-m", "omr_codegen", "generate", "--out", str(out), "--robot"]
+    subprocess.run([*base, str(robot_file(tmp, 0.175))], check=True, capture_output=True, timeout=600)
+    (out / "notes.txt").write_text("the user's notes\n")
+    argv = [*base, str(robot_file(tmp, 0.2))]
+    for fraction in (0.9, 0.97):
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(full * fraction)
         proc.send_signal(sig)
-        _, err = proc.communicate(timeout=120)
-        assert proc.returncode == 130, err
-        assert "interrupted" in err and "Traceback" not in err
-        assert snapshot(out) == before, f"{verb}: {sig.name} changed the previous output"
-        assert staging(tmp_path, "out") == [], f"{verb}: {sig.name} left partial files"
+        _, err = proc.communicate(timeout=600)
+        if sig != signal.SIGKILL:
+            assert proc.returncode in (0, 130), err
+            assert "Traceback" not in err
+            if proc.returncode == 130:
+                assert err.strip().splitlines() == ["omr-codegen: interrupted (no output file was left partial)"], err
+            assert temporaries(out) == [], f"{sig.name} at {fraction:.0%} left temporaries"
+        now = snapshot(out)
+        for name, digest in now.items():
+            if name in trees[0.175]:
+                assert digest in (trees[0.175][name], trees[0.2][name]), f"{name} partial ({sig.name}, {fraction:.0%})"
+        assert set(trees[0.175]) <= set(now), f"{sig.name} at {fraction:.0%} lost a file"
+        assert (out / "notes.txt").read_text() == "the user's notes\n"
+        # Whatever happened, the next run completes and leaves no temporary behind.
+        subprocess.run([*base, str(robot_file(tmp, 0.175))], check=True, capture_output=True, timeout=600)
+        assert temporaries(out) == []
+        assert {k: v for k, v in snapshot(out).items() if k not in (MANIFEST, "notes.txt")} == trees[0.175]

@@ -8,12 +8,27 @@ from omr_codegen.report import RUNS, make_report
 from omr_codegen.spec import load_controller, load_robot
 
 
+def report_fmus(scratch):
+    """The report's FMUs: plant, POFC and RAC, and the POFC with K_d = 0."""
+    from omr_codegen.certificate import certify_inputs
+    from omr_codegen.emit import make_stamp
+    from omr_codegen.fmu import compile_fmus
+
+    robot, controller = load_robot(), load_controller()
+    kd0 = controller.with_pofc(K_d=(0.0, 0.0, 0.0))
+    fmus = compile_fmus(robot, controller, make_stamp(robot, controller, certify_inputs(robot, controller)),
+                        scratch / "fmu")
+    kd0_fmu = compile_fmus(robot, kd0, make_stamp(robot, kd0, certify_inputs(robot, kd0)), scratch / "kd0",
+                           only=("omr_pofc",))["omr_pofc"]
+    return fmus, kd0_fmu
+
+
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     lines = []
     out = tmp_path_factory.mktemp("r") / "report"
-    result = make_report(load_robot(), load_controller(), out, progress=lines.append,
-                         fmu_dir=tmp_path_factory.mktemp("f") / "fmu")
+    result = make_report(load_robot(), load_controller(), *report_fmus(tmp_path_factory.mktemp("f")), out,
+                         progress=lines.append)
     return out, result, lines
 
 

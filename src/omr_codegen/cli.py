@@ -1,7 +1,10 @@
 """The ``omr-codegen`` command line: one verb per pipeline stage.
 
-User errors (a bad file, key, value or option) print one line naming the field,
-its value and what was expected, and exit with status 2; never a traceback.
+Every error prints one line, never a traceback. Exit statuses, the same for every
+verb: 0 success (the certificate holds), 1 a certificate check fails (each failing
+check named), 2 bad input (a file, key, value, option or path: the line names it,
+its value and what was expected), 3 a build or co-simulation failure (the
+compiler's or the FMU's own message), 130 interrupted, 141 stdout closed.
 """
 
 from __future__ import annotations
@@ -9,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -16,8 +20,12 @@ from typing import Any, Callable, Sequence
 
 from omr_codegen import __version__
 from omr_codegen.errors import ConfigError, OmrError, UsageError
+from omr_codegen.fsutil import output_dir
 
 PROG = "omr-codegen"
+
+#: Where `compile` builds by default.
+DEFAULT_BUILD = "build/controller"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -28,32 +36,100 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _positive_float(name: str, text: str) -> float:
+    """A CLI option as a finite, positive, normal (not subnormal) double."""
     try:
         value = float(text)
     except ValueError:
         raise ConfigError(name, text, "a finite number > 0") from None
     if not math.isfinite(value) or value <= 0:
         raise ConfigError(name, text, "a finite number > 0")
+    if value < sys.float_info.min:
+        raise ConfigError(name, text, "a finite number > 0, not subnormal")
     return value
 
 
-def _positive_int(name: str, text: str) -> int:
+def _bounded_int(name: str, text: str, maximum: int) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise ConfigError(name, text, "an integer >= 1") from None
-    if value < 1:
-        raise ConfigError(name, text, "an integer >= 1")
+        raise ConfigError(name, text[:40] + ("..." if len(text) > 40 else ""), f"an integer from 1 to {maximum}") \
+            from None
+    if not 1 <= value <= maximum:
+        raise ConfigError(name, text if len(text) <= 40 else text[:40] + "...", f"an integer from 1 to {maximum}")
     return value
 
 
 def _print_json(obj: Any) -> None:
-    print(json.dumps(obj, indent=2))
+    """Print ``obj`` as strict JSON: a non-finite number is an error, never ``Infinity``."""
+    try:
+        text = json.dumps(obj, indent=2, allow_nan=False)
+    except ValueError:
+        raise ConfigError("output", "a non-finite number", "finite values (the inputs overflow double "
+                          "precision)") from None
+    print(text)
 
 
 def _table(rows: list[tuple[str, ...]]) -> str:
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows)
+
+
+def _warn(line: str) -> None:
+    print(f"{PROG}: warning: {line}", file=sys.stderr)
+
+
+# --------------------------------------------------------------------------- #
+# Stages, composed (each takes the previous stage's product)
+# --------------------------------------------------------------------------- #
+
+
+class _Inputs:
+    """The robot and controller a command works on, and (computed once, on first use)
+    the derived model and the full certificate."""
+
+    def __init__(self, args: argparse.Namespace):
+        from omr_codegen.spec import load_controller, load_robot
+
+        self.robot = load_robot(getattr(args, "robot", None))
+        self.controller = load_controller(getattr(args, "controller_config", None))
+        self._model = self._certificate = None
+
+    @property
+    def model(self):
+        from omr_codegen.model import derive
+
+        if self._model is None:
+            self._model = derive()
+        return self._model
+
+    @property
+    def certificate(self):
+        from omr_codegen.certificate import certify_pipeline
+
+        if self._certificate is None:
+            self._certificate = certify_pipeline(self.model, self.robot, self.controller)
+        return self._certificate
+
+    def certificate_for(self, controller):
+        """The certificate of the same robot with another controller (e.g. K_d = 0)."""
+        from omr_codegen.certificate import certify_pipeline
+
+        return certify_pipeline(self.model, self.robot, controller)
+
+
+def _fmus_for(inputs: _Inputs, args: argparse.Namespace, scratch: str) -> dict[str, Any]:
+    """The FMUs a co-simulating verb uses: ``--fmus DIR`` (checked to be built from these
+    inputs) or, by default, built afresh in the command's scratch directory."""
+    from pathlib import Path
+
+    from omr_codegen.emit import make_stamp, require_certificate
+    from omr_codegen.fmu import compile_fmus, load_fmus
+
+    if getattr(args, "fmus", None) is not None:
+        return load_fmus(output_dir(args.fmus, "", "--fmus"), inputs.robot, inputs.controller)
+    require_certificate(inputs.certificate, args.allow_uncertified)
+    stamp = make_stamp(inputs.robot, inputs.controller, inputs.certificate)
+    return compile_fmus(inputs.robot, inputs.controller, stamp, Path(scratch) / "fmu")
 
 
 # --------------------------------------------------------------------------- #
@@ -71,11 +147,10 @@ def cmd_robot(args: argparse.Namespace) -> int:
 def cmd_derive(args: argparse.Namespace) -> int:
     import sympy as sp
 
-    from omr_codegen.model import derive, numeric_matrices
-    from omr_codegen.spec import load_robot
+    from omr_codegen.model import numeric_matrices
 
-    robot = load_robot(args.robot)
-    model = derive()
+    inputs = _Inputs(args)
+    robot, model = inputs.robot, inputs.model
     mats = model.matrices()
     if args.json:
         out: dict[str, Any] = {name: [[sp.sstr(e) for e in row] for row in mat.tolist()] for name, mat in mats.items()}
@@ -100,24 +175,10 @@ def cmd_derive(args: argparse.Namespace) -> int:
     return 0
 
 
-def _full_certificate(args: argparse.Namespace):
-    from omr_codegen.model import derive
-    from omr_codegen.observer import verify_observer
-    from omr_codegen.passivity import certify
-    from omr_codegen.spec import load_controller, load_robot
-
-    robot = load_robot(args.robot)
-    controller = load_controller(args.controller_config)
-    cert = certify(derive(), robot)
-    for channel, omega in zip(("x", "y", "theta"), controller.pofc.omega_o):
-        cert = cert + verify_observer(controller.pofc.order, omega, channel=channel)
-    return cert
-
-
 def cmd_verify(args: argparse.Namespace) -> int:
-    cert = _full_certificate(args)
+    cert = _Inputs(args).certificate
     if args.json:
-        _print_json(cert.as_dict())
+        _print_json({**cert.as_dict(), "sha256": cert.digest()})
     else:
         rows = [("check", "holds", "detail")]
         rows += [(c.name, "yes" if c.holds else "NO", c.detail) for c in cert.checks]
@@ -130,22 +191,32 @@ def cmd_gains(args: argparse.Namespace) -> int:
     import sympy as sp
 
     from omr_codegen.observer import observer_gains, verify_observer
+    from omr_codegen.spec import MAX_OBSERVER_ORDER
 
-    order = _positive_int("--order", args.order)
+    order = _bounded_int("--order", args.order, MAX_OBSERVER_ORDER)
     omega = _positive_float("--omega", args.omega)
     gains = observer_gains(order, omega)
+    values = []
+    for g in gains:
+        try:
+            values.append(float(g))
+        except OverflowError:
+            values.append(math.inf)
+    if not all(math.isfinite(v) and v >= sys.float_info.min for v in values):
+        raise ConfigError("--omega", args.omega, f"a pole location whose gains up to omega^{order + 2} are finite "
+                          "and normal in double precision")
     cert = verify_observer(order, omega)
     s = sp.Symbol("s")
     poly = s ** (order + 2) + sum(g * s**i for i, g in enumerate(gains))
     if args.json:
         _print_json({
-            "order": order, "omega": omega, "lambda": [float(g) for g in gains],
+            "order": order, "omega": omega, "lambda": values,
             "polynomial": sp.sstr(poly), "holds": cert.holds, "checks": [c.as_dict() for c in cert.checks],
         })
     else:
         rows = [("gain", "value", "binomial form")]
-        rows += [(f"lambda_{i}", f"{float(g):.10g}", f"C({order + 2},{i}) omega^{order + 2 - i}")
-                 for i, g in enumerate(gains)]
+        rows += [(f"lambda_{i}", f"{v:.10g}", f"C({order + 2},{i}) omega^{order + 2 - i}")
+                 for i, v in enumerate(values)]
         print(_table(rows))
         print(f"\neta(s) = {sp.sstr(poly)} = (s + {omega:g})^{order + 2}")
         for c in cert.checks:
@@ -153,14 +224,15 @@ def cmd_gains(args: argparse.Namespace) -> int:
     return 0 if cert.holds else 1
 
 
-def cmd_generate(args: argparse.Namespace) -> int:
+def cmd_generate(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> int:
     from omr_codegen.emit import DEFAULT_OUT, generate
-    from omr_codegen.spec import load_controller, load_robot
 
-    robot = load_robot(args.robot)
-    controller = load_controller(args.controller_config)
-    paths = generate(robot, controller, args.out or DEFAULT_OUT)
-    print(f"wrote {len(paths.files)} files to {paths.root} (inputs sha256 {paths.inputs_sha256[:12]})")
+    inputs = inputs or _Inputs(args)
+    out = output_dir(args.out, DEFAULT_OUT)
+    paths = generate(inputs.robot, inputs.controller, inputs.certificate, out, force=args.force,
+                     allow_uncertified=args.allow_uncertified)
+    print(f"wrote {len(paths.files)} files to {paths.root} (build sha256 {paths.inputs_sha256[:12]}; "
+          f"certificate {inputs.certificate.summary()})")
     for name in paths.files:
         print(f"  {name}")
     return 0
@@ -169,53 +241,68 @@ def cmd_generate(args: argparse.Namespace) -> int:
 def cmd_compile(args: argparse.Namespace) -> int:
     """Build the generated controller library and example with the generated Makefile."""
     import subprocess
+    import tempfile
     from pathlib import Path
 
     from omr_codegen.emit import DEFAULT_OUT
+    from omr_codegen.errors import BuildError
+    from omr_codegen.fsutil import publish, read_tree
 
-    src = Path(args.out or DEFAULT_OUT) / "controller"
+    out = output_dir(args.out, DEFAULT_BUILD)
+    src = output_dir(args.generated, DEFAULT_OUT, "--generated") / "controller"
     if not (src / "Makefile").is_file():
-        raise ConfigError("--out", str(src.parent), "a generated tree (run `omr-codegen generate` first)")
-    build = Path(args.build or "build/controller").resolve()
-    proc = subprocess.run(["make", "-s", "-C", str(src), f"O={build}"], capture_output=True, text=True)
-    sys.stdout.write(proc.stdout)
-    sys.stderr.write(proc.stderr)
-    if proc.returncode == 0:
-        print(f"built {build / 'libomr_controller.a'} and {build / 'example'}")
-    return 1 if proc.returncode else 0
+        raise ConfigError("--generated", str(src.parent), "a generated tree (run `omr-codegen generate` first)")
+    with tempfile.TemporaryDirectory(prefix="omr-compile-") as scratch:
+        try:
+            proc = subprocess.run(["make", "-s", "-C", str(src), f"O={scratch}"], capture_output=True, text=True)
+        except FileNotFoundError:
+            raise BuildError("make", str(src), "make is not installed") from None
+        if proc.returncode != 0:
+            errors = [line for line in proc.stderr.splitlines() if "error" in line] or proc.stderr.splitlines()
+            raise BuildError("make", str(src), errors[0].strip() if errors else f"exit status {proc.returncode}")
+        published = publish(read_tree(Path(scratch)), out, force=args.force, prune=True,
+                            about={"generator": f"{PROG} {__version__}", "source": str(src.resolve())})
+    print(f"built {len(published.files)} files into {published.root}: {', '.join(published.files)}")
+    return 0
 
 
-def cmd_fmu(args: argparse.Namespace) -> int:
+def cmd_fmu(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> int:
     from omr_codegen.fmu import DEFAULT_FMU_DIR, build_fmus
-    from omr_codegen.spec import load_controller, load_robot
 
-    built = build_fmus(load_robot(args.robot), load_controller(args.controller_config),
-                       getattr(args, "fmu_out", None) or DEFAULT_FMU_DIR)
+    inputs = inputs or _Inputs(args)
+    built = build_fmus(inputs.robot, inputs.controller, inputs.certificate, output_dir(args.out, DEFAULT_FMU_DIR),
+                       force=args.force, allow_uncertified=args.allow_uncertified)
     for path in built.fmus.values():
         print(f"built {path}")
     return 0
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    import tempfile
     from pathlib import Path
 
-    from omr_codegen.cosim import check_controller, simulate
-    from omr_codegen.fmu import DEFAULT_FMU_DIR, build_fmus
-    from omr_codegen.fsutil import staged_directory
+    from omr_codegen.cosim import check_controller, sample_count, simulate
+    from omr_codegen.fsutil import publish
     from omr_codegen.metrics import run_indices
-    from omr_codegen.report import write_run_csv
-    from omr_codegen.scenarios import load_scenario
-    from omr_codegen.spec import load_controller, load_robot
+    from omr_codegen.report import run_csv
+    from omr_codegen.scenarios import check_sampling, load_scenario
 
-    check_controller(args.controller)  # before the FMUs are built
+    check_controller(args.controller)  # before anything is built
     scenario = load_scenario(args.scenario)
-    robot, controller = load_robot(args.robot), load_controller(args.controller_config)
-    fmus = build_fmus(robot, controller, DEFAULT_FMU_DIR, reuse=True).fmus
-    run = simulate(scenario, args.controller, fmus, payload=args.payload)
+    inputs = _Inputs(args)
+    out = output_dir(args.out, "") if args.out is not None else None
+    sample_count(scenario.duration, inputs.controller.T_s)
+    check_sampling(scenario, inputs.controller.T_s)
+    for line in scenario.warnings:
+        _warn(line)
+    with tempfile.TemporaryDirectory(prefix="omr-simulate-") as scratch:
+        fmus = _fmus_for(inputs, args, scratch)
+        run = simulate(scenario, args.controller, fmus, payload=args.payload)
     windows = run_indices(run.data, scenario.all_windows())
-    if args.out:
-        with staged_directory(args.out) as tmp:
-            write_run_csv(run, tmp / f"{scenario.name}_{args.controller}.csv")
+    name = f"{scenario.name}_{args.controller}.csv"
+    if out is not None:
+        publish({name: run_csv(run)}, out, force=args.force, prune=False,
+                about={"generator": f"{PROG} {__version__}"})
     if args.json:
         _print_json({"scenario": scenario.name, "controller": args.controller,
                      "payload": bool(args.payload and scenario.payload),
@@ -226,54 +313,83 @@ def cmd_simulate(args: argparse.Namespace) -> int:
               f"{w.MAE_theta:.4f}") for w in windows]
     print(f"{scenario.name}, {args.controller.upper()}, payload {'on' if args.payload and scenario.payload else 'off'}")
     print(_table(rows))
-    if args.out:
-        print(f"wrote {Path(args.out) / f'{scenario.name}_{args.controller}.csv'}")
+    if out is not None:
+        print(f"wrote {Path(out) / name}")
     return 0
 
 
-def cmd_report(args: argparse.Namespace) -> int:
+def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: Any = None) -> int:
+    import tempfile
+    from pathlib import Path
+
+    from omr_codegen.emit import make_stamp, require_certificate
+    from omr_codegen.fmu import compile_fmus
     from omr_codegen.report import DEFAULT_REPORT_DIR, make_report
-    from omr_codegen.spec import load_controller, load_robot
 
     def progress(line: str) -> None:
         print(f"  {line}", file=sys.stderr, flush=True)
 
-    result = make_report(load_robot(args.robot), load_controller(args.controller_config),
-                         getattr(args, "report_out", None) or DEFAULT_REPORT_DIR, progress)
+    inputs = inputs or _Inputs(args)
+    out = output_dir(args.out, DEFAULT_REPORT_DIR)
+    with tempfile.TemporaryDirectory(prefix="omr-report-") as scratch:
+        fmus = fmus or _fmus_for(inputs, args, scratch)
+        kd0 = inputs.controller.with_pofc(K_d=(0.0, 0.0, 0.0))
+        kd0_cert = inputs.certificate_for(kd0)
+        require_certificate(kd0_cert, args.allow_uncertified)
+        kd0_fmu = compile_fmus(inputs.robot, kd0, make_stamp(inputs.robot, kd0, kd0_cert), Path(scratch) / "kd0",
+                               only=("omr_pofc",))["omr_pofc"]
+        result = make_report(inputs.robot, inputs.controller, fmus, kd0_fmu, out, force=args.force,
+                             progress=progress)
     print(f"wrote {result.root / 'report.md'} ({len(result.files)} files)")
     return 0
 
 
 def cmd_all(args: argparse.Namespace) -> int:
-    """The whole pipeline on the given (default: built-in) robot, a line per stage."""
+    """The whole pipeline on the given (default: built-in) robot, a line per stage.
+
+    ``--out DIR`` (default: the working directory) receives ``generated/``,
+    ``build/controller/``, ``build/fmu/`` and ``report/``; each stage takes the
+    previous stage's product (the certificate, the generated tree, the FMUs).
+    """
+    import contextlib
+    import io
+    from pathlib import Path
+
+    root = output_dir(args.out, ".")
+    inputs = _Inputs(args)
+    built: dict[str, Any] = {}
+
+    def fmu_stage() -> int:
+        from omr_codegen.fmu import build_fmus
+
+        built.update(build_fmus(inputs.robot, inputs.controller, inputs.certificate, root / "build" / "fmu",
+                                force=args.force, allow_uncertified=args.allow_uncertified).fmus)
+        return 0
+
+    def verify_stage() -> int:
+        return 0 if inputs.certificate.holds or args.allow_uncertified else 1
+
+    ns = lambda **kw: argparse.Namespace(**{**vars(args), "json": False, **kw})  # noqa: E731
     stages: list[tuple[str, Callable[[], int]]] = [
-        ("derive", lambda: _quiet(cmd_derive, args)),
-        ("verify", lambda: _quiet(cmd_verify, args)),
-        ("generate", lambda: _quiet(cmd_generate, args)),
-        ("compile", lambda: _quiet(cmd_compile, args)),
-        ("fmu", lambda: _quiet(cmd_fmu, args)),
-        ("report", lambda: _quiet(cmd_report, args)),
+        ("derive", lambda: 0 if inputs.model is not None else 1),
+        ("verify", verify_stage),
+        ("generate", lambda: cmd_generate(ns(out=str(root / "generated")), inputs)),
+        ("compile", lambda: cmd_compile(ns(generated=str(root / "generated"), out=str(root / "build" / "controller")))),
+        ("fmu", fmu_stage),
+        ("report", lambda: cmd_report(ns(out=str(root / "report"), fmus=None), inputs, dict(built))),
     ]
     for name, run in stages:
         start = time.perf_counter()
-        rc = run()
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            rc = run()
+        if name == "verify" and rc:
+            sys.stdout.write("".join(f"  FAILS: {c.name}: {c.detail}\n" for c in inputs.certificate.failures))
         print(f"{name:<10} {'ok' if rc == 0 else f'FAILED ({rc})'}  {time.perf_counter() - start:6.2f} s", flush=True)
         if rc:
             return rc
+    print(f"outputs under {Path(root).resolve()}: generated/, build/controller/, build/fmu/, report/")
     return 0
-
-
-def _quiet(cmd: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
-    import contextlib
-    import io
-
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        ns = argparse.Namespace(**{**vars(args), "json": False})
-        rc = cmd(ns)
-    if rc:
-        sys.stdout.write(buf.getvalue())
-    return rc
 
 
 # --------------------------------------------------------------------------- #
@@ -282,8 +398,9 @@ def _quiet(cmd: Callable[[argparse.Namespace], int], args: argparse.Namespace) -
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROG, description="From a three-wheeled omnidirectional robot's physics to a verified "
-                     "POFC controller in C and FMUs: one verb per pipeline stage.")
+    parser = _Parser(prog=PROG, description="From an omnidirectional robot's physics to a certified "
+                     "POFC controller in C and FMUs: one verb per pipeline stage. Exit status: 0 success, "
+                     "1 a certificate check fails, 2 bad input, 3 a build or co-simulation failure.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -292,6 +409,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     def controller_opt(p: argparse.ArgumentParser) -> None:
         p.add_argument("--controller-config", metavar="FILE", help="controller TOML file (default: the paper's gains)")
+
+    def out_opt(p: argparse.ArgumentParser, default: str) -> None:
+        p.add_argument("--out", metavar="DIR", help=f"output directory (default: {default}); the tool replaces "
+                       "only files it wrote there")
+        p.add_argument("--force", action="store_true", help="overwrite files in the output directory that "
+                       "the tool did not write")
+
+    def gate_opt(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--allow-uncertified", action="store_true",
+                       help="emit even when the certificate fails (for experiments)")
+
+    def fmus_opt(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--fmus", metavar="DIR", help="use the FMUs `omr-codegen fmu` built in DIR (checked to "
+                       "match these inputs) instead of building them afresh")
 
     p = sub.add_parser("robot", help="print the robot spec (TOML) to copy and edit")
     robot_opt(p)
@@ -302,36 +433,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_derive)
 
-    p = sub.add_parser("verify", help="certify the passivity properties and the observer polynomial")
+    p = sub.add_parser("verify", help="the certificate: passivity, the observer polynomial, numerical health")
     robot_opt(p)
     controller_opt(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_verify)
 
     p = sub.add_parser("gains", help="GPI observer gains for an order and a pole location")
-    p.add_argument("--order", required=True, metavar="P", help="observer order p >= 1")
+    p.add_argument("--order", required=True, metavar="P", help="observer order p, 1 to 8")
     p.add_argument("--omega", required=True, metavar="W", help="pole location omega > 0 (rad/s)")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_gains)
 
-    def out_opt(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--out", metavar="DIR", help="generated tree (default: generated/)")
-
-    p = sub.add_parser("generate", help="emit the POFC and RAC controller C into the generated tree")
+    p = sub.add_parser("generate", help="emit the POFC and RAC controller C and the FMU sources")
     robot_opt(p)
     controller_opt(p)
-    out_opt(p)
+    out_opt(p, "generated/")
+    gate_opt(p)
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("compile", help="build the generated controller C (static library + example)")
-    out_opt(p)
-    p.add_argument("--build", metavar="DIR", help="build directory (default: build/controller)")
+    p.add_argument("--generated", metavar="DIR", help="the generated tree to build (default: generated/)")
+    out_opt(p, DEFAULT_BUILD)
     p.set_defaults(func=cmd_compile)
 
     p = sub.add_parser("fmu", help="build the plant, POFC and RAC FMUs (FMI 2.0 Co-Simulation)")
     robot_opt(p)
     controller_opt(p)
-    p.add_argument("--out", dest="fmu_out", metavar="DIR", help="where the .fmu files go (default: build/fmu)")
+    out_opt(p, "build/fmu/")
+    gate_opt(p)
     p.set_defaults(func=cmd_fmu)
 
     p = sub.add_parser("simulate", help="co-simulate one scenario with one controller through the FMUs")
@@ -341,21 +471,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="add the scenario's payload (default: yes)")
     robot_opt(p)
     controller_opt(p)
-    p.add_argument("--out", metavar="DIR", help="write the recorded signals as CSV into DIR")
+    p.add_argument("--out", metavar="DIR", help="write the recorded signals as SCENARIO_CONTROLLER.csv into DIR "
+                   "(other files there are kept)")
+    p.add_argument("--force", action="store_true", help="overwrite a CSV there that the tool did not write")
+    fmus_opt(p)
+    gate_opt(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("report", help="reproduce the paper's Tables 2 and 3 and Figs. 4, 6, 7 as one report")
     robot_opt(p)
     controller_opt(p)
-    p.add_argument("--out", dest="report_out", metavar="DIR", help="report directory (default: report/)")
+    out_opt(p, "report/")
+    fmus_opt(p)
+    gate_opt(p)
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("all", help="run the whole pipeline on the robot, a line per stage")
     robot_opt(p)
     controller_opt(p)
-    out_opt(p)
-    p.add_argument("--build", metavar="DIR", help="build directory (default: build/controller)")
+    out_opt(p, "the working directory: generated/, build/controller/, build/fmu/, report/ under it")
+    gate_opt(p)
     p.set_defaults(func=cmd_all)
     return parser
 
@@ -364,17 +500,46 @@ def _terminate(signum: int, frame: object) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+def _os_error_line(exc: OSError) -> str:
+    where = exc.filename if exc.filename is not None else "?"
+    other = f" -> {exc.filename2}" if exc.filename2 is not None else ""
+    return f"{where}{other}: {exc.strerror or exc.__class__.__name__}"
+
+
+def _stdout_closed() -> int:
+    """The reader of stdout went away (``| head``): end quietly, as SIGPIPE would."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return 128 + signal.SIGPIPE
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit status."""
+    """Entry point; returns the exit status (see :mod:`omr_codegen.errors`)."""
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        args = build_parser().parse_args(argv)
-        return args.func(args)
-    except OmrError as exc:
-        print(f"{PROG}: error: {exc.line()}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; outputs left as they were", file=sys.stderr)
-        return 130
+        try:
+            args = build_parser().parse_args(argv)
+            status = args.func(args)
+            sys.stdout.flush()
+            return status
+        except OmrError as exc:
+            print(f"{PROG}: error: {exc.line()}", file=sys.stderr)
+            return exc.exit_status
+        except BrokenPipeError:
+            return _stdout_closed()
+        except OSError as exc:
+            print(f"{PROG}: error: {_os_error_line(exc)}", file=sys.stderr)
+            return 2
+        except RecursionError:
+            print(f"{PROG}: error: input nested too deeply", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"{PROG}: interrupted (no output file was left partial)", file=sys.stderr)
+            return 130
+    except BrokenPipeError:  # stderr closed too
+        return _stdout_closed()
     finally:
         signal.signal(signal.SIGTERM, previous)

@@ -25,10 +25,14 @@ import numpy as np
 from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, \
     fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-from fmpy.fmi1 import calloc, free
+from fmpy.fmi1 import FMICallException, calloc, free
 
-from omr_codegen.errors import ConfigError
+from omr_codegen.errors import ConfigError, FmuError
 from omr_codegen.scenarios import Reference, Scenario
+
+#: Most samples one co-simulation may record (its signals are held in memory:
+#: 19 doubles a sample, so about 150 MB at the bound; 10,000 s at T_s = 10 ms).
+MAX_SAMPLES = 1_000_000
 
 fmi2Real = ctypes.c_double
 fmi2VR = ctypes.c_uint
@@ -64,6 +68,13 @@ class Slave:
 
     def _log(self, env, name, status, category, message) -> None:
         self.messages.append((int(status), message.decode("utf-8", "replace")))
+
+    def last_error(self) -> str:
+        """The FMU's latest error (or other) log message, for an error line."""
+        for status, text in reversed(self.messages):
+            if status >= 3:
+                return text
+        return self.messages[-1][1] if self.messages else "no log message"
 
     def vrs(self, names: list[str]) -> ctypes.Array:
         return (fmi2VR * len(names))(*[self.vr[n] for n in names])
@@ -147,12 +158,17 @@ def closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, controller: s
     check_controller(controller)
     params = dict(plant_parameters or {})
     with Slave(plant_fmu, "plant") as plant, Slave(controller_fmu, controller) as ctrl:
-        T_s = float(next(v.start for v in ctrl.md.modelVariables if v.name == "T_s"))
-        n = int(round(duration / T_s))
+        T_s = sample_time(ctrl)
+        n = sample_count(duration, T_s)
         out = np.zeros(n + 1, dtype=[(s, "f8") for s in SIGNALS])
         q_d_all, dq_d_all, ddq_d_all = reference(np.arange(n + 1) * T_s)
-        plant.initialize(params)
-        ctrl.initialize()
+        with fmu_errors(plant, 0.0, "initialization"):
+            unknown = sorted(set(params) - set(plant.vr))
+            if unknown:
+                raise ConfigError("plant parameter", unknown[0], f"one of the plant FMU's parameters")
+            plant.initialize(params)
+        with fmu_errors(ctrl, 0.0, "initialization"):
+            ctrl.initialize()
         plant_out = _Port(plant, POSE + VELOCITY)
         plant_in = _Port(plant, U)
         if controller == "pofc":
@@ -165,30 +181,67 @@ def closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, controller: s
         do_plant, do_ctrl = plant.fmu.fmi2DoStep, ctrl.fmu.fmi2DoStep
         cp, cc = plant.fmu.component, ctrl.fmu.component
         report_every = max(1, n // 20)
-        for k in range(n + 1):
-            t = k * T_s
-            y = plant_out.get()
-            q_d = q_d_all[:, k]
-            if controller == "pofc":
-                ctrl_in.set([*y[:3], *q_d])
-                u_w = ctrl_out.get()
-            else:
-                ctrl_in.set([*y, *q_d, *dq_d_all[:, k], *ddq_d_all[:, k]])
-                u_w = ctrl_out.get() + [0.0, 0.0, 0.0]
-            out[k] = (t, *q_d, *y, y[0] - q_d[0], y[1] - q_d[1], y[2] - q_d[2], *u_w)
-            if k == n:
-                break
-            plant_in.set(u_w[:3])
-            do_plant(cp, t, T_s, 1)
-            do_ctrl(cc, t, T_s, 1)
-            if progress and k % report_every == 0:
-                progress(k / n)
+        t, who = 0.0, plant
+        try:
+            for k in range(n + 1):
+                t, who = k * T_s, plant
+                y = plant_out.get()
+                q_d = q_d_all[:, k]
+                who = ctrl
+                if controller == "pofc":
+                    ctrl_in.set([*y[:3], *q_d])
+                    u_w = ctrl_out.get()
+                else:
+                    ctrl_in.set([*y, *q_d, *dq_d_all[:, k], *ddq_d_all[:, k]])
+                    u_w = ctrl_out.get() + [0.0, 0.0, 0.0]
+                out[k] = (t, *q_d, *y, y[0] - q_d[0], y[1] - q_d[1], y[2] - q_d[2], *u_w)
+                if k == n:
+                    break
+                who = plant
+                plant_in.set(u_w[:3])
+                do_plant(cp, t, T_s, 1)
+                who = ctrl
+                do_ctrl(cc, t, T_s, 1)
+                if progress and k % report_every == 0:
+                    progress(k / n)
+        except FMICallException as exc:
+            raise FmuError(who.path.name, t, exc.function, who.last_error()) from None
     if progress:
         progress(1.0)
     return Run(controller, out, params)
 
 
 CONTROLLERS = ("pofc", "rac")
+
+
+def sample_time(slave: Slave) -> float:
+    """A controller FMU's sample time (its constant ``T_s``, baked into its C)."""
+    return float(next(v.start for v in slave.md.modelVariables if v.name == "T_s"))
+
+
+def sample_count(duration: float, T_s: float, field: str = "duration") -> int:
+    """The number of samples of a run, refused (:class:`ConfigError`) beyond :data:`MAX_SAMPLES`."""
+    n = round(duration / T_s)
+    if n > MAX_SAMPLES:
+        raise ConfigError(field, duration, f"a run of at most {MAX_SAMPLES:,} samples of T_s = {T_s:g} s "
+                          f"(<= {MAX_SAMPLES * T_s:g} s)")
+    return int(n)
+
+
+class fmu_errors:
+    """Turn FMPy's ``FMICallException`` inside the ``with`` into a one-line :class:`FmuError`
+    naming the FMU, the simulation time and the FMU's own log message."""
+
+    def __init__(self, slave: Slave, time: float, what: str):
+        self.slave, self.time, self.what = slave, time, what
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind, exc, tb) -> bool:
+        if isinstance(exc, FMICallException):
+            raise FmuError(self.slave.path.name, self.time, exc.function, self.slave.last_error()) from None
+        return False
 
 
 def check_controller(controller: str) -> None:

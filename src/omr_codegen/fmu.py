@@ -27,11 +27,13 @@ from pathlib import Path
 import fmpy
 
 from omr_codegen import __version__
-from omr_codegen.emit import DEFAULT_OUT, c_comment, casadi_kernel, environment, provenance
-from omr_codegen.errors import ConfigError
-from omr_codegen.fsutil import staged_directory, write_text
+from omr_codegen.emit import Stamp, build_digest, c_comment, casadi_kernel, environment, make_stamp, provenance, \
+    require_certificate
+from omr_codegen.errors import BuildError, ConfigError
+from omr_codegen.fsutil import MANIFEST, publish, write_text
+from omr_codegen.passivity import Certificate
 from omr_codegen.lower import PLANT_PARAMS, plant_rk4
-from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
+from omr_codegen.spec import ControllerSpec, RobotSpec
 
 #: Where `omr-codegen fmu` writes by default.
 DEFAULT_FMU_DIR = Path("build/fmu")
@@ -293,8 +295,9 @@ def compile_fmu(source_root: Path, work: Path) -> Path:
            str(binary), *map(str, sources), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise ConfigError(compiler, proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode,
-                          f"a clean compile of {identifier}")
+        errors = [line for line in proc.stderr.splitlines() if "error" in line] or proc.stderr.splitlines()
+        raise BuildError(compiler, f"the sources of {identifier}",
+                         errors[0].strip() if errors else f"exit status {proc.returncode}")
     return binary
 
 
@@ -320,61 +323,71 @@ def zip_fmu(source_root: Path, binary: Path, target: Path) -> None:
 
 @dataclass(frozen=True)
 class BuiltFmus:
-    """What :func:`build_fmus` wrote: the FMU paths by identifier."""
+    """What :func:`build_fmus` wrote: the FMU paths by identifier, and the build digest."""
 
     root: Path
     fmus: dict[str, Path]
     inputs_sha256: str
 
 
-def _checked_in_sources(robot: RobotSpec, controller: ControllerSpec) -> Path | None:
-    manifest = DEFAULT_OUT / "manifest.json"
-    if not manifest.is_file():
-        return None
-    try:
-        digest = json.loads(manifest.read_text())["inputs_sha256"]
-    except (ValueError, KeyError):
-        return None
-    return DEFAULT_OUT / "fmu" if digest == inputs_digest(robot, controller) else None
+def compile_fmus(robot: RobotSpec, controller: ControllerSpec, stamp: "Stamp", work: Path,
+                 only: tuple[str, ...] | None = None) -> dict[str, Path]:
+    """Render, compile and zip the FMUs (all three, or those in ``only``) inside the
+    scratch directory ``work``; returns ``{identifier: path of the .fmu}``.
+    Raises :class:`BuildError` if the compiler fails."""
+    specs = [spec for spec in fmu_specs(robot, controller) if only is None or spec.identifier in only]
+    sources = work / "sources"
+    render_fmu_sources(robot, controller, sources, stamp, tuple(s.identifier for s in specs))
+    fmus = {}
+    for spec in specs:
+        binary = compile_fmu(sources / spec.identifier, work / "build" / spec.identifier)
+        fmus[spec.identifier] = work / f"{spec.identifier}.fmu"
+        zip_fmu(sources / spec.identifier, binary, fmus[spec.identifier])
+    return fmus
 
 
-def _tree_digest(root: Path) -> str:
-    h = hashlib.sha256()
-    for path in sorted(p for p in root.rglob("*") if p.is_file()):
-        h.update(str(path.relative_to(root)).encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()
-
-
-def build_fmus(robot: RobotSpec, controller: ControllerSpec, out_dir: str | Path = DEFAULT_FMU_DIR,
-               reuse: bool = False, only: tuple[str, ...] | None = None) -> BuiltFmus:
+def build_fmus(robot: RobotSpec, controller: ControllerSpec, certificate: Certificate,
+               out_dir: str | Path = DEFAULT_FMU_DIR, *, force: bool = False,
+               allow_uncertified: bool = False) -> BuiltFmus:
     """Build ``omr_plant.fmu``, ``omr_pofc.fmu`` and ``omr_rac.fmu`` into ``out_dir``.
 
-    For the built-in robot and controller the checked-in ``generated/fmu`` sources are
-    used; other specs are rendered into a temporary directory first. The output
-    directory is staged and moved into place only when every FMU is complete. With
-    ``reuse``, FMUs already in ``out_dir`` built from identical sources are kept;
-    ``only`` restricts the build to some identifiers (rendered into a temporary tree).
+    Refuses (:class:`CertificateError`) unless ``certificate`` holds or
+    ``allow_uncertified`` is set. The sources are always rendered afresh from the
+    templates (nothing is reused, so nothing can be stale), compiled in a scratch
+    directory and published: only files the tool owns are replaced (``force``
+    overwrites others); the manifest records the build digest and the certificate.
     """
     import tempfile
 
-    digest = inputs_digest(robot, controller)
-    out_dir = Path(out_dir)
-    specs = [spec for spec in fmu_specs(robot, controller) if only is None or spec.identifier in only]
-    fmus = {spec.identifier: out_dir.resolve() / f"{spec.identifier}.fmu" for spec in specs}
-    with tempfile.TemporaryDirectory() as scratch:
-        sources = _checked_in_sources(robot, controller) if only is None else None
-        if sources is None:
-            sources = Path(scratch) / "fmu"
-            render_fmu_sources(robot, controller, sources, digest, only)
-        stamp = _tree_digest(sources)
-        stamp_file = out_dir / "sources.sha256"
-        if reuse and stamp_file.is_file() and stamp_file.read_text().strip() == stamp and \
-                all(p.is_file() for p in fmus.values()):
-            return BuiltFmus(out_dir.resolve(), fmus, digest)
-        with staged_directory(out_dir) as tmp:
-            for spec in specs:
-                binary = compile_fmu(sources / spec.identifier, Path(scratch) / "build" / spec.identifier)
-                zip_fmu(sources / spec.identifier, binary, tmp / f"{spec.identifier}.fmu")
-            write_text(tmp / "sources.sha256", stamp + "\n")
-    return BuiltFmus(out_dir.resolve(), fmus, digest)
+    require_certificate(certificate, allow_uncertified)
+    stamp = make_stamp(robot, controller, certificate)
+    with tempfile.TemporaryDirectory(prefix="omr-fmu-") as scratch:
+        built = compile_fmus(robot, controller, stamp, Path(scratch))
+        about = {"generator": f"omr_codegen {__version__}", "build_sha256": stamp.digest,
+                 "certificate": {"sha256": stamp.certificate_sha256, "holds": certificate.holds,
+                                 "summary": stamp.certificate_summary}}
+        published = publish({p.name: p for p in built.values()}, out_dir, force=force, prune=True, about=about)
+    return BuiltFmus(published.root, {k: published.root / p.name for k, p in built.items()}, stamp.digest)
+
+
+def load_fmus(directory: str | Path, robot: RobotSpec, controller: ControllerSpec,
+              option: str = "--fmus") -> dict[str, Path]:
+    """The FMUs that :func:`build_fmus` wrote into ``directory``, checked to be built
+    from exactly these inputs (robot, controller, templates, generator): never stale.
+    Raises :class:`ConfigError` naming ``option`` otherwise."""
+    root = Path(directory)
+    manifest = root / MANIFEST
+    try:
+        built = json.loads(manifest.read_text("utf-8")).get("build_sha256")
+    except (OSError, ValueError, AttributeError):
+        raise ConfigError(option, str(root), "a directory written by `omr-codegen fmu` (no readable "
+                          f"{MANIFEST})") from None
+    expected = build_digest(robot, controller)
+    if built != expected:
+        raise ConfigError(option, str(root), f"FMUs built from these inputs (its manifest has build sha256 "
+                          f"{str(built)[:12]}, these inputs give {expected[:12]}): rebuild with `omr-codegen fmu`")
+    fmus = {spec.identifier: root / f"{spec.identifier}.fmu" for spec in fmu_specs(robot, controller)}
+    for path in fmus.values():
+        if not path.is_file():
+            raise ConfigError(option, str(root), f"a directory holding {path.name}")
+    return fmus

@@ -8,16 +8,16 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Mapping
 
 import numpy as np
 
+from omr_codegen import __version__
 from omr_codegen.cosim import SIGNALS, Run, simulate
-from omr_codegen.fmu import DEFAULT_FMU_DIR, build_fmus
-from omr_codegen.fsutil import staged_directory, write_text
+from omr_codegen.fsutil import publish, read_tree, write_text
 from omr_codegen.metrics import Indices, run_indices
 from omr_codegen.scenarios import Scenario, load_scenario
-from omr_codegen.spec import ControllerSpec, RobotSpec
+from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
 
 DEFAULT_REPORT_DIR = Path("report")
 
@@ -71,30 +71,35 @@ class ReportResult:
     robot_time: dict[str, float] = field(default_factory=dict)
 
 
-def write_run_csv(run: Run, path: Path) -> None:
-    """Every recorded signal at every sample, one column each."""
+def run_csv(run: Run) -> str:
+    """Every recorded signal at every sample, one column each, as CSV text."""
     rows = np.column_stack([run.data[s] for s in SIGNALS])
     header = ",".join(SIGNALS)
-    lines = [header] + [",".join(f"{v:.9g}" for v in row) for row in rows]
-    write_text(path, "\n".join(lines) + "\n")
+    return "\n".join([header] + [",".join(f"{v:.9g}" for v in row) for row in rows]) + "\n"
 
 
-def make_report(robot: RobotSpec, controller: ControllerSpec, out_dir: str | Path = DEFAULT_REPORT_DIR,
-                progress: Callable[[str], None] | None = None, fmu_dir: str | Path | None = None) -> ReportResult:
+def write_run_csv(run: Run, path: Path) -> None:
+    """Write :func:`run_csv` to ``path``."""
+    write_text(path, run_csv(run))
+
+
+def make_report(robot: RobotSpec, controller: ControllerSpec, fmus: Mapping[str, Path],
+                kd0_pofc_fmu: Path, out_dir: str | Path = DEFAULT_REPORT_DIR, *, force: bool = False,
+                progress: Callable[[str], None] | None = None) -> ReportResult:
     """Run the report's seven co-simulations and write CSV, PNG and ``report.md``.
 
-    The output directory is staged and moved into place only when complete.
+    ``fmus`` are the built plant, POFC and RAC FMUs for ``robot`` and ``controller``
+    (:func:`omr_codegen.fmu.build_fmus`); ``kd0_pofc_fmu`` is the POFC FMU with
+    ``K_d = 0``. Everything is written into a scratch directory and then published
+    into ``out_dir`` (only files the tool owns are replaced; ``force`` overwrites others).
     """
     import tempfile
 
     say = progress or (lambda _: None)
     scenarios = {name: load_scenario(name) for name in ("circle", "lemniscate")}
-    with tempfile.TemporaryDirectory() as scratch, staged_directory(out_dir) as tmp:
-        start = time.perf_counter()
-        fmus = build_fmus(robot, controller, Path(fmu_dir or DEFAULT_FMU_DIR), reuse=True).fmus
-        kd0 = {**fmus, **build_fmus(robot, controller.with_pofc(K_d=(0.0, 0.0, 0.0)), Path(scratch) / "fmu_kd0",
-                                    only=("omr_pofc",)).fmus}
-        say(f"built FMUs in {time.perf_counter() - start:.2f} s")
+    kd0 = {**fmus, "omr_pofc": kd0_pofc_fmu}
+    with tempfile.TemporaryDirectory(prefix="omr-report-") as scratch:
+        tmp = Path(scratch)
         runs: dict[str, Run] = {}
         result = ReportResult(Path(out_dir).resolve(), [], {})
         for i, spec in enumerate(RUNS, 1):
@@ -111,7 +116,10 @@ def make_report(robot: RobotSpec, controller: ControllerSpec, out_dir: str | Pat
         figures = plot_figures(runs, scenarios, tmp)
         say(f"figures in {time.perf_counter() - start:.2f} s")
         write_text(tmp / "report.md", markdown(result, scenarios, figures, robot, controller))
-        result.files = sorted(p.name for p in tmp.iterdir())
+        published = publish(read_tree(tmp), out_dir, force=force, prune=True,
+                            about={"generator": f"omr_codegen {__version__}",
+                                   "inputs_sha256": inputs_digest(robot, controller)})
+        result.root, result.files = published.root, list(published.files)
     return result
 
 

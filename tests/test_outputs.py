@@ -1,0 +1,325 @@
+"""Nothing lost, one line for every bad path: the tool owns only the files it wrote.
+
+Each test names the defect of the landed 0.1 it guards against (issue 9)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from importlib.resources import files
+
+from omr_codegen.fsutil import MANIFEST, TMP_MARK, publish
+
+DATA = Path(str(files("omr_codegen") / "data"))
+
+
+def snapshot(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def one_line(res) -> str:
+    lines = res.err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in res.err, res.err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    """FMUs built once by `omr-codegen fmu`, for the simulate tests."""
+    out = tmp_path_factory.mktemp("fmus") / "fmu"
+    proc = subprocess.run([sys.executable, "-m", "omr_codegen", "fmu", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+# ---------------------------------------------------------------- ownership
+
+def test_generate_into_a_clone_keeps_everything_it_did_not_write(cli, tmp_path):
+    """0.1: `generate --out .` inside a clone deleted .git and src/."""
+    (tmp_path / ".git").mkdir()
+    (tmp_path / ".git" / "HEAD").write_text("ref: refs/heads/main\n")
+    (tmp_path / "src").mkdir()
+    (tmp_path / "src" / "main.c").write_text("int main(void) { return 0; }\n")
+    (tmp_path / "README.md").write_text("mine\n")
+    before = snapshot(tmp_path)
+    res = cli("generate", "--out", str(tmp_path))
+    assert res.code == 0, res.err
+    after = snapshot(tmp_path)
+    assert {k: after[k] for k in before} == before
+    assert "controller/omr_pofc.c" in after and MANIFEST in after
+    owned = json.loads((tmp_path / MANIFEST).read_text())["files"]
+    assert set(owned) == set(after) - set(before) - {MANIFEST}
+
+
+def test_a_file_the_tool_did_not_write_is_refused_then_forced(cli, tmp_path):
+    target = tmp_path / "controller" / "omr_pofc.c"
+    target.parent.mkdir()
+    target.write_text("/* my hand-written controller */\n")
+    res = cli("generate", "--out", str(tmp_path))
+    line = one_line(res)
+    assert res.code == 2 and str(target) in line and "--force" in line
+    assert target.read_text() == "/* my hand-written controller */\n"
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["controller", "omr_pofc.c"], "half-written output"
+    res = cli("generate", "--out", str(tmp_path), "--force")
+    assert res.code == 0, res.err
+    assert "omr_pofc_step" in target.read_text()
+
+
+def test_a_second_simulate_keeps_the_first_runs_csv(cli, tmp_path, fmus):
+    """0.1: a second `simulate --out runs` deleted the first run's CSV."""
+    runs = tmp_path / "runs"
+    for controller in ("pofc", "rac"):
+        res = cli("simulate", "--scenario", "circle", "--controller", controller, "--fmus", str(fmus),
+                  "--out", str(runs))
+        assert res.code == 0, res.err
+    assert sorted(p.name for p in runs.iterdir()) == [MANIFEST, "circle_pofc.csv", "circle_rac.csv"]
+
+
+def test_prune_removes_only_unchanged_files_it_owned(tmp_path):
+    publish({"a.txt": "a\n", "b.txt": "b\n", "c.txt": "c\n"}, tmp_path)
+    (tmp_path / "c.txt").write_text("edited by the user\n")
+    publish({"a.txt": "a2\n"}, tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [MANIFEST, "a.txt", "c.txt"]
+    assert (tmp_path / "c.txt").read_text() == "edited by the user\n"
+
+
+@pytest.mark.parametrize("verb", ["generate", "fmu", "report", "all"])
+def test_out_naming_an_existing_file_is_refused(cli, tmp_path, verb):
+    """0.1: `--out FILE` renamed the file to a hidden name and put a directory there."""
+    path = tmp_path / "taken"
+    path.write_text("precious\n")
+    res = cli(verb, "--out", str(path))
+    line = one_line(res)
+    assert res.code == 2 and "--out" in line and str(path) in line
+    assert path.read_text() == "precious\n" and sorted(p.name for p in tmp_path.iterdir()) == ["taken"]
+
+
+@pytest.mark.parametrize("argv", [("generate", "--out", ""), ("fmu", "--out", ""), ("compile", "--out", ""),
+                                  ("compile", "--generated", ""), ("simulate", "--scenario", "circle",
+                                                                  "--controller", "rac", "--out", "")])
+def test_an_empty_out_is_refused_not_the_default(cli, tmp_path, monkeypatch, argv):
+    """0.1: `--out ""` silently meant the default."""
+    monkeypatch.chdir(tmp_path)
+    res = cli(*argv)
+    assert res.code == 2 and "''" in one_line(res)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_simulate_with_a_robot_writes_only_where_it_was_told(cli, tmp_path, monkeypatch):
+    """0.1: `simulate --robot X --out D` also overwrote ./build/fmu."""
+    from omr_codegen.spec import load_robot
+
+    monkeypatch.chdir(tmp_path)
+    robot = tmp_path / "robot.toml"
+    robot.write_text("".join(f"{k} = {v!r}\n" for k, v in {**load_robot().as_dict(), "m": 30.0}.items()))
+    res = cli("simulate", "--robot", str(robot), "--scenario", "circle", "--controller", "pofc",
+              "--out", str(tmp_path / "runs"))
+    assert res.code == 0, res.err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["robot.toml", "runs"]
+
+
+def test_dead_runs_temporaries_are_removed_by_the_next_run(cli, tmp_path):
+    """0.1: `kill -9` left `.NAME.tmp-*` trees that no later run removed."""
+    out = tmp_path / "out"
+    assert cli("generate", "--out", str(out)).code == 0
+    leftovers = [out / f".omr_pofc.c{TMP_MARK}99999-1", out / "controller" / f".omr_pofc.c{TMP_MARK}99999-2",
+                 out / f".{MANIFEST}{TMP_MARK}99999-3"]
+    for p in leftovers:
+        p.write_text("partial")
+    (out / "controller" / ".my-hidden-file").write_text("mine")
+    assert cli("generate", "--out", str(out)).code == 0
+    assert not any(p.exists() for p in leftovers)
+    assert (out / "controller" / ".my-hidden-file").read_text() == "mine"
+
+
+def test_concurrent_runs_each_succeed_or_refuse_cleanly(tmp_path):
+    """0.1: concurrent runs into one --out crashed with tracebacks."""
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "omr_codegen", "generate", "--out", str(out)]
+    procs = [subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(4)]
+    results = [(p.wait(timeout=600), p.stderr.read()) for p in procs]
+    for code, err in results:
+        assert code in (0, 2) and "Traceback" not in err, err
+        if code == 2:
+            assert len(err.strip().splitlines()) == 1 and "another run holds its lock" in err, err
+    assert any(code == 0 for code, _ in results)
+    assert not [p for p in out.rglob("*") if TMP_MARK in p.name]
+    owned = json.loads((out / MANIFEST).read_text())["files"]
+    assert {k: v for k, v in snapshot(out).items() if k != MANIFEST} == owned
+
+
+# ---------------------------------------------------------------- OSError: one line, exit 2
+
+def test_an_unwritable_output_directory_is_one_line(cli, tmp_path):
+    """Permission denied for real: a mode-555 directory, or for root (which ignores
+    modes) a directory sysfs refuses to create."""
+    if os.geteuid() == 0:
+        out = Path("/sys/kernel/omr-codegen-test-out")
+    else:
+        out = tmp_path / "ro"
+        out.mkdir()
+        out.chmod(0o555)
+    try:
+        res = cli("generate", "--out", str(out))
+        line = one_line(res)
+        assert res.code == 2 and str(out) in line and ("denied" in line or "not permitted" in line), line
+    finally:
+        if out.is_relative_to(tmp_path):
+            out.chmod(0o755)
+
+
+@pytest.mark.parametrize("err", ["ENOSPC", "EROFS", "EACCES", "EIO"])
+def test_a_write_error_midway_is_one_line_and_changes_nothing(cli, tmp_path, monkeypatch, err):
+    """A full disk or a read-only remount in the middle of writing: one line, exit 2,
+    the previous output intact, no temporaries."""
+    import errno
+
+    from omr_codegen import fsutil
+
+    out = tmp_path / "out"
+    assert cli("generate", "--out", str(out)).code == 0
+    before = snapshot(out)
+    real, calls = fsutil._write_atomic, [0]
+
+    def failing(target, data, serial):
+        calls[0] += 1
+        if calls[0] == 5:
+            code = getattr(errno, err)
+            raise OSError(code, os.strerror(code), str(target))
+        return real(target, data, serial)
+
+    monkeypatch.setattr(fsutil, "_write_atomic", failing)
+    res = cli("generate", "--out", str(out), "--robot", str(_robot(tmp_path, m=30.0)))
+    line = one_line(res)
+    assert res.code == 2 and os.strerror(getattr(errno, err)) in line and str(out) in line
+    assert snapshot(out) == before and not [p for p in out.rglob("*") if TMP_MARK in p.name]
+
+
+def _robot(tmp_path: Path, **changes: float) -> Path:
+    from omr_codegen.spec import load_robot
+
+    path = tmp_path / "robot.toml"
+    path.write_text("".join(f"{k} = {v!r}\n" for k, v in {**load_robot().as_dict(), **changes}.items()))
+    return path
+
+
+def test_outputs_under_a_file_are_one_line(cli, tmp_path):
+    (tmp_path / "file").write_text("x")
+    res = cli("generate", "--out", str(tmp_path / "file" / "sub"))
+    assert res.code == 2 and "file" in one_line(res)
+
+
+def test_a_name_too_long_is_one_line(cli, tmp_path):
+    res = cli("generate", "--out", str(tmp_path / ("x" * 300)))
+    assert res.code == 2 and "File name too long" in one_line(res)
+
+
+@pytest.mark.parametrize("path", ["/dev/zero", "/dev/null", "/", "/nonexistent/robot.toml"])
+def test_device_and_missing_robot_files_are_one_line(cli, path):
+    res = cli("verify", "--robot", path)
+    assert res.code == 2 and "--robot" in one_line(res) and path in one_line(res)
+
+
+def test_a_huge_robot_file_is_refused_without_reading_it(cli, tmp_path):
+    big = tmp_path / "big.toml"
+    with open(big, "wb") as fh:
+        fh.truncate(64 << 20)
+    res = cli("verify", "--robot", str(big))
+    assert res.code == 2 and "MiB" in one_line(res)
+
+
+def test_a_closed_stdout_ends_quietly_with_141():
+    proc = subprocess.run(f"{sys.executable} -m omr_codegen derive | head -1", shell=True, capture_output=True,
+                          text=True, executable="/bin/bash", timeout=600,
+                          env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    assert proc.stderr == ""
+    status = subprocess.run(f"set -o pipefail; {sys.executable} -m omr_codegen derive | head -1", shell=True,
+                            capture_output=True, executable="/bin/bash", timeout=600)
+    assert status.returncode == 141 and status.stderr == b""
+
+
+# ---------------------------------------------------------------- numeric extremes, bounded work
+
+@pytest.mark.parametrize("value, needle", [("1" + "0" * 400, "digits"), ("1e308", "1e+12"),
+                                           ("1e-320", "subnormal"), ("inf", "finite"), ("nan", "finite")])
+def test_numeric_extremes_in_a_robot_file(cli, write, value, needle):
+    from omr_codegen.spec import load_robot
+
+    text = "".join(f"{k} = {v!r}\n" for k, v in load_robot().as_dict().items() if k != "m") + f"m = {value}\n"
+    res = cli("verify", "--robot", str(write("r.toml", text)))
+    line = one_line(res)
+    assert res.code == 2 and "m = " in line and needle in line
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (("gains", "--order", "100000", "--omega", "1"), "1 to 8"),
+    (("gains", "--order", "9", "--omega", "1"), "1 to 8"),
+    (("gains", "--order", "1" + "0" * 400, "--omega", "1"), "--order"),
+    (("gains", "--order", "3", "--omega", "1e308"), "--omega"),
+    (("gains", "--order", "3", "--omega", "1e-320"), "--omega"),
+])
+def test_unbounded_or_extreme_gains_are_refused(cli, argv, needle):
+    """0.1: `gains --order 100000` ran for over ten minutes."""
+    res = cli(*argv)
+    assert res.code == 2 and needle in one_line(res)
+
+
+@pytest.mark.parametrize("order", [1, 8])
+def test_json_output_is_strict_json(cli, order):
+    """0.1 printed bare Infinity for large omega; strict parsing refuses it."""
+    res = cli("gains", "--order", str(order), "--omega", "1e30", "--json")
+    if res.code == 0:
+        json.loads(res.out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    else:
+        assert res.code == 2 and "--omega" in one_line(res)
+    for argv in (("verify", "--json"), ("derive", "--json")):
+        out = cli(*argv).out
+        json.loads(out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c} in {argv}"))
+
+
+@pytest.mark.parametrize("body, needle", [
+    ("duration = 1e12\n", "duration"),
+    ('windows = "steady"\n', "windows"),
+    ("[windows]\nsteady = [1e300, 1e301]\n", "windows"),
+])
+def test_scenario_work_and_windows_are_checked_up_front(cli, write, fmus, body, needle):
+    """0.1: `duration = 1e12` tried to allocate the whole run."""
+    text = "\n".join(line for line in (DATA / "scenarios" / "circle.toml").read_text().splitlines()
+                     if not line.startswith(("duration", "[windows]", "steady")))
+    text = text.replace("[reference]", "duration = 30.0\n[reference]") if "duration" not in body else text
+    path = write("s.toml", body + text + "\n") if not body.startswith("[") else write("s.toml", text + "\n" + body)
+    res = cli("simulate", "--scenario", str(path), "--controller", "rac", "--fmus", str(fmus), "--out",
+              str(path.parent / "o"))
+    line = one_line(res)
+    assert res.code == 2 and needle in line
+
+
+# ---------------------------------------------------------------- the certificate gates the output
+
+@pytest.mark.parametrize("key, value, check", [("omega_o", "[1e200, 16.0, 4.0]", "finite"),
+                                              ("Lambda", "[1e308, 16.0, 4.0]", "finite"),
+                                              ("T_s", "0.2", "sample time")])
+def test_generate_refuses_what_the_certificate_rejects(cli, write, tmp_path, key, value, check):
+    """0.1: `omega_o = 1e200` baked lambda_0 = inf into the header; `T_s = 1e-9` crashed."""
+    text = (DATA / "controller.toml").read_text()
+    lines = [f"{key} = {value}" if line.split("=")[0].strip() == key else line for line in text.splitlines()]
+    path = write("c.toml", "\n".join(lines) + "\n")
+    for verb in ("verify", "generate", "fmu"):
+        res = cli(verb, "--controller-config", str(path), *(() if verb == "verify" else ("--out", str(tmp_path / verb))))
+        assert res.code == 1, (verb, res.out, res.err)
+        assert check in (res.err + res.out).lower(), (verb, res.err, res.out)
+        if verb != "verify":
+            assert not (tmp_path / verb).exists(), f"{verb} wrote output for an uncertified controller"
+    res = cli("generate", "--controller-config", str(path), "--out", str(tmp_path / "g"), "--allow-uncertified")
+    assert res.code == 0, res.err
+    header = (tmp_path / "g" / "controller" / "omr_pofc.h").read_text()
+    assert "Certificate sha256: " in header and ": FAILS (" in header
