@@ -1,8 +1,9 @@
 """Independent NumPy implementations of the discrete POFC and RAC laws.
 
-Written from READING.md and the paper's printed formulas, not from omr_codegen:
-B from eq. 1 as printed, gains from math.comb, the observer matrices typed from
-the reconstructed eq. 9, the ZOH by scipy.linalg.expm, and B^-1 by a linear solve.
+Written from docs/paper-decisions.md (sections 2, 4-6) and the paper's printed
+formulas, not from omr_codegen: B from eq. 1 as printed, gains from math.comb, the
+observer matrices typed from the reconstructed eq. 9, the ZOH by scipy.linalg.expm,
+and B^-1 by a linear solve.
 """
 
 from __future__ import annotations

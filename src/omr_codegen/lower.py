@@ -2,7 +2,7 @@
 
 Three discrete-time kernels come out of here:
 
-- :func:`pofc_step`: one sample of POFC (READING.md section 3). The observer
+- :func:`pofc_step`: one sample of POFC (docs/paper-decisions.md sections 4-5). The observer
   (reconstructed eq. 9) is linear and time-invariant per channel, so it is
   discretised **exactly** under a zero-order hold of its inputs ``e`` and ``tau``
   over the sample (the matrix exponential is computed at generation time, in
@@ -13,7 +13,7 @@ Three discrete-time kernels come out of here:
   ``B(theta) u_clipped``, so saturation does not wind it up. Only ``L_0`` of the
   robot enters.
 - :func:`rac_step`: resolved acceleration control, the model-based baseline
-  (READING.md section 4), with every nominal parameter of the robot.
+  (docs/paper-decisions.md section 6), with every nominal parameter of the robot.
 - :func:`plant_rhs` and :func:`plant_rk4`: the plant of eq. 1 plus the effects it
   leaves out (see :func:`plant_acceleration`), with the parameters as run-time inputs.
 """

@@ -35,7 +35,7 @@ import sympy as sp
 from omr_codegen.errors import ModelError
 from omr_codegen.spec import RobotSpec
 
-#: Drive-direction angles of wheels 1, 2, 3 in the body frame (READING.md section 1).
+#: Drive-direction angles of wheels 1, 2, 3 in the body frame (docs/paper-decisions.md section 2).
 WHEEL_DRIVE_ANGLES = (2 * sp.pi / 3, -2 * sp.pi / 3, sp.Integer(0))
 
 #: Physical parameter symbols, positive, named like the paper's.

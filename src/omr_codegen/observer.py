@@ -2,7 +2,7 @@
 
 Per channel (x, y, theta) the observer of order ``p`` has the states
 ``e1_hat, e2_hat, w1_hat, ..., wp_hat``. The paper's printed eq. 9 lost the input
-of the second line; READING.md section 3 restores it::
+of the second line; docs/paper-decisions.md section 4 restores it::
 
     d/dt e1_hat = e2_hat - Lambda e1_hat + (lambda_{p+1} - Lambda) e_tilde
     d/dt e2_hat = tau + w1_hat + lambda_p e_tilde          (tau, w1_hat restored)

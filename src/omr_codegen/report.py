@@ -21,7 +21,7 @@ from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
 
 DEFAULT_REPORT_DIR = Path("report")
 
-#: The paper's hardware results (READING.md section 5).
+#: The paper's hardware results (docs/paper-decisions.md section 9).
 PAPER_TABLE2 = {"rac": (0.979, 1.972, 0.511, 0.132), "pofc": (0.360, 0.202, 0.012, 0.021)}
 PAPER_TABLE3 = {  # (IAE_xy WT, W, IAE_theta WT, W, MAE_xy WT, W, MAE_theta WT, W)
     "rac": (0.147, 0.538, 0.136, 0.637, 0.012, 0.035, 0.011, 0.094),
