@@ -323,3 +323,24 @@ def test_generate_refuses_what_the_certificate_rejects(cli, write, tmp_path, key
     assert res.code == 0, res.err
     header = (tmp_path / "g" / "controller" / "omr_pofc.h").read_text()
     assert "Certificate sha256: " in header and ": FAILS (" in header
+
+
+# ---------------------------------------------------------------- FMU errors
+
+def test_an_fmu_error_is_one_line_naming_the_fmu_the_time_and_its_log(fmus):
+    """0.1: `FMICallException: fmi2DoStep failed with status 3`, a traceback."""
+    import dataclasses
+
+    from omr_codegen.cosim import simulate
+    from omr_codegen.errors import FmuError
+    from omr_codegen.fmu import load_fmus
+    from omr_codegen.scenarios import load_scenario
+    from omr_codegen.spec import load_controller, load_robot
+
+    scenario = load_scenario("circle")
+    bad = dataclasses.replace(scenario, plant={**scenario.plant, "tau_coulomb": -1.0})
+    with pytest.raises(FmuError) as info:
+        simulate(bad, "pofc", load_fmus(fmus, load_robot(), load_controller()))
+    line = info.value.line()
+    assert line.startswith("omr_plant.fmu: fmi2ExitInitializationMode failed") and "t = 0 s" in line and "tau_coulomb" in line, line
+    assert info.value.exit_status == 3 and "\n" not in line

@@ -16,6 +16,7 @@ from __future__ import annotations
 import ctypes
 import shutil
 import tempfile
+import weakref
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,11 +39,31 @@ fmi2Real = ctypes.c_double
 fmi2VR = ctypes.c_uint
 
 
+#: Live instances by instance name, for :func:`_dispatch_log`.
+_INSTANCES: dict[str, "weakref.ref[Slave]"] = {}
+
+
+def _dispatch_log(env, name, status, category, message) -> None:
+    """The one logger every instance gets. FMPy's native proxy (which formats the
+    variadic message) keeps a single logger for the process, the last one registered,
+    so per-instance loggers would receive each other's messages; this one routes each
+    message by the instance name the FMU passes back."""
+    ref = _INSTANCES.get(name.decode("utf-8", "replace") if name else "")
+    slave = ref() if ref is not None else None
+    if slave is not None:
+        slave.messages.append((int(status), message.decode("utf-8", "replace")))
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_dispatch_log)
+
+
 class Slave:
     """One FMU instance through FMPy's low-level API, with variables by name.
 
     Log messages are collected in :attr:`messages` as ``(status, text)``. The FMU is
-    extracted into a private temporary directory, removed by :meth:`close`.
+    extracted into a private temporary directory, removed by :meth:`close`. Instance
+    names are made unique in the process (a suffix ``#N`` where needed), since log
+    messages are routed by them.
     """
 
     def __init__(self, fmu: str | Path, instance_name: str | None = None, logging_on: bool = False):
@@ -54,10 +75,17 @@ class Slave:
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.identifier = self.md.coSimulation.modelIdentifier
         self.messages: list[tuple[int, str]] = []
+        name = base = instance_name or self.identifier
+        serial = 1
+        while name in _INSTANCES and _INSTANCES[name]() is not None:
+            serial += 1
+            name = f"{base}#{serial}"
+        self.instance_name = name
+        _INSTANCES[name] = weakref.ref(self)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._tmp, modelIdentifier=self.identifier,
-                             instanceName=instance_name or self.identifier)
+                             instanceName=name)
         self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+        self._callbacks.logger = _LOGGER
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         from fmpy.logging import addLoggerProxy
@@ -65,9 +93,6 @@ class Slave:
         addLoggerProxy(ctypes.byref(self._callbacks))
         self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
         self._open = True
-
-    def _log(self, env, name, status, category, message) -> None:
-        self.messages.append((int(status), message.decode("utf-8", "replace")))
 
     def last_error(self) -> str:
         """The FMU's latest error (or other) log message, for an error line."""
@@ -100,6 +125,8 @@ class Slave:
             except Exception:  # noqa: BLE001 - terminating an instance in error state may fail
                 pass
             self.fmu.freeInstance()
+            if _INSTANCES.get(self.instance_name, lambda: None)() is self:
+                del _INSTANCES[self.instance_name]
             shutil.rmtree(self._tmp, ignore_errors=True)
 
     def __enter__(self) -> "Slave":
