@@ -1,0 +1,47 @@
+"""A non-editable install generates from outside the source tree (0.1's wheel had no
+templates, so only an editable install could generate)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_a_wheel_installed_into_a_fresh_venv_generates(tmp_path):
+    wheels = tmp_path / "wheels"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
+                    "-w", str(wheels), str(ROOT)], check=True, capture_output=True, timeout=600)
+    (wheel,) = wheels.glob("omr_codegen-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    templates = sorted(n for n in names if "/templates/" in n)
+    shipped = sorted("omr_codegen/" + str(p.relative_to(ROOT / "src" / "omr_codegen"))
+                     for p in (ROOT / "src" / "omr_codegen" / "templates").rglob("*") if p.is_file())
+    assert templates == shipped
+
+    # A fresh venv: its own site-packages holds the wheel; the dependencies come from
+    # this interpreter's site-packages (added by a .pth, which does not run this
+    # checkout's editable-install hook), so nothing of the source tree is importable.
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=600)
+    site = venv / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(site),
+                    str(wheel)], check=True, capture_output=True, timeout=600)
+    (site / "zz_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    python = venv / "bin" / "python"
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    where = subprocess.run([str(python), "-c", "import omr_codegen, omr_codegen.emit as e; "
+                            "print(omr_codegen.__file__); print(e.TEMPLATES)"],
+                           cwd=work, capture_output=True, text=True, check=True, timeout=600).stdout.split()
+    assert all(Path(p).is_relative_to(site) for p in where), where
+    proc = subprocess.run([str(python), "-m", "omr_codegen", "generate", "--out", "out"], cwd=work,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    # The installed generator produces exactly the checked-in tree.
+    for rel in ("controller/omr_pofc.h", "controller/omr_pofc.c", "fmu/omr_plant/sources/fmi2_glue.c"):
+        assert (work / "out" / rel).read_bytes() == (ROOT / "generated" / rel).read_bytes(), rel
