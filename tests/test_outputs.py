@@ -344,3 +344,38 @@ def test_an_fmu_error_is_one_line_naming_the_fmu_the_time_and_its_log(fmus):
     line = info.value.line()
     assert line.startswith("omr_plant.fmu: fmi2ExitInitializationMode failed") and "t = 0 s" in line and "tau_coulomb" in line, line
     assert info.value.exit_status == 3 and "\n" not in line
+
+
+# ---------------------------------------------------------------- build failures: exit 3, not a ConfigError
+
+def test_a_compiler_error_is_a_build_error_naming_it(cli, tmp_path):
+    """0.1 reported a compiler failure as a ConfigError (exit 2, 'bad input')."""
+    tree = tmp_path / "gen"
+    assert cli("generate", "--out", str(tree)).code == 0
+    source = tree / "controller" / "omr_rac.c"
+    source.write_text(source.read_text() + "\nthis is not C;\n")
+    res = cli("compile", "--generated", str(tree), "--out", str(tmp_path / "build"))
+    line = one_line(res)
+    assert res.code == 3 and "omr_rac.c" in line and "error" in line, line
+    assert not (tmp_path / "build").exists()
+
+
+def test_a_missing_compiler_is_a_build_error(cli, tmp_path, monkeypatch):
+    monkeypatch.setenv("OMR_CC", str(tmp_path / "no-such-cc"))
+    res = cli("fmu", "--out", str(tmp_path / "fmu"))
+    line = one_line(res)
+    assert res.code == 3 and "no-such-cc" in line and "OMR_CC" in line, line
+    assert not (tmp_path / "fmu").exists()
+
+
+def test_a_hostile_manifest_cannot_reach_outside_the_directory(tmp_path):
+    outside = tmp_path / "victim.txt"
+    outside.write_text("keep me\n")
+    out = tmp_path / "out"
+    publish({"a.txt": "a\n"}, out)
+    manifest = json.loads((out / MANIFEST).read_text())
+    manifest["files"].update({"../victim.txt": "", str(outside): "", "b/../../victim.txt": ""})
+    (out / MANIFEST).write_text(json.dumps(manifest))
+    publish({"a.txt": "a2\n"}, out)  # prunes what the manifest says it owned and no longer produces
+    assert outside.read_text() == "keep me\n"
+    assert set(json.loads((out / MANIFEST).read_text())["files"]) == {"a.txt"}

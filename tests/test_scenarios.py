@@ -63,3 +63,57 @@ def test_bad_scenario_files_name_the_field(tmp_path, edit, field):
 def test_unknown_scenario_name():
     with pytest.raises(ConfigError, match="circle, lemniscate"):
         load_scenario("square")
+
+
+def _edited(tmp_path, name: str, edit) -> "object":
+    import tomllib
+    from importlib.resources import files
+
+    table = tomllib.loads((files("omr_codegen") / "data" / "scenarios" / f"{name}.toml").read_text())
+    edit(table)
+    lines = [f"{k} = {v!r}" for k, v in table.items() if not isinstance(v, dict)]
+    for section, sub in table.items():
+        if isinstance(sub, dict):
+            lines.append(f"[{section}]")
+            lines += [f"{k} = {v!r}".replace("'", '"') for k, v in sub.items()]
+    path = tmp_path / f"{name}_edited.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_window_between_two_samples_is_refused_by_key(tmp_path):
+    from omr_codegen.scenarios import check_sampling
+
+    path = _edited(tmp_path, "circle", lambda t: t["windows"].update(blink=[15.001, 15.009]))
+    scenario = load_scenario(path)
+    with pytest.raises(ConfigError) as info:
+        check_sampling(scenario, 0.01)
+    assert "windows.blink" in info.value.line() and str(path) in info.value.line()
+    check_sampling(scenario, 0.001)  # at 1 ms it holds samples
+
+
+@pytest.mark.parametrize("windows, needle", [("steady", "[windows]"), ({"steady": "15-30"}, "windows.steady"),
+                                             ({"steady": [15, 40]}, "windows.steady"),
+                                             ({"steady": [20, 15]}, "windows.steady")])
+def test_windows_of_the_wrong_shape_are_refused_by_key(tmp_path, windows, needle):
+    def edit(table):
+        del table["windows"]
+        if isinstance(windows, dict):
+            table["windows"] = windows
+        else:
+            table["windows_marker"] = None
+
+    path = _edited(tmp_path, "circle", edit)
+    text = path.read_text().replace("windows_marker = None", f"windows = {windows!r}".replace("'", '"'))
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    assert needle in info.value.line()
+
+
+def test_a_payload_after_the_run_is_a_warning(tmp_path):
+    path = _edited(tmp_path, "lemniscate", lambda t: t["payload"].update(time=130.0))
+    scenario = load_scenario(path)
+    (warning,) = scenario.warnings
+    assert "payload.time = 130" in warning and "never applies" in warning
+    assert load_scenario("lemniscate").warnings == ()

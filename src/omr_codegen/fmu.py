@@ -293,7 +293,11 @@ def compile_fmu(source_root: Path, work: Path) -> Path:
     compiler, extra = os.environ.get("OMR_CC", "gcc"), os.environ.get("OMR_EXTRA_CFLAGS", "").split()
     cmd = [compiler, *CFLAGS, *extra, "-shared", f"-I{source_root / 'sources'}", f"-I{FMI_HEADERS}", "-o",
            str(binary), *map(str, sources), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError as exc:  # no such compiler, or not executable
+        raise BuildError(compiler, f"the sources of {identifier}",
+                         f"a C compiler to run ({exc.strerror}; set OMR_CC to one)") from None
     if proc.returncode != 0:
         errors = [line for line in proc.stderr.splitlines() if "error" in line] or proc.stderr.splitlines()
         raise BuildError(compiler, f"the sources of {identifier}",

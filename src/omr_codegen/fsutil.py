@@ -99,8 +99,23 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def _safe_name(name: str) -> bool:
+    """A manifest entry the tool may act on: a plain relative path inside the directory."""
+    rel = Path(name)
+    return (bool(name) and not rel.is_absolute() and ".." not in rel.parts and name != MANIFEST
+            and TMP_MARK not in name and "\x00" not in name)
+
+
 def owned_files(root: Path) -> dict[str, str]:
-    """The files the tool owns under ``root``: relative path -> SHA-256 (or '' unknown)."""
+    """The files the tool owns under ``root``: relative path -> SHA-256 (or '' unknown).
+
+    Entries that are not plain relative paths inside ``root`` (a damaged or hostile
+    manifest naming ``../x`` or ``/etc/x``) are ignored: the tool never acts outside
+    the directory."""
+    return {k: v for k, v in _read_manifest(root).items() if _safe_name(k)}
+
+
+def _read_manifest(root: Path) -> dict[str, str]:
     manifest = root / MANIFEST
     try:
         data = json.loads(manifest.read_text("utf-8"))
@@ -189,7 +204,7 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, for
     names = sorted(files)
     for name in names:
         rel = Path(name)
-        if rel.is_absolute() or ".." in rel.parts or name in (MANIFEST,) or TMP_MARK in name:
+        if not _safe_name(name):
             raise ValueError(f"not a relative output path: {name}")
     root.mkdir(parents=True, exist_ok=True)
     with _Lock(root, option):
