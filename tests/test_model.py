@@ -86,5 +86,43 @@ def test_eom_residual_is_linear_in_inputs(model):
     assert res.jacobian(sp.Matrix(U)) == -model.B
 
 
-def test_derive_is_cached_and_pure():
-    assert derive() is derive()
+DERIVED_FIELDS = ("M", "C", "D", "B", "p0", "p1", "p2", "wheel_map", "contact_jacobians", "kinetic_energy",
+                  "phi_dots")
+
+#: Run in a fresh interpreter: derive and print every field of the model, serialised.
+FRESH_DERIVE = f"""
+import json, sympy
+from omr_codegen.model import derive
+m = derive()
+print(json.dumps({{f: sympy.srepr(getattr(m, f)) for f in {DERIVED_FIELDS!r}}}))
+"""
+
+
+def serialised(model) -> dict[str, str]:
+    """Every field of a derived model as SymPy's exact, reconstructible ``srepr`` text."""
+    return {f: sp.srepr(getattr(model, f)) for f in DERIVED_FIELDS}
+
+
+def test_derive_is_pure(model, tmp_path):
+    """derive() depends on nothing but its code: deriving again with the cache cleared, and
+    in a fresh interpreter started in another directory (one holding a robot.toml with other
+    values, and a different hash seed), gives the same expressions, term for term."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    expected = serialised(model)
+    derive.cache_clear()
+    again = derive()
+    assert again is not model, "the cache was not cleared: this would compare an object with itself"
+    assert serialised(again) == expected
+
+    (tmp_path / "robot.toml").write_text("m = 105.0\nL_0 = 0.3\n")
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    proc = subprocess.run([sys.executable, "-c", FRESH_DERIVE], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    fresh = json.loads(proc.stdout)
+    for field in DERIVED_FIELDS:
+        assert fresh[field] == expected[field], f"{field} differs when derived in a fresh process"
