@@ -62,16 +62,33 @@ def test_error_dynamics_matrix_is_a_companion_of_eq10():
     assert sp.expand(F.charpoly(s).as_expr() - eta) == 0
 
 
-def test_wrong_gain_is_detected():
-    """A check that could fail: a perturbed omega does not give (s + omega)^(p+2)."""
-    system = observer_system(2)
-    from omr_codegen.observer import observer_matrix
+def test_the_verifier_accepts_the_placed_gains_given_explicitly():
+    cert = verify_observer(2, 16.0, gains=observer_gains(2, 16.0))
+    assert cert.holds, cert.failures
 
-    gains = observer_gains(2, 16)
-    gains[1] += 1
-    s = sp.Symbol("s")
-    poly = observer_matrix(system).subs(dict(zip(system.lam, gains))).charpoly(s).as_expr()
-    assert sp.expand(poly - (s + 16) ** 4) != 0
+
+@pytest.mark.parametrize("index", range(4))
+@pytest.mark.parametrize("delta", [1, -1e-6])
+def test_the_verifier_rejects_a_gain_vector_with_one_gain_perturbed(index, delta):
+    """verify_observer must say no when any one lambda_i is off, however slightly: the
+    polynomial check fails and names the expected (s + omega)^4."""
+    gains = observer_gains(2, 16.0)
+    gains[index] += delta
+    cert = verify_observer(2, 16.0, gains=gains, channel="x")
+    assert not cert.holds
+    (failure,) = cert.failures
+    assert failure.name == "observer polynomial = (s + omega)^4 (x)"
+    assert "expected (s + 16)**4" in failure.detail
+
+
+def test_the_verifier_rejects_gains_placed_for_another_omega():
+    cert = verify_observer(2, 16.0, gains=observer_gains(2, 4.0))
+    assert [c.name for c in cert.failures] == ["observer polynomial = (s + omega)^4"]
+
+
+def test_a_gain_vector_of_the_wrong_length_is_refused():
+    with pytest.raises(ConfigError):
+        verify_observer(2, 16.0, gains=observer_gains(2, 16.0)[:3])
 
 
 @pytest.mark.parametrize("order, omega", [(0, 1.0), (-1, 1.0), (2, 0.0), (2, -3.0), (2, float("nan")), (2, float("inf"))])

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Sequence
 
 import sympy as sp
 
@@ -124,15 +124,21 @@ def observer_matrix(system: ObserverSystem) -> sp.Matrix:
 
 
 def verify_observer(order: int, omega: sp.Expr | float, form: Form = "reconstructed",
-                    channel: str = "") -> Certificate:
+                    channel: str = "", gains: Sequence[sp.Expr | float] | None = None) -> Certificate:
     """Prove that the observer's error polynomial is ``(s + omega)^(p+2)``.
 
     Two checks: the error dynamics are autonomous (independent of the estimates and
     of tau), and the characteristic polynomial of the observer matrix, with the
-    gains of :func:`observer_gains`, equals ``(s + omega)^(p+2)``.
+    gains ``[lambda_0, ..., lambda_{p+1}]`` (by default those of
+    :func:`observer_gains`), equals ``(s + omega)^(p+2)``. Raises
+    :class:`ConfigError` if ``gains`` does not hold ``order + 2`` values.
     """
     system = observer_system(order, form)
-    gains = dict(zip(system.lam, observer_gains(order, omega)))
+    if gains is None:
+        gains = observer_gains(order, omega)
+    elif len(gains) != order + 2:
+        raise ConfigError("gains", list(gains), f"{order + 2} observer gains lambda_0 .. lambda_{order + 1}")
+    gains = dict(zip(system.lam, (_exact(g) for g in gains)))
     label = f" ({channel})" if channel else ""
     F, residual = error_dynamics(system)
     autonomous = all(r == 0 for r in residual)
