@@ -175,11 +175,38 @@ def test_no_leaks_over_cosimulation_and_1000_instantiate_free_cycles(fmus, tmp_p
                           capture_output=True, text=True, timeout=900)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-3000:]
-    assert "samples: 1000, cycles: 1000" in out
-    assert "ERROR SUMMARY: 0 errors" in out
-    assert "All heap blocks were freed" in out or ("definitely lost: 0 bytes" in out and "indirectly lost: 0 bytes" in out)
-    record("valgrind", {"cosimulation_samples": 1000, "instantiate_free_cycles": 1000, "definitely_lost": 0,
-                        "indirectly_lost": 0, "memcheck_errors": 0})
+    figures = valgrind_figures(out)
+    record("valgrind", figures)
+    assert figures["cosimulation_samples"] == 1000 and figures["instantiate_free_cycles"] == 1000, figures
+    assert figures["memcheck_errors"] == 0, out[-3000:]
+    assert figures["definitely_lost"] == 0 and figures["indirectly_lost"] == 0, out[-3000:]
+
+
+def valgrind_figures(out: str) -> dict[str, int]:
+    """What the leak driver and memcheck reported, parsed from their output. With no leak
+    at all memcheck prints "All heap blocks were freed" instead of a leak summary."""
+    def count(pattern: str) -> int:
+        match = re.search(pattern, out)
+        assert match, f"no {pattern!r} in the valgrind output:\n{out[-3000:]}"
+        return int(match.group(1).replace(",", ""))
+
+    freed = "All heap blocks were freed" in out
+    driver = re.search(r"samples: (\d+), cycles: (\d+)", out)
+    assert driver, out[-3000:]
+    return {"cosimulation_samples": int(driver.group(1)), "instantiate_free_cycles": int(driver.group(2)),
+            "memcheck_errors": count(r"ERROR SUMMARY: ([\d,]+) errors"),
+            "definitely_lost": 0 if freed else count(r"definitely lost: ([\d,]+) bytes"),
+            "indirectly_lost": 0 if freed else count(r"indirectly lost: ([\d,]+) bytes")}
+
+
+def test_valgrind_figures_are_parsed_not_assumed():
+    leaky = ("samples: 1000, cycles: 999\n==1== LEAK SUMMARY:\n==1==    definitely lost: 1,024 bytes in 2 blocks\n"
+             "==1==    indirectly lost: 48 bytes in 1 blocks\n==1== ERROR SUMMARY: 3 errors from 3 contexts\n")
+    assert valgrind_figures(leaky) == {"cosimulation_samples": 1000, "instantiate_free_cycles": 999,
+                                       "memcheck_errors": 3, "definitely_lost": 1024, "indirectly_lost": 48}
+    clean = "samples: 5, cycles: 7\n==1== All heap blocks were freed -- no leaks are possible\n" \
+            "==1== ERROR SUMMARY: 0 errors from 0 contexts\n"
+    assert valgrind_figures(clean)["definitely_lost"] == 0
 
 
 # --------------------------------------------------------------------------- #
@@ -187,15 +214,45 @@ def test_no_leaks_over_cosimulation_and_1000_instantiate_free_cycles(fmus, tmp_p
 # --------------------------------------------------------------------------- #
 
 
+#: One finding per line on stderr, in a form this file parses (and nothing else matches).
+CPPCHECK_TEMPLATE = "omr-finding|{file}|{line}|{severity}|{id}|{message}"
+CPPCHECK_ARGS = ["--enable=warning,style,performance,portability", "--std=c99", "--inline-suppr", "--quiet",
+                 "--suppress=missingIncludeSystem", f"--template={CPPCHECK_TEMPLATE}"]
+
+
+def cppcheck_findings(sources: list[Path], include: list[Path]) -> list[dict[str, str]]:
+    """Run cppcheck on ``sources``; returns each finding parsed from its output."""
+    proc = subprocess.run(["cppcheck", *CPPCHECK_ARGS, *(f"-I{d}" for d in include), *map(str, sources)],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, f"cppcheck itself failed:\n{proc.stdout}{proc.stderr}"
+    found = []
+    for line in (proc.stdout + proc.stderr).splitlines():
+        if line.startswith("omr-finding|"):
+            _, file, lineno, severity, ident, message = line.split("|", 5)
+            found.append({"file": file, "line": lineno, "severity": severity, "id": ident, "message": message})
+    return found
+
+
+@pytest.mark.skipif(not have("cppcheck"), reason="cppcheck not installed")
+def test_cppcheck_counts_the_findings_of_a_defective_file(tmp_path):
+    """The parser is not blind: a file with two known defects yields (at least) both."""
+    bad = tmp_path / "bad.c"
+    bad.write_text("int f(int k) {\n    int a[4];\n    int u;\n    a[4] = k;\n    return a[0] + u;\n}\n")
+    ids = {f["id"] for f in cppcheck_findings([bad], [])}
+    assert {"arrayIndexOutOfBounds", "uninitvar"} <= ids, ids
+
+
 @pytest.mark.skipif(not have("cppcheck"), reason="cppcheck not installed")
 def test_cppcheck_is_clean():
-    proc = subprocess.run(["cppcheck", "--enable=warning,style,performance,portability", "--std=c99",
-                           "--inline-suppr", "--error-exitcode=1", "--quiet", "--suppress=missingIncludeSystem",
-                           f"-I{CONTROLLER}", f"-I{FMI_HEADERS}", *map(str, c_sources())],
-                          capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    sources = c_sources()
+    found = cppcheck_findings(sources, [CONTROLLER, FMI_HEADERS])
+    suppressions = sum(p.read_text().count("cppcheck-suppress") for p in sources)
     version = subprocess.check_output(["cppcheck", "--version"], text=True).strip()
-    record("cppcheck", {"version": version, "files": len(c_sources()), "findings": 0, "suppressions": 0})
+    record("cppcheck", {"version": version, "files": len(sources), "findings": len(found),
+                        "suppressions": suppressions, "list": found})
+    assert not found, "\n".join(f"{f['file']}:{f['line']}: {f['severity']} {f['id']}: {f['message']}"
+                                 for f in found)
+    assert suppressions == 0, "inline cppcheck suppressions in the generated C"
 
 
 @pytest.mark.parametrize("compiler", COMPILERS)
