@@ -14,6 +14,7 @@ import numpy as np
 
 from omr_codegen import __version__
 from omr_codegen.cosim import SIGNALS, Run, simulate
+from omr_codegen.errors import ConfigError
 from omr_codegen.fsutil import publish, read_tree, write_text
 from omr_codegen.metrics import Indices, run_indices
 from omr_codegen.scenarios import Scenario, load_scenario
@@ -27,6 +28,8 @@ PAPER_TABLE3 = {  # (IAE_xy WT, W, IAE_theta WT, W, MAE_xy WT, W, MAE_theta WT, 
     "rac": (0.147, 0.538, 0.136, 0.637, 0.012, 0.035, 0.011, 0.094),
     "pofc": (0.058, 0.075, 0.032, 0.053, 0.005, 0.006, 0.005, 0.007),
 }
+#: The prototype's encoders, counts per motor turn (section 4).
+PAPER_ENCODER_COUNTS = 1024
 
 
 @dataclass(frozen=True)
@@ -193,8 +196,10 @@ def plot_figures(runs: dict[str, Run], scenarios: dict[str, Scenario], out: Path
         for sig, col in (("e_x", "C0"), ("e_y", "C1"), ("e_theta", "C2")):
             a.plot(w["t"], w[sig], color=col, lw=0.8, label=f"{sig} with payload")
             a.plot(wt["t"], wt[sig], ":", color=col, lw=0.8, label=f"{sig} without")
-        a.axvline(lem.payload["time"] if lem.payload else 60.0, color="k", lw=0.6)
-        a.set(xlabel="t (s)", ylabel="error (m, rad)", title="(c) tracking errors (payload at the line)")
+        if lem.payload:
+            a.axvline(lem.payload["time"], color="k", lw=0.6)
+        a.set(xlabel="t (s)", ylabel="error (m, rad)",
+              title="(c) tracking errors" + (" (payload at the line)" if lem.payload else ""))
         a.legend(fontsize=7, ncol=2)
         name = "RAC" if key == "rac" else "POFC"
         fig.suptitle(f"Lemniscate, {name} (paper Fig. {paper_fig}), co-simulated. Windows: {_window_note(lem)}",
@@ -238,78 +243,223 @@ def _ratio(a: float, b: float) -> str:
     return f"{100 * a / b:.0f} %" if b > 0 else "n/a"
 
 
-def findings(ix: dict[str, list[Indices]]) -> list[str]:
-    """The paper's three claims, each answered from the simulated numbers."""
+#: A K_d = 0 run counts as "nearly unchanged" when no whole-run IAE moves by more than this.
+NEARLY_UNCHANGED = 0.25
+
+#: The window names the scenario files define (``[windows]``) and the report reads.
+STEADY, AFTER_PAYLOAD, WHOLE_RUN = "steady", "after_payload", "whole run"
+
+
+def _window(scenario: Scenario, name: str) -> tuple[float, float]:
+    """``(t_start, t_end)`` of a scenario's named window (the whole run included)."""
+    for n, a, b in scenario.all_windows():
+        if n == name:
+            return a, b
+    raise ConfigError(f"windows.{name}", "<missing>", "the window [t_start, t_end] the report reads", scenario.where)
+
+
+def _span(scenario: Scenario, name: str) -> str:
+    a, b = _window(scenario, name)
+    return f"{a:g}-{b:g} s"
+
+
+def _gain(values: tuple[float, ...]) -> str:
+    """One number when every channel has it, else the list."""
+    return f"{values[0]:g}" if len(set(values)) == 1 else "[" + ", ".join(f"{v:g}" for v in values) + "]"
+
+
+def _hardware_ratios() -> tuple[float, float]:
+    """The least and the largest of RAC's indices over POFC's on the circle (Table 2)."""
+    circle = [r / p for r, p in zip(PAPER_TABLE2["rac"], PAPER_TABLE2["pofc"])]
+    return min(circle), max(circle)
+
+
+@dataclass(frozen=True)
+class Facts:
+    """The numbers the report's prose quotes, each computed from the robot, the
+    controller, the scenarios, the derived model or the plant FMU's spec.
+
+    SI units unless the name says otherwise; ``M_*``, ``D_*`` are eq. 1's entries in
+    V s^2/m (V s^2/rad for theta) and V s/m; ``*_volts`` are generalized forces
+    divided by ``p2`` (the rim force per volt), as eq. 1's ``tau``.
+    """
+
+    m: float
+    reflected_mass: float
+    M_xx: float
+    M_thth: float
+    D_xx: float
+    circle_speed: float
+    circle_rate: float
+    circle_t_rotate: float
+    damping_volts: float
+    friction_volts: float
+    friction_scenario: str
+    tau_coulomb: dict[str, float]
+    c_roll: dict[str, float]
+    u_deadband: dict[str, float]
+    payload_mass: float
+    payload_time: float
+    load_factor: float
+    payload_M_xx_change: float
+    observer_times: dict[float, float]
+    h_max: float
+    rim_resolution: float
+
+
+def facts(robot: RobotSpec, controller: ControllerSpec, scenarios: dict[str, Scenario]) -> Facts:
+    """Compute :class:`Facts` (the model is derived once per process and cached)."""
+    from omr_codegen.fmu import plant_spec
+    from omr_codegen.lower import GRAVITY
+    from omr_codegen.model import derive, numeric_matrices, substitutions
+
+    model = derive()
+    num = numeric_matrices(model, robot)
+    subs = substitutions(robot)
+    p0, p2 = float(model.p0.subs(subs)), float(model.p2.subs(subs))
+    M_xx, M_thth, D_xx = float(num["M"][0, 0]), float(num["M"][2, 2]), float(num["D"][0, 0])
+    circle, lem = scenarios["circle"], scenarios["lemniscate"]
+    _, dq0, _ = circle.reference(0.0)
+    speed = float(np.hypot(dq0[0], dq0[1]))
+
+    def friction(sc: Scenario) -> float:
+        """An upper bound: every wheel's Coulomb torque and the whole load's rolling
+        resistance opposing the motion, in volts of eq. 1's tau."""
+        mass = robot.m + (sc.payload["mass"] if sc.payload else 0.0)
+        coulomb = 3 * sc.plant["tau_coulomb"] * robot.n / robot.r
+        return (coulomb + sc.plant["c_roll"] * mass * GRAVITY) / p2
+
+    worst = max(scenarios, key=lambda k: friction(scenarios[k]))
+    payload = lem.payload or {"mass": 0.0, "time": lem.duration}
+    order = controller.pofc.order
+    h_max = next(v.start for v in plant_spec(robot).variables if v.name == "h_max")
+    return Facts(
+        m=robot.m, reflected_mass=1.5 * p0, M_xx=M_xx, M_thth=M_thth, D_xx=D_xx,
+        circle_speed=speed, circle_rate=circle.reference.rate, circle_t_rotate=circle.reference.t_rotate,
+        damping_volts=D_xx * speed, friction_volts=friction(scenarios[worst]), friction_scenario=worst,
+        tau_coulomb={k: s.plant["tau_coulomb"] for k, s in scenarios.items()},
+        c_roll={k: s.plant["c_roll"] for k, s in scenarios.items()},
+        u_deadband={k: s.plant["u_deadband"] for k, s in scenarios.items()},
+        payload_mass=payload["mass"], payload_time=payload["time"],
+        load_factor=(robot.m + payload["mass"]) / robot.m,
+        payload_M_xx_change=payload["mass"] / (1.5 * p0 + robot.m),
+        observer_times={w: (order + 2) / w for w in sorted(set(controller.pofc.omega_o), reverse=True)},
+        h_max=float(h_max), rim_resolution=2 * np.pi * robot.r / (robot.n * PAPER_ENCODER_COUNTS),
+    )
+
+
+def findings(ix: dict[str, list[Indices]], scenarios: dict[str, Scenario], robot: RobotSpec,
+             controller: ControllerSpec) -> list[str]:
+    """The paper's three claims, each answered from the simulated indices ``ix``.
+
+    Every number in the text comes from ``ix``, the scenarios (windows, payload), the
+    robot and controller specs, the derived model or the paper's tables.
+    """
+    fx = facts(robot, controller, scenarios)
+    circle, lem = scenarios["circle"], scenarios["lemniscate"]
     out = []
-    cp, cr = _by_name(ix["circle_pofc"], "whole run"), _by_name(ix["circle_rac"], "whole run")
-    sp, sr = _by_name(ix["circle_pofc"], "steady"), _by_name(ix["circle_rac"], "steady")
-    better = [n for n, a, b in (("IAE_xy", cp.IAE_xy, cr.IAE_xy), ("IAE_theta", cp.IAE_theta, cr.IAE_theta),
-                                ("MAE_xy (steady)", sp.MAE_xy, sr.MAE_xy),
-                                ("MAE_theta (steady)", sp.MAE_theta, sr.MAE_theta)) if a < b]
-    verdict = "reproduced" if len(better) == 4 else "partly reproduced" if len(better) >= 2 else "not reproduced"
+    cp, cr = _by_name(ix["circle_pofc"], WHOLE_RUN), _by_name(ix["circle_rac"], WHOLE_RUN)
+    sp, sr = _by_name(ix["circle_pofc"], STEADY), _by_name(ix["circle_rac"], STEADY)
+    compared = (("IAE_xy", cp.IAE_xy, cr.IAE_xy), ("IAE_theta", cp.IAE_theta, cr.IAE_theta),
+                (f"MAE_xy ({STEADY})", sp.MAE_xy, sr.MAE_xy), (f"MAE_theta ({STEADY})", sp.MAE_theta, sr.MAE_theta))
+    better = [n for n, a, b in compared if a < b]
+    verdict = ("reproduced" if len(better) == len(compared) else
+               "partly reproduced" if 2 * len(better) >= len(compared) else "not reproduced")
+    lo, hi = _hardware_ratios()
     out.append(
         f"**POFC more accurate than RAC on the circle: {verdict}.** POFC is better in "
-        f"{len(better)} of the 4 indices{(' (' + ', '.join(better) + ')') if better else ''}. Whole run: IAE_xy "
-        f"{_f(cp.IAE_xy)} m (POFC) against {_f(cr.IAE_xy)} m (RAC), IAE_theta {_f(cp.IAE_theta)} against "
-        f"{_f(cr.IAE_theta)} rad; steady state (15-30 s): MAE_xy {_f(sp.MAE_xy)} against {_f(sr.MAE_xy)} m, "
-        f"MAE_theta {_f(sp.MAE_theta)} against {_f(sr.MAE_theta)} rad. On hardware RAC's indices were 3 to 10 "
-        "times POFC's.")
-    lw = {k: _by_name(ix[f"lemniscate_{k}"], "after_payload") for k in ("W_pofc", "WT_pofc", "W_rac", "WT_rac")}
+        f"{len(better)} of the {len(compared)} indices{(' (' + ', '.join(better) + ')') if better else ''}. "
+        f"Whole run ({_span(circle, WHOLE_RUN)}): IAE_xy {_f(cp.IAE_xy)} m (POFC) against {_f(cr.IAE_xy)} m (RAC), "
+        f"IAE_theta {_f(cp.IAE_theta)} against {_f(cr.IAE_theta)} rad; steady state ({_span(circle, STEADY)}): "
+        f"MAE_xy {_f(sp.MAE_xy)} against {_f(sr.MAE_xy)} m, MAE_theta {_f(sp.MAE_theta)} against "
+        f"{_f(sr.MAE_theta)} rad. On hardware RAC's indices were {lo:.1f} to {hi:.0f} times POFC's.")
+    after = _window(lem, AFTER_PAYLOAD)[0]
+    lw = {k: _by_name(ix[f"lemniscate_{k}"], AFTER_PAYLOAD) for k in ("W_pofc", "WT_pofc", "W_rac", "WT_rac")}
+    robust = lw["W_rac"].MAE_xy / lw["WT_rac"].MAE_xy > lw["W_pofc"].MAE_xy / lw["WT_pofc"].MAE_xy
+    hw_rac, hw_pofc = PAPER_TABLE3["rac"], PAPER_TABLE3["pofc"]
     out.append(
-        "**POFC nearly unaffected by the payload while RAC degrades (t >= 60 s): "
-        f"{'reproduced' if lw['W_rac'].MAE_xy / lw['WT_rac'].MAE_xy > lw['W_pofc'].MAE_xy / lw['WT_pofc'].MAE_xy else 'not reproduced'}"
-        f".** With the payload, RAC's MAE_xy is {_ratio(lw['W_rac'].MAE_xy, lw['WT_rac'].MAE_xy)} and its "
-        f"MAE_theta {_ratio(lw['W_rac'].MAE_theta, lw['WT_rac'].MAE_theta)} of its values without (hardware: "
-        f"292 % and 855 %); POFC's are {_ratio(lw['W_pofc'].MAE_xy, lw['WT_pofc'].MAE_xy)} and "
-        f"{_ratio(lw['W_pofc'].MAE_theta, lw['WT_pofc'].MAE_theta)} (hardware: 120 % and 140 %). IAE_xy: RAC "
+        f"**POFC nearly unaffected by the payload while RAC degrades (t >= {after:g} s): "
+        f"{'reproduced' if robust else 'not reproduced'}.** With the payload, RAC's MAE_xy is "
+        f"{_ratio(lw['W_rac'].MAE_xy, lw['WT_rac'].MAE_xy)} and its MAE_theta "
+        f"{_ratio(lw['W_rac'].MAE_theta, lw['WT_rac'].MAE_theta)} of its values without (hardware: "
+        f"{_ratio(hw_rac[5], hw_rac[4])} and {_ratio(hw_rac[7], hw_rac[6])}); POFC's are {_ratio(lw['W_pofc'].MAE_xy, lw['WT_pofc'].MAE_xy)} "
+        f"and {_ratio(lw['W_pofc'].MAE_theta, lw['WT_pofc'].MAE_theta)} (hardware: "
+        f"{_ratio(hw_pofc[5], hw_pofc[4])} and {_ratio(hw_pofc[7], hw_pofc[6])}). IAE_xy: RAC "
         f"{_f(lw['WT_rac'].IAE_xy)} -> {_f(lw['W_rac'].IAE_xy)} m, POFC {_f(lw['WT_pofc'].IAE_xy)} -> "
         f"{_f(lw['W_pofc'].IAE_xy)} m.")
-    k1, k0 = cp, _by_name(ix["circle_pofc_kd0"], "whole run")
-    s0 = _by_name(ix["circle_pofc_kd0"], "steady")
+    k1, k0 = cp, _by_name(ix["circle_pofc_kd0"], WHOLE_RUN)
+    s0 = _by_name(ix["circle_pofc_kd0"], STEADY)
     change = max(abs(k0.IAE_xy / k1.IAE_xy - 1), abs(k0.IAE_theta / k1.IAE_theta - 1))
-    why = ("The robot's natural damping (D = 150 V s/m against K_d = 1) dominates, as the paper's Remark 2 "
-           "argues." if change < 0.25 else
-           "The robot's natural damping is large (D = 150 V s/m against K_d = 1), but K_d acts through the "
-           "observer's estimate of s, so it also damps the slow oscillation of the observer loop after each "
-           "transient (the observer assumes M = I; see the K_d figure): without it those oscillations grow.")
+    kd = _gain(controller.pofc.K_d)
+    damping = f"D_xx = {fx.D_xx:.0f} V s/m against K_d = {kd}"
+    why = (f"The robot's natural damping ({damping}) dominates, as the paper's Remark 2 argues."
+           if change < NEARLY_UNCHANGED else
+           f"The robot's natural damping is {damping}, but K_d acts through the observer's estimate of s, so it "
+           "also damps the slow oscillation of the observer loop after each transient (the observer assumes "
+           "M = I; see the K_d figure): without it those oscillations grow.")
     out.append(
-        f"**K_d = 0 nearly unchanged: {'reproduced' if change < 0.25 else 'not reproduced'}.** On the circle, "
-        f"IAE_xy {_f(k1.IAE_xy)} (K_d = 1) against {_f(k0.IAE_xy)} m (K_d = 0), IAE_theta {_f(k1.IAE_theta)} "
-        f"against {_f(k0.IAE_theta)} rad, steady MAE_xy {_f(sp.MAE_xy)} against {_f(s0.MAE_xy)} m: the largest "
-        f"relative change of the whole-run IAEs is {100 * change:.0f} %. {why}")
+        f"**K_d = 0 nearly unchanged: {'reproduced' if change < NEARLY_UNCHANGED else 'not reproduced'}.** On the "
+        f"circle, IAE_xy {_f(k1.IAE_xy)} (K_d = {kd}) against {_f(k0.IAE_xy)} m (K_d = 0), IAE_theta "
+        f"{_f(k1.IAE_theta)} against {_f(k0.IAE_theta)} rad, steady MAE_xy {_f(sp.MAE_xy)} against "
+        f"{_f(s0.MAE_xy)} m: the largest relative change of the whole-run IAEs is {100 * change:.0f} % "
+        f"(\"nearly unchanged\" means at most {100 * NEARLY_UNCHANGED:.0f} %). {why}")
     return out
 
 
-DISCUSSION = """\
+def _per_scenario(values: dict[str, float], unit: str = "") -> str:
+    """``"3 mN m in every scenario"``, or each scenario's value by name."""
+    if len(set(values.values())) == 1:
+        return f"{next(iter(values.values())):g}{unit} in every scenario"
+    return ", ".join(f"{v:g}{unit} on the {k}" for k, v in values.items())
+
+
+def discussion(ix: dict[str, list[Indices]], scenarios: dict[str, Scenario], robot: RobotSpec,
+               controller: ControllerSpec) -> str:
+    """Where simulation and hardware differ, with every number computed (see :func:`findings`)."""
+    fx = facts(robot, controller, scenarios)
+    circle = scenarios["circle"]
+    rac_steady, pofc_steady = _by_name(ix["circle_rac"], STEADY), _by_name(ix["circle_pofc"], STEADY)
+    pofc_whole = _by_name(ix["circle_pofc"], WHOLE_RUN)
+    before_steady = 1 - pofc_steady.IAE_xy / pofc_whole.IAE_xy if pofc_whole.IAE_xy > 0 else 0.0
+    deadband = ("set to zero here for want of a measured value" if not any(fx.u_deadband.values()) else
+                "set to " + _per_scenario(fx.u_deadband, " V"))
+    omegas = " and ".join(f"{w:g}" for w in fx.observer_times)
+    times = " and ".join(f"{t:.2g}" for t in fx.observer_times.values())
+    p = controller.pofc.order
+    payload_kg = f"{fx.payload_mass:g} kg"
+    return f"""\
 ### Where simulation and hardware differ, and why
 
 - **RAC here is an idealised RAC.** It is generated from the same nominal parameters the
   plant uses, and it receives the plant's exact velocity outputs. On hardware it had
   identified parameters and velocities differenced from encoder counts, whose noise a
-  velocity gain of K_d = 40 amplifies; the paper reports that RAC oscillated with small
-  gains. None of that is in this simulation, so RAC's circle numbers are far better than on
-  hardware, where its MAE_xy was 0.511 m.
-- **The unmodeled effects are small next to this robot's damping.** The plant carries the
-  scenario's physically chosen effects (transmission Coulomb friction of about 3 mN m at each
-  motor shaft, rolling resistance 0.02 on the lab floor and 0.05 on rubber, the payload), but
-  the back-EMF damping is large: moving at 0.17 m/s takes about 25 V-equivalent against
-  well under 1 V for friction. The hardware also had backlash, a dead zone and
-  load-dependent gear losses that are not modelled (the plant can carry a driver dead band,
-  set to zero here for want of a measured value). RAC cancels only the modelled dynamics, so
-  what is left acts on it as a persistent force: this is why it degrades on the rubber floor
-  and more with the payload, which triples the rolling resistance.
+  velocity gain of K_d = {_gain(controller.rac.K_d)} amplifies; the paper reports that RAC oscillated with small
+  gains. None of that is in this simulation: RAC's steady MAE_xy on the circle is {_f(rac_steady.MAE_xy)} m here,
+  against {PAPER_TABLE2['rac'][2]:.3f} m on hardware.
+- **The unmodeled effects against this robot's damping.** The plant carries the
+  scenario's physically chosen effects (transmission Coulomb friction at each motor shaft:
+  {_per_scenario({k: 1e3 * v for k, v in fx.tau_coulomb.items()}, ' mN m')}; rolling resistance c_roll:
+  {_per_scenario(fx.c_roll)}; the payload), while the back-EMF damping is
+  D_xx = {fx.D_xx:.0f} V s/m: moving at the circle's {fx.circle_speed:.2f} m/s takes about {fx.damping_volts:.0f} V-equivalent
+  (D_xx v) against at most {fx.friction_volts:.2f} V for friction (the {fx.friction_scenario}, where it is largest). The
+  hardware also had backlash, a dead zone and load-dependent gear losses that are not
+  modelled (the plant can carry a driver dead band, {deadband}). RAC cancels only the modelled
+  dynamics, so what is left acts on it as a persistent force; the payload multiplies the
+  normal load, and so the rolling resistance, by a factor of {fx.load_factor:.3g}.
 - **POFC's transients.** The observer starts at zero while the reference starts moving at
-  0.17 m/s, and theta_d starts ramping at 0.35 rad/s at 10 s; the observer (poles at 16 and
-  4 rad/s, built for M = I while this robot's M is about 3.3 and 0.23) needs about a second to
-  learn each new disturbance, with voltages near the 24 V limit. These transients dominate
-  POFC's whole-run IAE on the circle; in steady state its errors are millimetres.
-- **The payload barely changes M.** The motors' reflected inertia (1.5 p0 = 454 kg) dwarfs the
-  robot's 35 kg, so 70 kg more changes M_xx by 15 %; the payload's effect comes mostly through
-  the normal load and hence the rolling resistance. On hardware the person also shifted the
-  centre of mass, which the model does not do.
-- **Sampling.** Both controllers run at T_s = 10 ms with a zero-order hold; the plant is
-  integrated with RK4 at 1 ms. Position is measured exactly (the encoders' 1024 counts per
-  motor turn give about 2 um at the wheel rim, so quantisation is negligible).
+  {fx.circle_speed:.2f} m/s, and theta_d starts ramping at {fx.circle_rate:.3g} rad/s at {fx.circle_t_rotate:g} s. The observer (poles at
+  {omegas} rad/s, built for M = I while this robot's M_xx is {fx.M_xx:.2f} and M_thth {fx.M_thth:.2f}) has the time
+  scales (p + 2)/omega_o = {times} s (p = {p}) for learning each new disturbance, while the voltages
+  are clipped at u_max = {controller.u_max:g} V. {100 * before_steady:.0f} % of POFC's whole-run IAE_xy on the circle
+  accrues outside the steady window ({_span(circle, STEADY)}), where its MAE_xy is {1e3 * pofc_steady.MAE_xy:.3g} mm.
+- **The payload {'barely changes' if fx.payload_M_xx_change < NEARLY_UNCHANGED else 'changes'} M.** The motors' reflected inertia is 1.5 p0 = {fx.reflected_mass:.0f} kg against the
+  robot's m = {fx.m:g} kg, so {payload_kg} more changes M_xx by {100 * fx.payload_M_xx_change:.0f} %; the payload also
+  acts through the normal load and hence the rolling resistance. On hardware the person
+  also shifted the centre of mass, which the model does not do.
+- **Sampling.** Both controllers run at T_s = {1e3 * controller.T_s:g} ms with a zero-order hold; the plant is
+  integrated with RK4 at steps of at most {1e3 * fx.h_max:g} ms. Position is measured exactly (the
+  encoders' {PAPER_ENCODER_COUNTS} counts per motor turn give {1e6 * fx.rim_resolution:.3g} um at the wheel rim, against
+  POFC's steady MAE_xy of {1e3 * pofc_steady.MAE_xy:.3g} mm).
 """
 
 
@@ -331,24 +481,31 @@ def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list
                    f"{sc.payload['time']:g} s") if sc.payload else ""
         effects = ", ".join(f"{k} = {v:g}" for k, v in sc.plant.items())
         lines.append(f"- **{name}** ({sc.duration:g} s): {effects}{payload}.")
-    lines += ["", "## Findings", ""] + [f"{i}. {text}" for i, text in enumerate(findings(ix), 1)]
+    lines += ["", "## Findings", ""] + [f"{i}. {text}" for i, text in
+                                        enumerate(findings(ix, scenarios, robot, controller), 1)]
 
+    circle, lem = scenarios["circle"], scenarios["lemniscate"]
+    lead = _window(circle, STEADY)[0] - circle.reference.t_rotate
+    chosen = (f"{lead:g} s after the rotation starts" if lead >= 0 else
+              f"{-lead:g} s before the rotation starts")
     lines += ["", "## Table 2: circle", "",
-              "IAE over the whole run (0-30 s); MAE over the steady-state window (15-30 s, chosen: 5 s after "
-              "the rotation starts).", "",
+              f"IAE over the whole run ({_span(circle, WHOLE_RUN)}); MAE over the steady-state window "
+              f"({_span(circle, STEADY)}, chosen: {chosen}).", "",
               "| | IAE_xy (m) | IAE_theta (rad) | MAE_xy (m) | MAE_theta (rad) |", "|---|---|---|---|---|"]
     for key, label in (("circle_rac", "RAC"), ("circle_pofc", "POFC"), ("circle_pofc_kd0", "POFC, K_d = 0")):
-        w, s = _by_name(ix[key], "whole run"), _by_name(ix[key], "steady")
+        w, s = _by_name(ix[key], WHOLE_RUN), _by_name(ix[key], STEADY)
         lines.append(f"| {label} (sim) | {_f(w.IAE_xy)} | {_f(w.IAE_theta)} | {_f(s.MAE_xy)} | {_f(s.MAE_theta)} |")
     for key, label in (("rac", "RAC"), ("pofc", "POFC")):
         lines.append(f"| {label} (hardware) | " + " | ".join(f"{v:.3f}" for v in PAPER_TABLE2[key]) + " |")
 
-    lines += ["", "## Table 3: lemniscate, t >= 60 s", "",
-              "WT = without payload, W = with the payload added at 60 s. Window: 60-120 s.", "",
+    payload_at = f"{lem.payload['time']:g} s" if lem.payload else "no time (the scenario has no payload)"
+    lines += ["", f"## Table 3: lemniscate, t >= {_window(lem, AFTER_PAYLOAD)[0]:g} s", "",
+              f"WT = without payload, W = with the payload added at {payload_at}. Window: "
+              f"{_span(lem, AFTER_PAYLOAD)}.", "",
               "| | IAE_xy WT | IAE_xy W | IAE_theta WT | IAE_theta W | MAE_xy WT | MAE_xy W | MAE_theta WT | "
               "MAE_theta W |", "|---|---|---|---|---|---|---|---|---|"]
     for ctrl, label in (("rac", "RAC"), ("pofc", "POFC")):
-        wt, w = (_by_name(ix[f"lemniscate_{k}_{ctrl}"], "after_payload") for k in ("WT", "W"))
+        wt, w = (_by_name(ix[f"lemniscate_{k}_{ctrl}"], AFTER_PAYLOAD) for k in ("WT", "W"))
         vals = (wt.IAE_xy, w.IAE_xy, wt.IAE_theta, w.IAE_theta, wt.MAE_xy, w.MAE_xy, wt.MAE_theta, w.MAE_theta)
         lines.append(f"| {label} (sim) | " + " | ".join(_f(v) for v in vals) + " |")
     for ctrl, label in (("rac", "RAC"), ("pofc", "POFC")):
@@ -365,7 +522,7 @@ def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list
     lines += ["", "## Figures", ""]
     for fname, caption in figures:
         lines += [f"![{caption}]({fname})", "", caption, ""]
-    lines += [DISCUSSION, "## Runs", "", "| run | robot time (s) | wall (s) | real-time factor | CSV |",
+    lines += [discussion(ix, scenarios, robot, controller), "## Runs", "", "| run | robot time (s) | wall (s) | real-time factor | CSV |",
               "|---|---|---|---|---|"]
     for spec in RUNS:
         wall, rt = result.wall_time[spec.key], result.robot_time[spec.key]
