@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -24,9 +25,25 @@ def test_derive_json_is_parseable_by_sympy(cli, model):
     assert data["robot"]["m"] == 35.0
 
 
-def test_derive_human_output(cli):
+def test_derive_human_output_quotes_eq1_at_this_robot(cli):
+    """The numeric matrices printed "At this robot" are eq. 1 as printed in the paper,
+    evaluated here (tests/reference.py) at theta = 0, dtheta = 1."""
+    import numpy as np
+
+    from omr_codegen.spec import load_robot
+    from reference import eq1_matrices
+
     res = cli("derive")
-    assert res.code == 0 and "M =" in res.out and "p2 =" in res.out
+    assert res.code == 0, res.err
+    parts = re.split(r"^([MCDB]) = ", res.out.split("At this robot:")[1], flags=re.M)[1:]
+    printed = {name: " ".join(text.split()) for name, text in zip(parts[::2], parts[1::2])}
+    assert set(printed) == set("MCDB"), res.out
+    theta, dtheta = sp.Symbol("theta", real=True), sp.Symbol("dtheta", real=True)
+    want = dict(zip("MCDB", eq1_matrices(load_robot().as_dict(), 0.0, 1.0)))
+    for name, text in printed.items():
+        got = np.array(sp.sympify(text, locals={"theta": theta, "dtheta": dtheta}).subs({theta: 0, dtheta: 1}),
+                       dtype=float)
+        assert np.allclose(got, want[name], rtol=1e-5, atol=1e-9), (name, got, want[name])
 
 
 def test_verify_json(cli):
@@ -39,9 +56,39 @@ def test_verify_json(cli):
     assert all(set(c) == {"name", "holds", "detail"} for c in data["checks"])
 
 
-def test_verify_table(cli):
+def verify_rows(out: str) -> dict[str, str]:
+    """``{check name: "yes" | "NO"}`` from the table ``verify`` prints (aligned columns)."""
+    lines = out.splitlines()
+    header = next(i for i, line in enumerate(lines) if line.startswith("check ") and " holds " in line)
+    col = lines[header].index(" holds ") + 1
+    rows = {}
+    for line in lines[header + 1:]:
+        if not line.strip():
+            break
+        rows[line[:col].strip()] = line[col:].split()[0]
+    return rows
+
+
+def test_verify_table_counts_the_checks(cli, write):
+    """The table has one row per check of the certificate, and the summary line and the
+    exit status count them: all hold for the paper's inputs; for a sample time the
+    health check rejects, the failing rows are counted and the exit status is 1."""
+    names = [c["name"] for c in cli("verify", "--json").json()["checks"]]
     res = cli("verify")
-    assert res.code == 0 and "checks hold" in res.out
+    assert res.code == 0
+    rows = verify_rows(res.out)
+    assert set(rows) == set(names) and set(rows.values()) == {"yes"}, rows
+    assert f"{len(names)} of {len(names)} checks hold" in res.out
+
+    from omr_codegen.spec import read_toml
+
+    text = read_toml(None, "controller.toml")[1]
+    lines = [("T_s = 0.2" if line.split("=")[0].strip() == "T_s" else line) for line in text.splitlines()]
+    res = cli("verify", "--controller-config", str(write("c.toml", "\n".join(lines) + "\n")))
+    rows = verify_rows(res.out)
+    failing = sum(v == "NO" for v in rows.values())
+    assert res.code == 1 and failing >= 1 and set(rows.values()) == {"yes", "NO"}, res.out
+    assert f"{len(rows) - failing} of {len(rows)} checks hold" in res.out
 
 
 def test_gains_json(cli):
