@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
+import numpy as np
+import pytest
 import sympy as sp
 
 from omr_codegen.model import DQ, PARAMS
 from omr_codegen.passivity import certify, provably_positive
 from omr_codegen.spec import load_robot
+from reference import eq1_matrices
 
 NAMES = {
     "M symmetric", "M positive definite", "Mdot - 2C skew-symmetric", "D symmetric",
@@ -26,9 +30,15 @@ def test_every_check_holds_on_the_derived_model(model):
     assert cert.holds, [c for c in cert.checks if not c.holds]
 
 
-def test_eigenvalue_bounds_quote_the_robot(model):
-    detail = by_name(certify(model, load_robot()))["Property 1 eigenvalue bounds"].detail
-    assert "lambda_min(M)" in detail and "at this robot" in detail
+@pytest.mark.parametrize("changes", [{}, {"m": 105.0, "I_v": 3.0}, {"L_0": 0.3, "I_0": 1e-4}])
+def test_eigenvalue_bounds_quote_the_robot(model, changes):
+    """The bounds quoted "at this robot" are the extreme eigenvalues of eq. 1's M for that
+    robot, computed here with NumPy from the paper's formulas (tests/reference.py)."""
+    robot = dataclasses.replace(load_robot(), **changes)
+    detail = by_name(certify(model, robot))["Property 1 eigenvalue bounds"].detail
+    lo, hi = (float(v) for v in re.search(r"at this robot (\S+) <= x\^T M x / \|x\|\^2 <= (\S+)", detail).groups())
+    eig = np.linalg.eigvalsh(eq1_matrices(robot.as_dict(), 0.3, 0.0)[0])
+    assert lo == pytest.approx(eig.min(), rel=1e-5) and hi == pytest.approx(eig.max(), rel=1e-5), (detail, eig)
 
 
 def test_corrupted_C_with_a_symmetric_part_fails_the_skew_check(model):
