@@ -225,8 +225,23 @@ def test_no_heap_no_mutable_globals(tmp_path):
 
 
 @pytest.mark.skipif(not have("clang"), reason="clang is not installed on this machine")
-def test_compiles_with_clang(tmp_path):
-    compile_shared([GENERATED / "omr_pofc.c", GENERATED / "omr_rac.c"], tmp_path / "lib.so", compiler="clang")
+def test_clang_build_computes_what_the_gcc_build_computes(tmp_path, monkeypatch, default_lib):
+    """Built with clang (strict flags, warnings are errors), the controllers give the
+    gcc build's voltages over a closed-loop-like sequence of positions."""
+    monkeypatch.setenv("OMR_CC", "clang")
+    lib = Lib(GENERATED, tmp_path, default_lib.nx)
+    rng = np.random.default_rng(3)
+    a, b = lib.pofc(), default_lib.pofc()
+    for k in range(200):
+        q, q_d = rng.normal(0, 0.3, 3), [0.8 * np.cos(k / 50), 0.8 * np.sin(k / 50), 0.0]
+        (sa, ua), (sb, ub) = lib.pofc_step(a, q, q_d), default_lib.pofc_step(b, q, q_d)
+        assert sa == sb == 0 and np.allclose(ua, ub, rtol=1e-12, atol=1e-12), (k, ua, ub)
+    assert np.any(ua != 0)
+    (sa, _), (sb, _) = lib.pofc_step(a, [np.nan, 0.0, 0.0], q_d), default_lib.pofc_step(b, [np.nan, 0.0, 0.0], q_d)
+    assert sa == sb != 0, "both builds refuse a non-finite position"
+    vectors = [rng.normal(0, 0.3, 3) for _ in range(5)]
+    (sa, ua), (sb, ub) = lib.rac_step(lib.Rac(), *vectors), default_lib.rac_step(default_lib.Rac(), *vectors)
+    assert sa == sb == 0 and np.allclose(ua, ub, rtol=1e-12, atol=1e-12) and np.any(ua != 0)
 
 
 def test_generated_makefile_builds_library_and_example(tmp_path):
