@@ -6,6 +6,7 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import os
+import re
 import subprocess
 from pathlib import Path
 
@@ -246,3 +247,105 @@ def test_generated_makefile_builds_library_and_example(tmp_path):
 def test_the_sanitizer_pass_really_loads_instrumented_code(default_lib):
     symbols = subprocess.run(["nm", "-D", str(default_lib.path)], capture_output=True, text=True).stdout
     assert "__asan_" in symbols and "__ubsan_" in symbols
+
+
+# --------------------------------------------------------------------------- #
+# C that drops into any firmware project (issue 9)
+# --------------------------------------------------------------------------- #
+
+COMPILERS = ["gcc", pytest.param("clang", marks=pytest.mark.skipif(not have("clang"), reason="clang not installed"))]
+DROPIN = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+
+
+def _strip_comments(text: str) -> str:
+    return re.sub(r"/\*.*?\*/", " ", text, flags=re.S)
+
+
+def _declared_api() -> set[str]:
+    """The functions the public headers declare."""
+    names = set()
+    for header in GENERATED.glob("*.h"):
+        names |= set(re.findall(r"^\w[\w ]*\*?\s*\b(omr_\w+)\s*\(", _strip_comments(header.read_text()), re.M))
+    return names
+
+
+def _compile_each(compiler: str, out: Path) -> list[Path]:
+    """Every .c of the controller folder compiled on its own into an object in ``out``."""
+    objs = []
+    for src in sorted(GENERATED.glob("*.c")):
+        obj = out / f"{src.stem}.o"
+        proc = subprocess.run([compiler, *DROPIN, "-c", str(src), "-o", str(obj)], capture_output=True, text=True)
+        assert proc.returncode == 0, f"{compiler} {src.name} on its own:\n{proc.stderr}"
+        objs.append(obj)
+    return objs
+
+
+@pytest.mark.parametrize("compiler", COMPILERS)
+def test_every_c_file_compiles_alone_and_all_link_into_one_binary(compiler, tmp_path):
+    """A firmware build that compiles every .c of the folder gets no warning and no
+    duplicate symbol; the binary (the example's main) runs the recorded trajectory."""
+    objs = _compile_each(compiler, tmp_path)
+    assert {o.stem for o in objs} == {"example", "omr_pofc", "omr_rac"}
+    exe = tmp_path / "all"
+    proc = subprocess.run([compiler, "-o", str(exe), *map(str, objs), "-lm"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    run = subprocess.run([str(exe), str(GENERATED / "example_input.csv")], capture_output=True, text=True)
+    assert run.returncode == 0 and len(run.stdout.splitlines()) > 100, run.stderr
+
+
+def test_objects_export_only_the_public_api(tmp_path):
+    api = _declared_api()
+    assert api == {"omr_pofc_init", "omr_pofc_step", "omr_pofc_disturbance", "omr_rac_init", "omr_rac_step"}
+    for obj in _compile_each("gcc", tmp_path):
+        rows = subprocess.run(["nm", "--defined-only", "-g", str(obj)], capture_output=True, text=True,
+                              check=True).stdout.split("\n")
+        exported = {row.split()[-1] for row in rows if row.strip()}
+        expected = {"main"} if obj.stem == "example" else {n for n in api if n.startswith(obj.stem + "_")}
+        assert exported == expected, f"{obj.name} exports {sorted(exported - expected)}"
+
+
+CXX_CALLER = r"""
+#include "omr_pofc.h"
+#include "omr_rac.h"
+#include <cstdio>
+
+int main() {
+    omr_pofc pofc;
+    omr_rac rac;
+    const omr_real q[3] = {0.1, 0.0, 0.2}, zero[3] = {0.0, 0.0, 0.0};
+    omr_real u[3], w[3];
+    omr_pofc_init(&pofc);
+    omr_rac_init(&rac);
+    int status = omr_pofc_step(&pofc, q, zero, u);
+    omr_pofc_disturbance(&pofc, w);
+    status += omr_rac_step(&rac, q, zero, zero, zero, zero, u);
+    std::printf("%d\n", status);
+    return status;
+}
+"""
+
+
+@pytest.mark.skipif(not have("g++"), reason="g++ not installed")
+def test_headers_serve_a_cplusplus_caller(tmp_path):
+    """The headers' extern "C" guards let C++ call the C objects (no mangled names)."""
+    objs = [o for o in _compile_each("gcc", tmp_path) if o.stem != "example"]
+    (tmp_path / "caller.cpp").write_text(CXX_CALLER)
+    exe = tmp_path / "caller"
+    proc = subprocess.run(["g++", "-std=c++11", "-Wall", "-Wextra", "-Werror", f"-I{GENERATED}", "-o", str(exe),
+                           str(tmp_path / "caller.cpp"), *map(str, objs), "-lm"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    run = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert run.returncode == 0 and run.stdout.strip() == "0"
+
+
+def test_one_real_type_declared_once():
+    """``omr_real`` is typedef'd once; no other ``double`` in the headers or the API C,
+    so switching the precision is a one-line change."""
+    headers = {p.name: _strip_comments(p.read_text()) for p in GENERATED.glob("*.h")}
+    typedefs = [name for name, text in headers.items() for _ in re.finditer(r"typedef\s+double\s+omr_real\s*;", text)]
+    assert typedefs == ["omr_real.h"]
+    for path in [*GENERATED.glob("*.h"), GENERATED / "omr_pofc.c", GENERATED / "omr_rac.c"]:
+        text = _strip_comments(path.read_text()).replace("typedef double omr_real;", "")
+        assert not re.search(r"\bdouble\b", text), f"{path.name} spells double"
+        assert "casadi_real" not in text and "casadi_int" not in text, path.name
+

@@ -1,4 +1,4 @@
-"""Emit the generated tree: CasADi C kernels plus the Jinja2-rendered C API around them.
+"""Emit the generated tree: the Jinja2-rendered C API, each CasADi kernel static inside it.
 
 :func:`generate` renders everything into a temporary directory and moves it into
 place only when complete (see :mod:`omr_codegen.fsutil`). Output is deterministic:
@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -117,7 +118,9 @@ def c_comment(lines: list[str]) -> str:
 
 
 def casadi_kernel(fn: ca.Function, out: Path, digest: str) -> list[str]:
-    """Generate ``<name>.c`` and ``<name>.h`` for ``fn`` with CasADi, provenance-headed."""
+    """Generate ``<name>.c`` and ``<name>.h`` for ``fn`` with CasADi, provenance-headed
+    (the plant FMU's kernel, which its model C includes; the controllers embed theirs
+    with :func:`static_kernel`). Returns the two file names."""
     name = fn.name()
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_int": "int", "verbose": False})
     gen.add(fn)
@@ -130,6 +133,138 @@ def casadi_kernel(fn: ca.Function, out: Path, digest: str) -> list[str]:
         write_text(path, header + path.read_text())
         written.append(path.name)
     return written
+
+
+@dataclass(frozen=True)
+class StaticKernel:
+    """A CasADi function as C private to the file that includes it (see :func:`static_kernel`).
+
+    ``code`` holds the evaluation function, named ``name``, and the static data and
+    runtime helpers it uses, every other symbol renamed ``<name>_<id>`` and all of it
+    ``static``. ``signature`` is CasADi's one-line description of the inputs and
+    outputs; ``sz_arg`` .. ``sz_w`` size the work arrays of one call.
+    """
+
+    name: str
+    signature: str
+    code: str
+    sz_arg: int
+    sz_res: int
+    sz_iw: int
+    sz_w: int
+
+
+def _top_level_items(text: str) -> list[str]:
+    """Split C source into its top-level items, in order: preprocessor lines, comments,
+    declarations and function definitions, one string each."""
+    items: list[str] = []
+    i, n, start, depth = 0, len(text), 0, 0
+
+    def flush(end: int) -> None:
+        nonlocal start
+        chunk = text[start:end].strip()
+        if chunk:
+            items.append(chunk)
+        start = end
+
+    while i < n:
+        c = text[i]
+        if depth == 0 and c == "#" and not text[start:i].strip():
+            end = text.find("\n", i)
+            while end != -1 and text[end - 1] == "\\":
+                end = text.find("\n", end + 1)
+            i = n if end == -1 else end
+            flush(i)
+        elif text.startswith("/*", i):
+            end = text.index("*/", i) + 2
+            if depth == 0 and not text[start:i].strip():
+                flush(i)
+                flush(end)
+            i = end
+        elif text.startswith("//", i):
+            end = text.find("\n", i)
+            i = n if end == -1 else end
+        elif c in "\"'":
+            j = i + 1
+            while text[j] != c:
+                j += 2 if text[j] == "\\" else 1
+            i = j + 1
+        elif c == "{":
+            depth += 1
+            i += 1
+        elif c == "}":
+            depth -= 1
+            i += 1
+            if depth == 0 and not text[i:].lstrip().startswith(";"):
+                flush(i)
+        elif c == ";" and depth == 0:
+            i += 1
+            flush(i)
+        else:
+            i += 1
+    flush(n)
+    return items
+
+
+def _defined_name(item: str) -> str | None:
+    """The identifier a top-level declaration or definition defines (None for
+    preprocessor lines and comments)."""
+    if item.startswith(("#", "/*")):
+        return None
+    names = re.findall(r"[A-Za-z_]\w*", re.split(r"[(\[=;{]", item, maxsplit=1)[0])
+    return names[-1] if names else None
+
+
+def static_kernel(fn: ca.Function, real: str = "omr_real") -> StaticKernel:
+    """Generate ``fn`` with CasADi and keep only what evaluating it needs, as static C.
+
+    Keeps CasADi's evaluation function (``casadi_f0``) and, transitively, the static
+    data and runtime helpers it refers to; drops every function CasADi's file exports
+    (``<name>``, ``_n_in``, ``_name_in``, ``_sparsity_in``, ``_work``, ``_checkout``,
+    ``_incref``, ``_casadi_version`` ...) and its preprocessor scaffolding, so a file
+    that includes ``code`` defines no symbol of its own. ``casadi_real`` becomes
+    ``real`` and ``casadi_int`` ``int``. The work sizes are read from CasADi's
+    ``<name>_work`` (those of the generated code, not of ``fn``'s virtual machine).
+    Raises :class:`ConfigError` if the kept code refers to anything else of CasADi's.
+    """
+    name = fn.name()
+    gen = ca.CodeGenerator(f"{name}.c", {"casadi_int": "int", "with_export": False, "verbose": False})
+    gen.add(fn)
+    text = gen.dump()
+    internal = set(re.findall(r"^#define (casadi_\w+) CASADI_PREFIX\(\w+\)$", text, re.M))
+    items = _top_level_items(text)
+    defs: dict[str, tuple[int, str]] = {}
+    for k, item in enumerate(items):
+        defined = _defined_name(item)
+        if defined in internal:
+            defs[defined] = (k, item)
+    if "casadi_f0" not in defs:
+        raise ConfigError("casadi", name, "CasADi output defining casadi_f0")
+    keep: set[str] = set()
+    todo = ["casadi_f0"]
+    while todo:
+        sym = todo.pop()
+        if sym not in keep:
+            keep.add(sym)
+            todo += [ref for ref in re.findall(r"\bcasadi_\w+", defs[sym][1]) if ref in defs]
+    kept = [defs[sym][1] for sym in sorted(keep, key=lambda s: defs[s][0])]
+    kept = [item if item.startswith("static ") else "static " + item for item in kept]
+    code = "\n\n".join(kept)
+    unknown = set(re.findall(r"\b(?:casadi|CASADI)_\w+", code)) - keep - {"casadi_real", "casadi_int"}
+    if unknown:
+        raise ConfigError("casadi", ", ".join(sorted(unknown)), f"self-contained static code for {name}")
+    sizes = dict(re.findall(r"if \(sz_(arg|res|iw|w)\) \*sz_\1 = (\d+);", text))
+    if sorted(sizes) != ["arg", "iw", "res", "w"]:
+        raise ConfigError("casadi", name, "CasADi output with a work-size function")
+
+    def rename(match: re.Match[str]) -> str:
+        word = match.group(0)
+        return {"casadi_f0": name, "casadi_real": real, "casadi_int": "int"}.get(word, f"{name}_{word[7:]}")
+
+    signature = re.search(rf"^/\* ({re.escape(name)}:\(.*\)->\(.*\)) \*/$", text, re.M)
+    return StaticKernel(name=name, signature=signature.group(1) if signature else name,
+                        code=re.sub(r"\bcasadi_\w+", rename, code) + "\n",
+                        **{f"sz_{k}": int(v) for k, v in sizes.items()})
 
 
 def _fmt(v: float) -> str:
@@ -173,20 +308,26 @@ def example_trajectory(controller: ControllerSpec, duration: float = 10.0, lag: 
 
 
 def render_controller(robot: RobotSpec, controller: ControllerSpec, out: Path, digest: str) -> list[str]:
-    """Write the controller C (kernels, API, Makefile, example) into ``out``."""
+    """Write the controller C into ``out``: the public headers, one self-contained
+    ``.c`` per controller (its CasADi kernel static inside, see :func:`static_kernel`),
+    the example program, its input and a Makefile. Every ``.c`` compiles on its own and
+    all of them link together; the objects export only the functions the headers
+    declare. Returns the names written."""
     env = environment()
-    written = casadi_kernel(pofc_step(robot, controller), out, digest)
-    written += casadi_kernel(rac_step(robot, controller), out, digest)
+    written: list[str] = []
+    pofc = {"kernel": static_kernel(pofc_step(robot, controller)), "casadi_version": ca.__version__}
+    rac = {"kernel": static_kernel(rac_step(robot, controller)), "casadi_version": ca.__version__}
     ctx = controller_context(robot, controller)
     model_lines = [f"{k} = {_fmt(v)}" for k, v in robot.as_dict().items()]
     rac_gain_lines = [f"K_p = {_vec(controller.rac.K_p)} 1/s^2", f"K_d = {_vec(controller.rac.K_d)} 1/s"]
     renders: list[tuple[str, str, dict[str, object]]] = [
+        ("controller/omr_real.h.jinja", "omr_real.h", {}),
         ("controller/omr_status.h.jinja", "omr_status.h", {}),
         ("controller/omr_pofc.h.jinja", "omr_pofc.h", ctx),
-        ("controller/omr_pofc.c.jinja", "omr_pofc.c", {**ctx, "kernel": "omr_pofc_kernel"}),
+        ("controller/omr_pofc.c.jinja", "omr_pofc.c", {**ctx, **pofc}),
         ("controller/omr_rac.h.jinja", "omr_rac.h",
          {"u_max": ctx["u_max"], "model_lines": model_lines, "gain_lines": rac_gain_lines}),
-        ("controller/omr_rac.c.jinja", "omr_rac.c", {"kernel": "omr_rac_kernel"}),
+        ("controller/omr_rac.c.jinja", "omr_rac.c", rac),
         ("controller/example.c.jinja", "example.c", {}),
         ("controller/Makefile.jinja", "Makefile", {}),
     ]

@@ -5,7 +5,7 @@ causality, unit, start value and bounds; ``modelDescription.xml`` and the C
 ``config.h`` both render from it, so they cannot drift apart. The FMI glue
 (state machine, argument checks, logging, FMU state) is one invariant C file
 under ``templates/fmu/``; each FMU adds a small model file (plant, POFC, RAC)
-and its CasADi kernel or the generated controller C, copied unchanged.
+and the plant's CasADi kernel or the generated controller C, copied unchanged.
 
 :func:`render_fmu_sources` writes the sources (part of ``generated/``);
 :func:`build_fmus` compiles them with gcc against the FMI 2.0 headers shipped in
@@ -247,10 +247,8 @@ def render_fmu_sources(robot: RobotSpec, controller: ControllerSpec, out: Path, 
         casadi_kernel(plant_rk4(), out / "_plant", digest)
     copies = {
         "plant": [out / "_plant" / f for f in ("omr_plant_kernel.c", "omr_plant_kernel.h")],
-        "pofc": [controller_dir / f for f in ("omr_pofc.c", "omr_pofc.h", "omr_pofc_kernel.c",
-                                              "omr_pofc_kernel.h", "omr_status.h")],
-        "rac": [controller_dir / f for f in ("omr_rac.c", "omr_rac.h", "omr_rac_kernel.c",
-                                             "omr_rac_kernel.h", "omr_status.h")],
+        "pofc": [controller_dir / f for f in ("omr_pofc.c", "omr_pofc.h", "omr_real.h", "omr_status.h")],
+        "rac": [controller_dir / f for f in ("omr_rac.c", "omr_rac.h", "omr_real.h", "omr_status.h")],
     }
     for spec in specs:
         root = out / spec.identifier
