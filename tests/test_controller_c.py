@@ -349,3 +349,71 @@ def test_one_real_type_declared_once():
         assert not re.search(r"\bdouble\b", text), f"{path.name} spells double"
         assert "casadi_real" not in text and "casadi_int" not in text, path.name
 
+
+# --------------------------------------------------------------------------- #
+# The example's CSV reader
+# --------------------------------------------------------------------------- #
+
+HEADER = "t,x,y,theta,x_d,y_d,theta_d"
+SAMPLE = "0.01,0.1,0.0,0.2,0.0,0.0,0.0"
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("example")
+    subprocess.run(["make", "-s", "-C", str(GENERATED), f"O={out}", f"{out}/example"], check=True,
+                   capture_output=True)
+    return out / "example"
+
+
+def _run_example(example: Path, tmp_path: Path, text: str) -> subprocess.CompletedProcess:
+    path = tmp_path / "in.csv"
+    path.write_bytes(text.encode())
+    return subprocess.run([str(example), str(path)], capture_output=True, text=True)
+
+
+ACCEPTED = {
+    "comments anywhere": (f"# recorded\n{HEADER}\n# a note\n{SAMPLE}\n#\n{SAMPLE}\n", 2),
+    "trailing blank lines": (f"{HEADER}\n{SAMPLE}\n{SAMPLE}\n\n  \n\n", 2),
+    "no final line end": (f"{HEADER}\n{SAMPLE}\n{SAMPLE}", 2),
+    "CRLF line ends": (f"{HEADER}\r\n{SAMPLE}\r\n{SAMPLE}\r\n", 2),
+    "spaces around numbers": (f"{HEADER}\n 0.01 , 0.1,0.0 ,0.2,0.0,\t0.0,0.0 \n", 1),
+    "a line of the longest accepted length": (f"{HEADER}\n{SAMPLE.ljust(510)}\n", 1),
+}
+
+
+@pytest.mark.parametrize("case", ACCEPTED)
+def test_example_reads(example, tmp_path, case):
+    text, samples = ACCEPTED[case]
+    run = _run_example(example, tmp_path, text)
+    assert run.returncode == 0, run.stderr
+    rows = run.stdout.splitlines()
+    assert rows[0].startswith("t,u1") and len(rows) == 1 + samples and run.stderr == ""
+
+
+REFUSED = {
+    # A long line that a fixed buffer would split into two valid samples.
+    "long line": (f"{HEADER}\n{SAMPLE}\n{SAMPLE.ljust(511)}0.02,0,0,0,0,0,0\n", 3, "line longer than 510 characters"),
+    "one character too long": (f"{HEADER}\n{SAMPLE.ljust(511)}\n", 2, "line longer than 510 characters"),
+    "long comment": (f"#{'x' * 600}\n{HEADER}\n{SAMPLE}\n", 1, "line longer than 510 characters"),
+    "extra column": (f"{HEADER}\n{SAMPLE}\n{SAMPLE},1.0\n", 3, "expected 7 columns (t,x,y,theta,x_d,y_d,theta_d), found 8"),
+    "missing column": (f"{HEADER}\n{SAMPLE.rsplit(',', 1)[0]}\n", 2, "expected 7 columns"),
+    "junk after a number": (f"{HEADER}\n{SAMPLE}\n0garbage,0,0,0,0,0,0\n", 3, 'column 1 (t) is not a number: "0garbage"'),
+    "junk in the last column": (f"{HEADER}\n{SAMPLE}x\n", 2, "column 7 (theta_d) is not a number"),
+    "empty column": (f"{HEADER}\n0.01,,0,0,0,0,0\n", 2, 'column 2 (x) is not a number: ""'),
+    "no header": (f"# only data\n{SAMPLE}\n", 2, f"expected the header {HEADER}"),
+}
+
+
+@pytest.mark.parametrize("case", REFUSED)
+def test_example_refuses_with_the_line_number(example, tmp_path, case):
+    text, line, message = REFUSED[case]
+    run = _run_example(example, tmp_path, text)
+    assert run.returncode == 2
+    assert f"in.csv:{line}: {message}" in run.stderr, run.stderr
+    assert len(run.stdout.splitlines()) == 1 + text.split("\n")[:line - 1].count(SAMPLE)
+
+
+def test_example_refuses_an_empty_file(example, tmp_path):
+    run = _run_example(example, tmp_path, "")
+    assert run.returncode == 2 and "no header line" in run.stderr
