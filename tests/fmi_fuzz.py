@@ -32,10 +32,11 @@ from pathlib import Path
 from fmpy.fmi1 import FMICallException
 
 from omr_codegen.cosim import Slave
-from omr_codegen.fmu import fmu_specs
+from omr_codegen.fmu import MAX_STEPS_PER_CALL, fmu_specs
 from omr_codegen.spec import load_controller, load_robot
 
 OK, ERROR = 0, 3
+TIME_RTOL = 1e-9  # omr_fmu.h's OMR_TIME_RTOL
 INST, INIT, STEP, TERM, FAIL = "instantiated", "initialization", "step", "terminated", "error"
 LIMIT = 1e6
 
@@ -71,12 +72,21 @@ class Mirror:
         self.state, self.time, self.start = snap["state"], snap["time"], snap["start"]
         self.values, self.sample = dict(snap["values"]), snap["sample"]
 
+    def time_cmp(self, a: float, b: float) -> int:
+        """omr_fmu.h's omr_time_cmp: -1, 0 or +1 as a is before, at or after b."""
+        tol = TIME_RTOL * max(1.0, abs(self.start), abs(a), abs(b))
+        return -1 if a < b - tol else (1 if a > b + tol else 0)
+
     def samples_in(self, t: float, h: float) -> int:
         """How many controller samples a step over [t, t + h) executes."""
         ts, k = self.values["T_s"], self.sample
-        while self.start + k * ts < t + h - 1e-9 * ts:
+        while self.time_cmp(self.start + k * ts, t + h) < 0:
             k += 1
         return k - self.sample
+
+    def too_many_substeps(self, h: float) -> bool:
+        """Would the plant need more RK4 substeps than one doStep may take?"""
+        return self.spec.kind == "plant" and h / self.values["h_max"] > MAX_STEPS_PER_CALL
 
     def params_valid(self) -> bool:
         for v in self.spec.variables:
@@ -169,8 +179,8 @@ def one_sequence(fmu: Path, spec, rng: random.Random, length: int, donor_snapsho
             elif op == "step":
                 h = rng.choice([0.01, 0.01, 0.01, 0.005, 0.0, -0.01, float("nan")])
                 t = mirror.time if rng.random() < 0.85 else mirror.time + rng.choice([0.5, -0.01])
-                legal = mirror.state == STEP and math.isfinite(h) and h > 0 and abs(t - mirror.time) <= 1e-9 * (
-                    1 + abs(mirror.time))
+                legal = mirror.state == STEP and math.isfinite(h) and h > 0 and mirror.time_cmp(t, mirror.time) == 0
+                legal = legal and not mirror.too_many_substeps(h)  # refused, no effect
                 samples = mirror.samples_in(t, h) if legal and spec.kind != "plant" else 0
                 fails = samples > 0 and not mirror.inputs_in_range()
                 expect = OK if legal and not fails else ERROR

@@ -44,6 +44,10 @@ FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
 #: Files of the invariant FMI runtime, copied unchanged into every FMU's sources.
 RUNTIME = ("fmi2_glue.c", "omr_fmu.h")
 
+#: Most RK4 substeps (plant) or controller samples one fmi2DoStep may take; a longer
+#: step is refused with fmi2Error and a log line (about a second of CPU at the cap).
+MAX_STEPS_PER_CALL = 1_000_000
+
 CFLAGS = ["-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Wpedantic", "-Werror"]
 
 UNITS = {  # name -> SI base-unit exponents (FMI 2.0 UnitDefinitions)
@@ -61,7 +65,12 @@ ROBOT_UNITS = {"m": "kg", "I_v": "kg.m2", "r": "m", "L_0": "m", "I_0": "kg.m2", 
 
 @dataclass(frozen=True)
 class Variable:
-    """One FMI scalar variable (all are Real). ``minimum`` is exclusive when ``strict``."""
+    """One FMI scalar variable (all are Real). ``minimum`` is exclusive when ``strict``.
+
+    For an output, ``depends`` names the inputs it depends on directly at a communication
+    point, and ``initial_depends`` the inputs and parameters it depends on in
+    Initialization Mode (``<ModelStructure>``; empty: none).
+    """
 
     name: str
     causality: str
@@ -72,6 +81,8 @@ class Variable:
     strict: bool = False
     maximum: float | None = None
     variability: str = "continuous"
+    depends: tuple[str, ...] = ()
+    initial_depends: tuple[str, ...] = ()
 
     @property
     def initial(self) -> str | None:
@@ -90,7 +101,6 @@ class FmuSpec:
     description: str
     kind: str
     variables: tuple[Variable, ...]
-    feedthrough: bool
     sources: tuple[str, ...]
     stop_time: float = 30.0
     step_size: float = 0.01
@@ -103,6 +113,11 @@ class FmuSpec:
 
     def names(self, causality: str) -> list[str]:
         return [v.name for v in self.variables if v.causality == causality]
+
+    @property
+    def feedthrough(self) -> bool:
+        """Does any output depend directly on an input?"""
+        return any(v.depends for v in self.variables)
 
 
 def _param(name: str, start: float, unit: str, description: str, minimum: float | None = 0.0,
@@ -117,7 +132,7 @@ def plant_spec(robot: RobotSpec) -> FmuSpec:
     pose = [("x", "m", "x position, world frame"), ("y", "m", "y position, world frame"),
             ("theta", "rad", "heading, world frame")]
     variables = [Variable(f"u{i}", "input", f"voltage of motor {i}", "V", 0.0) for i in (1, 2, 3)]
-    variables += [Variable(n, "output", d, u) for n, u, d in pose]
+    variables += [Variable(n, "output", d, u, initial_depends=(f"{n}0",)) for n, u, d in pose]
     variables += [Variable("vx", "output", "x velocity, world frame", "m/s"),
                   Variable("vy", "output", "y velocity, world frame", "m/s"),
                   Variable("omega", "output", "angular rate", "rad/s")]
@@ -137,10 +152,11 @@ def plant_spec(robot: RobotSpec) -> FmuSpec:
         _param("payload_time", 0.0, "s", "time at which the payload is added", None),
         _param("u_max", 24.0, "V", "motor voltage saturation", strict=True),
         _param("u_deadband", 0.0, "V", "symmetric dead band of the motor drivers"),
-        _param("h_max", 1e-3, "s", "largest internal RK4 step", strict=True, maximum=1e-3),
+        _param("h_max", 1e-3, "s", f"largest internal RK4 step; a communication step needing more than "
+               f"{MAX_STEPS_PER_CALL} of them is refused", strict=True, maximum=1e-3),
     ]
     return FmuSpec("omr_plant", "Three-wheeled omnidirectional robot, eq. 1 plus unmodeled effects (RK4)",
-                   "plant", tuple(variables), False, ("fmi2_glue.c", "model_plant.c"))
+                   "plant", tuple(variables), ("fmi2_glue.c", "model_plant.c"))
 
 
 def _pose_inputs(suffix: str, what: str) -> list[Variable]:
@@ -151,13 +167,15 @@ def _pose_inputs(suffix: str, what: str) -> list[Variable]:
 def pofc_spec(controller: ControllerSpec) -> FmuSpec:
     """The POFC controller FMU, sampled at T_s, outputs depending directly on inputs."""
     variables = _pose_inputs("", "measured") + _pose_inputs("_d", "reference")
-    variables += [Variable(f"u{i}", "output", f"voltage command of motor {i}", "V") for i in (1, 2, 3)]
+    inputs = tuple(v.name for v in variables)
+    variables += [Variable(f"u{i}", "output", f"voltage command of motor {i}", "V", depends=inputs,
+                           initial_depends=inputs) for i in (1, 2, 3)]
     variables += [Variable(f"w_{n}", "output", f"disturbance estimate w1_hat, {n} channel", "V")
                   for n in ("x", "y", "theta")]
     variables += [Variable("T_s", "local", "sample time (baked into the controller)", "s", controller.T_s,
                            variability="constant")]
     return FmuSpec("omr_pofc", "Passivity-based output-feedback controller (POFC) with GPI observer", "pofc",
-                   tuple(variables), True, ("fmi2_glue.c", "model_pofc.c", "omr_pofc.c"),
+                   tuple(variables), ("fmi2_glue.c", "model_pofc.c", "omr_pofc.c"),
                    step_size=controller.T_s)
 
 
@@ -172,10 +190,18 @@ def rac_spec(controller: ControllerSpec) -> FmuSpec:
         ("vx_d", "m/s", "reference x velocity"), ("vy_d", "m/s", "reference y velocity"),
         ("omega_d", "rad/s", "reference angular rate"), ("ax_d", "m/s2", "reference x acceleration"),
         ("ay_d", "m/s2", "reference y acceleration"), ("alpha_d", "rad/s2", "reference angular acceleration"))]
-    variables += [Variable(f"u{i}", "output", f"voltage command of motor {i}", "V") for i in (1, 2, 3)]
+    inputs = tuple(v.name for v in variables)
+    variables += [Variable(f"u{i}", "output", f"voltage command of motor {i}", "V", depends=inputs,
+                           initial_depends=inputs) for i in (1, 2, 3)]
     variables += [Variable("T_s", "local", "sample time", "s", controller.T_s, variability="constant")]
     return FmuSpec("omr_rac", "Resolved acceleration control (RAC) on the nominal model", "rac",
-                   tuple(variables), True, ("fmi2_glue.c", "model_rac.c", "omr_rac.c"), step_size=controller.T_s)
+                   tuple(variables), ("fmi2_glue.c", "model_rac.c", "omr_rac.c"), step_size=controller.T_s)
+
+
+def function_prefix(identifier: str) -> str:
+    """The FMI 2.0 function prefix of an FMU for static linking: ``<modelIdentifier>_``
+    (``FMI2_FUNCTION_PREFIX``; the shared object keeps the unprefixed names)."""
+    return f"{identifier}_"
 
 
 def fmu_specs(robot: RobotSpec, controller: ControllerSpec) -> list[FmuSpec]:
@@ -214,13 +240,16 @@ def _context(spec: FmuSpec, guid: str, digest: str, template: str) -> dict[str, 
             "c_max": _c_double(v.maximum, "HUGE_VAL"), "c_strict": int(v.strict),
             "c_causality": "OMR_" + v.causality.upper(),
         })
-    inputs = [str(r["index"]) for r in rows if r["causality"] == "input"]
+    index = {v.name: i + 1 for i, v in enumerate(spec.variables)}
+    for row, v in zip(rows, spec.variables):
+        row["dependencies"] = " ".join(str(i) for i in sorted(index[n] for n in v.depends))
+        row["dependencies_kind"] = " ".join("dependent" for _ in v.depends)
+        row["initial_dependencies"] = " ".join(str(i) for i in sorted(index[n] for n in v.initial_depends))
     used = sorted({v.unit for v in spec.variables if v.unit})
     return {
         "header": provenance(template, digest), "id": spec.identifier, "guid": guid, "spec": spec,
         "version": __version__, "variables": rows, "outputs": [r for r in rows if r["causality"] == "output"],
-        "output_dependencies": " ".join(inputs) if spec.feedthrough else "",
-        "output_kinds": " ".join("dependent" for _ in inputs) if spec.feedthrough else "",
+        "max_steps": MAX_STEPS_PER_CALL,
         "units": [{"name": u, "base": UNITS[u]} for u in used], "kind": spec.kind,
         "plant_param_vrs": [spec.vr(n) for n in PLANT_PARAMS] if spec.kind == "plant" else [],
         "magic": int(guid.strip("{}").replace("-", "")[:8], 16),

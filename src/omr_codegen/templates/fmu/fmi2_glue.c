@@ -461,13 +461,21 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
                 communicationStepSize);
         return fmi2Error;
     }
-    if (!isfinite(currentCommunicationPoint) ||
-        fabs(currentCommunicationPoint - m->time) > 1e-9 * (1.0 + fabs(m->time))) {
+    if (!isfinite(currentCommunicationPoint) || omr_time_cmp(m, currentCommunicationPoint, m->time) != 0) {
         omr_log(m, fmi2Error, "fmi2DoStep: currentCommunicationPoint = %.17g: expected the FMU's time %.17g",
                 currentCommunicationPoint, m->time);
         return fmi2Error;
     }
-    status = omr_model_do_step(m, m->time, communicationStepSize);
+    if (!isfinite(currentCommunicationPoint + communicationStepSize)) {
+        omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g from %.17g: the end time is not finite",
+                communicationStepSize, currentCommunicationPoint);
+        return fmi2Error;
+    }
+    /* A refused step has no effect; a failed one leaves the instance in error state. */
+    if (omr_model_check_step(m, currentCommunicationPoint, communicationStepSize) != fmi2OK) {
+        return fmi2Error;
+    }
+    status = omr_model_do_step(m, currentCommunicationPoint, communicationStepSize);
     if (status != fmi2OK) {
         m->state = OMR_ERROR;
         return status;

@@ -1,7 +1,8 @@
 /*
  * omr_codegen's plant model for the FMI runtime: fixed-step RK4 of the generated
- * kernel, substeps of at most h_max, the payload switched on at payload_time
- * exactly (the communication step is split there). Copied unchanged into sources/.
+ * kernel, substeps of at most h_max (at most OMR_MAX_STEPS_PER_CALL in one step), the
+ * payload switched on at payload_time exactly (the communication step is split there).
+ * Copied unchanged into sources/.
  */
 #include <math.h>
 
@@ -60,24 +61,64 @@ void omr_model_outputs(omr_instance *m) {
     m->r[OMR_VR_omega] = x[5];
 }
 
-/* Integrate over [t0, t1] with the payload flag fixed. */
-static int omr_plant_integrate(omr_instance *m, const double p[OMR_PLANT_NP], double t0, double t1, double on) {
+/* A step as at most two pieces of constant payload flag, each of n RK4 substeps. */
+typedef struct omr_plant_plan {
+    int pieces;
+    double duration[2];
+    double on[2];
+    double substeps[2]; /* as doubles: a huge step must not overflow the count */
+} omr_plant_plan;
+
+/* The number of RK4 substeps of at most h_max for a piece of duration d (at least 1). */
+static double omr_plant_substeps(const omr_instance *m, double d) {
+    double n = ceil(d / m->r[OMR_VR_h_max] - 1e-9);
+    return n < 1.0 ? 1.0 : n;
+}
+
+/* Split [t, t + h] at payload_time (when it falls strictly inside). */
+static omr_plant_plan omr_plant_split(const omr_instance *m, double t, double h) {
+    omr_plant_plan plan;
+    double tp = m->r[OMR_VR_payload_time];
+    int i;
+    if (omr_time_cmp(m, tp, t) <= 0 || omr_time_cmp(m, tp, t + h) >= 0) {
+        plan.pieces = 1;
+        plan.duration[0] = h;
+        plan.on[0] = omr_time_cmp(m, tp, t) <= 0 ? 1.0 : 0.0;
+    } else {
+        plan.pieces = 2;
+        plan.duration[0] = tp - t;
+        plan.on[0] = 0.0;
+        plan.duration[1] = h - (tp - t);
+        plan.on[1] = 1.0;
+    }
+    for (i = 0; i < plan.pieces; ++i) {
+        plan.substeps[i] = omr_plant_substeps(m, plan.duration[i]);
+    }
+    return plan;
+}
+
+fmi2Status omr_model_check_step(omr_instance *m, double t, double h) {
+    omr_plant_plan plan = omr_plant_split(m, t, h);
+    double total = plan.substeps[0] + (plan.pieces > 1 ? plan.substeps[1] : 0.0);
+    if (!(total <= (double)OMR_MAX_STEPS_PER_CALL)) {
+        omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g needs %.3g RK4 substeps of at most h_max = %g s; "
+                "at most %ld are taken in one step", h, total, m->r[OMR_VR_h_max], OMR_MAX_STEPS_PER_CALL);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+/* Integrate n substeps of d / n with the payload flag fixed; nonzero if the state
+ * became non-finite. */
+static int omr_plant_integrate(omr_instance *m, const double p[OMR_PLANT_NP], double d, double on, long n) {
     const casadi_real *arg[omr_plant_kernel_SZ_ARG];
     casadi_real *res[omr_plant_kernel_SZ_RES];
     casadi_int iw[omr_plant_kernel_SZ_IW + 1];
     casadi_real w[omr_plant_kernel_SZ_W + 1];
-    double u[3], next[6], h;
-    long n, k;
+    double u[3], next[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, h = d / (double)n;
+    long k;
     int i;
 
-    if (!(t1 > t0)) {
-        return 0;
-    }
-    n = (long)ceil((t1 - t0) / m->r[OMR_VR_h_max] - 1e-9);
-    if (n < 1) {
-        n = 1;
-    }
-    h = (t1 - t0) / (double)n;
     u[0] = m->r[OMR_VR_u1];
     u[1] = m->r[OMR_VR_u2];
     u[2] = m->r[OMR_VR_u3];
@@ -103,22 +144,17 @@ static int omr_plant_integrate(omr_instance *m, const double p[OMR_PLANT_NP], do
 
 fmi2Status omr_model_do_step(omr_instance *m, double t, double h) {
     double p[OMR_PLANT_NP];
-    double tp = m->r[OMR_VR_payload_time], t1 = t + h;
-    int i, failed;
+    omr_plant_plan plan = omr_plant_split(m, t, h);
+    int i;
 
     for (i = 0; i < OMR_PLANT_NP; ++i) {
         p[i] = m->r[omr_plant_param_vr[i]];
     }
-    if (tp <= t) {
-        failed = omr_plant_integrate(m, p, t, t1, 1.0);
-    } else if (tp >= t1) {
-        failed = omr_plant_integrate(m, p, t, t1, 0.0);
-    } else {
-        failed = omr_plant_integrate(m, p, t, tp, 0.0) || omr_plant_integrate(m, p, tp, t1, 1.0);
-    }
-    if (failed) {
-        omr_log(m, fmi2Error, "the plant state became non-finite in [%g, %g]", t, t1);
-        return fmi2Error;
+    for (i = 0; i < plan.pieces; ++i) {
+        if (omr_plant_integrate(m, p, plan.duration[i], plan.on[i], (long)plan.substeps[i])) {
+            omr_log(m, fmi2Error, "the plant state became non-finite in [%g, %g]", t, t + h);
+            return fmi2Error;
+        }
     }
     return fmi2OK;
 }

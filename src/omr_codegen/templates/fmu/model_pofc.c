@@ -1,8 +1,9 @@
 /*
  * omr_codegen's POFC controller model for the FMI runtime. The controller is sampled
  * at T_s: after the master sets the inputs for sample k, the outputs are u_k (direct
- * feedthrough, computed on a copy of the state); fmi2DoStep then executes sample k,
- * advancing the observer to k + 1. Between samples the last command is held.
+ * feedthrough, computed on a copy of the state; for sample 0 already in Initialization
+ * Mode); fmi2DoStep then executes sample k, advancing the observer to k + 1. Between
+ * samples the last command is held; w depends on the state only.
  * Copied unchanged into sources/.
  */
 #include <math.h>
@@ -31,7 +32,7 @@ fmi2Status omr_model_start(omr_instance *m) {
 
 void omr_model_outputs(omr_instance *m) {
     double u[3], w[3];
-    if (m->state & OMR_STEP_COMPLETE && omr_at_sample(m)) {
+    if ((m->state & (OMR_INITIALIZATION | OMR_STEP_COMPLETE)) && omr_at_sample(m)) {
         omr_pofc probe = m->data.ctrl;
         double q[3], q_d[3];
         omr_read_inputs(m, q, q_d);
@@ -50,6 +51,16 @@ void omr_model_outputs(omr_instance *m) {
     m->r[OMR_VR_w_x] = w[0];
     m->r[OMR_VR_w_y] = w[1];
     m->r[OMR_VR_w_theta] = w[2];
+}
+
+fmi2Status omr_model_check_step(omr_instance *m, double t, double h) {
+    double due = (t + h - omr_sample_time(m, m->data.sample)) / m->r[OMR_VR_T_s];
+    if (!(due <= (double)OMR_MAX_STEPS_PER_CALL)) {
+        omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g spans %.3g samples of T_s = %g s; "
+                "at most %ld are executed in one step", h, due, m->r[OMR_VR_T_s], OMR_MAX_STEPS_PER_CALL);
+        return fmi2Error;
+    }
+    return fmi2OK;
 }
 
 fmi2Status omr_model_do_step(omr_instance *m, double t, double h) {

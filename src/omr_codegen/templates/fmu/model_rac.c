@@ -1,6 +1,7 @@
 /*
  * omr_codegen's RAC controller model for the FMI runtime: sampled at T_s, outputs
- * depend directly on the inputs at a sample and are held between samples.
+ * depend directly on the inputs at a sample (sample 0 already in Initialization Mode)
+ * and are held between samples.
  * Copied unchanged into sources/.
  */
 #include <math.h>
@@ -30,7 +31,7 @@ fmi2Status omr_model_start(omr_instance *m) {
 
 void omr_model_outputs(omr_instance *m) {
     double u[3];
-    if (m->state & OMR_STEP_COMPLETE && omr_at_sample(m)) {
+    if ((m->state & (OMR_INITIALIZATION | OMR_STEP_COMPLETE)) && omr_at_sample(m)) {
         omr_rac probe = m->data.ctrl;
         if (omr_rac_eval(m, &probe, u) != OMR_OK) {
             u[0] = u[1] = u[2] = 0.0;
@@ -43,6 +44,16 @@ void omr_model_outputs(omr_instance *m) {
     m->r[OMR_VR_u1] = u[0];
     m->r[OMR_VR_u2] = u[1];
     m->r[OMR_VR_u3] = u[2];
+}
+
+fmi2Status omr_model_check_step(omr_instance *m, double t, double h) {
+    double due = (t + h - omr_sample_time(m, m->data.sample)) / m->r[OMR_VR_T_s];
+    if (!(due <= (double)OMR_MAX_STEPS_PER_CALL)) {
+        omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g spans %.3g samples of T_s = %g s; "
+                "at most %ld are executed in one step", h, due, m->r[OMR_VR_T_s], OMR_MAX_STEPS_PER_CALL);
+        return fmi2Error;
+    }
+    return fmi2OK;
 }
 
 fmi2Status omr_model_do_step(omr_instance *m, double t, double h) {

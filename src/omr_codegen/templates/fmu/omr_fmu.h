@@ -10,6 +10,26 @@
 #include "fmi2Functions.h"
 #include "config.h"
 
+/* Static linking: compiled with FMI2_FUNCTION_PREFIX = "<modelIdentifier>_", every fmi2
+ * function gets that prefix (FMI 2.0, fmi2Functions.h), so several FMUs link into one
+ * binary. Some copies of fmi2Functions.h (FMPy's) ignore the prefix; it is applied here
+ * the way the standard's header applies it. The shared object defines no prefix. */
+#if defined(FMI2_FUNCTION_PREFIX)
+#undef fmi2FullName
+#define OMR_PASTE_(a, b) a##b
+#define OMR_PASTE(a, b) OMR_PASTE_(a, b)
+#define fmi2FullName(name) OMR_PASTE(FMI2_FUNCTION_PREFIX, name)
+#endif
+
+/* The functions shared by fmi2_glue.c and model_<kind>.c carry the model's prefix
+ * (OMR_SYMBOL, from config.h); everything else is static. */
+#define omr_log OMR_SYMBOL(log)
+#define omr_model_reset OMR_SYMBOL(model_reset)
+#define omr_model_start OMR_SYMBOL(model_start)
+#define omr_model_outputs OMR_SYMBOL(model_outputs)
+#define omr_model_check_step OMR_SYMBOL(model_check_step)
+#define omr_model_do_step OMR_SYMBOL(model_do_step)
+
 #if defined(OMR_MODEL_PLANT)
 typedef struct omr_model_data {
     double x[6]; /* [x, y, theta, vx, vy, omega], world frame */
@@ -54,17 +74,35 @@ typedef struct omr_instance {
 /* Log through the environment's logger: errors always, the rest when logging is on. */
 void omr_log(const omr_instance *m, fmi2Status status, const char *fmt, ...);
 
-#if defined(OMR_MODEL_POFC) || defined(OMR_MODEL_RAC)
-/* Sampled controllers: sample k is at start_time + k T_s; data.sample is the next one. */
-static inline int omr_at_sample(const omr_instance *m) {
-    double ts = m->r[OMR_VR_T_s];
-    return fabs(m->time - (m->start_time + (double)m->data.sample * ts)) <= 1e-9 * ts;
+/* Time: every comparison of two times (the controllers' samples, the plant's payload
+ * switch, doStep's communication point) goes through omr_time_cmp. Two times are the
+ * same instant when they differ by at most OMR_TIME_RTOL of the largest magnitude in
+ * play (the two times, the start time, and 1 s): a master that accumulates
+ * t += h is off by up to half an ulp per step, i.e. 1.1e-16 of the magnitude, so the
+ * tolerance absorbs 1e7 accumulated steps; at 1e5 s it is 0.1 ms. */
+#define OMR_TIME_RTOL 1e-9
+
+/* -1, 0 or +1 as a is before, at or after b. */
+static inline int omr_time_cmp(const omr_instance *m, double a, double b) {
+    double scale = fmax(1.0, fmax(fabs(m->start_time), fmax(fabs(a), fabs(b))));
+    double tol = OMR_TIME_RTOL * scale;
+    return a < b - tol ? -1 : (a > b + tol ? 1 : 0);
 }
 
-/* Is the next sample due before t_end? */
+#if defined(OMR_MODEL_POFC) || defined(OMR_MODEL_RAC)
+/* Sampled controllers: sample k is at start_time + k T_s; data.sample is the next one. */
+static inline double omr_sample_time(const omr_instance *m, long k) {
+    return m->start_time + (double)k * m->r[OMR_VR_T_s];
+}
+
+/* Is the FMU's time the instant of the next sample? */
+static inline int omr_at_sample(const omr_instance *m) {
+    return omr_time_cmp(m, m->time, omr_sample_time(m, m->data.sample)) == 0;
+}
+
+/* Is the next sample due before t_end (not at it)? */
 static inline int omr_sample_due(const omr_instance *m, double t_end) {
-    double ts = m->r[OMR_VR_T_s];
-    return m->start_time + (double)m->data.sample * ts < t_end - 1e-9 * ts;
+    return omr_time_cmp(m, omr_sample_time(m, m->data.sample), t_end) < 0;
 }
 #endif
 
@@ -72,6 +110,9 @@ static inline int omr_sample_due(const omr_instance *m, double t_end) {
 void omr_model_reset(omr_instance *m);                      /* data to its initial state */
 fmi2Status omr_model_start(omr_instance *m);                /* leaving initialization mode */
 void omr_model_outputs(omr_instance *m);                    /* outputs from data and inputs */
-fmi2Status omr_model_do_step(omr_instance *m, double t, double h);
+/* May a step of h from t be taken? Refuses (logged) a step beyond OMR_MAX_STEPS_PER_CALL
+ * substeps or samples, before anything changes. */
+fmi2Status omr_model_check_step(omr_instance *m, double t, double h);
+fmi2Status omr_model_do_step(omr_instance *m, double t, double h); /* after a check */
 
 #endif /* OMR_FMU_H */
