@@ -9,7 +9,10 @@ and its CasADi kernel or the generated controller C, copied unchanged.
 
 :func:`render_fmu_sources` writes the sources (part of ``generated/``);
 :func:`build_fmus` compiles them with gcc against the FMI 2.0 headers shipped in
-FMPy and zips each FMU deterministically.
+FMPy and zips each FMU deterministically. The shared objects export the unprefixed
+``fmi2*`` functions only; for static linking, compile ``sources/`` with
+``FMI2_FUNCTION_PREFIX`` set to :func:`function_prefix` and several FMUs link into
+one binary.
 """
 
 from __future__ import annotations
