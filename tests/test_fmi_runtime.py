@@ -304,7 +304,7 @@ def _compile_objects(root: Path, identifier: str, headers: Path, work: Path) -> 
     objects = []
     for name in sources:
         obj = work / f"{identifier}_{Path(name).stem}.o"
-        subprocess.run(["gcc", *[f for f in CFLAGS if f != "-fvisibility=hidden"], "-c",
+        subprocess.run(["gcc", *CFLAGS, "-c",
                         f"-DFMI2_FUNCTION_PREFIX={function_prefix(identifier)}", f"-I{root / 'sources'}",
                         f"-I{headers}", "-o", str(obj), str(root / "sources" / name)],
                        check=True, capture_output=True, text=True)
@@ -312,13 +312,14 @@ def _compile_objects(root: Path, identifier: str, headers: Path, work: Path) -> 
     return objects
 
 
-def test_plant_and_pofc_link_into_one_binary_and_run(fmus, fmi_headers, tmp_path):
+def test_the_three_fmus_link_into_one_binary_and_run(fmus, fmi_headers, tmp_path):
     """Static linking, as FMI 2.0 intends it: each FMU's sources compiled with
-    FMI2_FUNCTION_PREFIX = "<modelIdentifier>_" link together with a C main that
-    runs the closed loop through the prefixed functions; its result equals the same
-    loop through FMPy and the shared objects."""
+    FMI2_FUNCTION_PREFIX = "<modelIdentifier>_" define only symbols with that prefix
+    and link together (all three) with a C main that runs the plant and POFC in a
+    closed loop through the prefixed functions; its result equals the same loop
+    through FMPy and the shared objects."""
     objects = []
-    for name in ("omr_plant", "omr_pofc"):
+    for name in ("omr_plant", "omr_pofc", "omr_rac"):
         root = _extract(fmus[name], tmp_path / name)
         objs = _compile_objects(root, name, fmi_headers, tmp_path)
         for obj in objs:
