@@ -342,7 +342,8 @@ def test_an_fmu_error_is_one_line_naming_the_fmu_the_time_and_its_log(fmus):
     with pytest.raises(FmuError) as info:
         simulate(bad, "pofc", load_fmus(fmus, load_robot(), load_controller()))
     line = info.value.line()
-    assert line.startswith("omr_plant.fmu: fmi2ExitInitializationMode failed") and "t = 0 s" in line and "tau_coulomb" in line, line
+    assert line.startswith("omr_plant.fmu: fmi2ExitInitializationMode failed") and "t = 0 s" in line, line
+    assert line.endswith("parameter tau_coulomb = -1: expected a finite value >= 0"), line
     assert info.value.exit_status == 3 and "\n" not in line
 
 
