@@ -417,6 +417,10 @@ REFUSED = {
     "junk in the last column": (f"{HEADER}\n{SAMPLE}x\n", 2, "column 7 (theta_d) is not a number"),
     "empty column": (f"{HEADER}\n0.01,,0,0,0,0,0\n", 2, 'column 2 (x) is not a number: ""'),
     "no header": (f"# only data\n{SAMPLE}\n", 2, f"expected the header {HEADER}"),
+    # Hostile review: strtod took hex, and fgets cut a line at a NUL byte (dropping the rest).
+    "hex": (f"{HEADER}\n{SAMPLE}\n0.02,0,0,0x10,0,0,0\n", 3, 'column 4 (theta) is not a number: "0x10"'),
+    "inf": (f"{HEADER}\ninf,0,0,0,0,0,0\n", 2, 'column 1 (t) is not a number: "inf"'),
+    "NUL byte": (f"{HEADER}\n{SAMPLE}\0{SAMPLE}\n{SAMPLE}\n", 2, "line holds a NUL byte"),
 }
 
 
