@@ -217,6 +217,7 @@ def test_valgrind_figures_are_parsed_not_assumed():
 #: One finding per line on stderr, in a form this file parses (and nothing else matches).
 CPPCHECK_TEMPLATE = "omr-finding|{file}|{line}|{severity}|{id}|{message}"
 CPPCHECK_ARGS = ["--enable=warning,style,performance,portability", "--std=c99", "--inline-suppr", "--quiet",
+                 "--force",  # every #ifdef configuration (FMI2_FUNCTION_PREFIX set or not), none skipped
                  "--suppress=missingIncludeSystem", f"--template={CPPCHECK_TEMPLATE}"]
 
 

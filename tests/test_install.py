@@ -12,15 +12,31 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def tracked_copy(dest: Path) -> Path:
+    """The files git tracks, copied to ``dest``: setuptools' in-tree ``build/`` keeps
+    files of earlier builds (a template since deleted would ship again), so the
+    wheel is built from what a fresh clone has."""
+    import shutil
+
+    names = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, check=True, capture_output=True).stdout
+    for name in filter(None, names.decode().split("\0")):
+        if (ROOT / name).is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / name, dest / name)
+    return dest
+
+
 def test_a_wheel_installed_into_a_fresh_venv_generates(tmp_path):
     wheels = tmp_path / "wheels"
+    source = tracked_copy(tmp_path / "source")
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
-                    "-w", str(wheels), str(ROOT)], check=True, capture_output=True, timeout=600)
+                    "-w", str(wheels), str(source)], check=True, capture_output=True, timeout=600)
     (wheel,) = wheels.glob("omr_codegen-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     templates = sorted(n for n in names if "/templates/" in n)
-    shipped = sorted("omr_codegen/" + str(p.relative_to(ROOT / "src" / "omr_codegen"))
-                     for p in (ROOT / "src" / "omr_codegen" / "templates").rglob("*") if p.is_file())
+    shipped = sorted("omr_codegen/" + str(p.relative_to(source / "src" / "omr_codegen"))
+                     for p in (source / "src" / "omr_codegen" / "templates").rglob("*") if p.is_file())
+    assert shipped
     assert templates == shipped
 
     # A fresh venv: its own site-packages holds the wheel; the dependencies come from
