@@ -36,6 +36,7 @@ import numpy as np
 import sympy as sp
 
 from omr_codegen.lower import DiscreteObserver, discrete_observers, input_map, pofc_step, rac_step
+from omr_codegen.observer import observer_gains
 from omr_codegen.model import RobotModel, substitutions
 from omr_codegen.passivity import Certificate, Check
 from omr_codegen.spec import ControllerSpec, RobotSpec
@@ -150,6 +151,17 @@ def numerical_health(robot: RobotSpec, controller: ControllerSpec, model: RobotM
     :class:`Certificate`. Never raises for extreme (finite) values: a constant that
     overflows is a failing check, not an exception.
     """
+    g = controller.pofc
+    # The continuous gains first: when one already overflows a double, the exact
+    # discretisation (50-digit matrix exponentials of enormous matrices, seconds each)
+    # is pointless; the constants check fails on the gains alone.
+    gains = {f"lambda_{i}[{ch}]": _to_float(v) for j, ch in enumerate(("x", "y", "theta"))
+             for i, v in enumerate(observer_gains(g.order, g.omega_o[j]))}
+    overflow = {k: v for k, v in gains.items() if not _finite_normal(v)}
+    if overflow:
+        return Certificate((Check("constants finite", False, "not finite (or subnormal) in double precision: " +
+                                  ", ".join(f"{k} = {v:g}" for k, v in list(overflow.items())[:4]) +
+                                  (" ..." if len(overflow) > 4 else "")),))
     observers = discrete_observers(controller)
     constants = _constants(robot, controller, model, observers)
     bad = {k: v for k, v in constants.items() if not _finite_normal(v)}
@@ -159,7 +171,7 @@ def numerical_health(robot: RobotSpec, controller: ControllerSpec, model: RobotM
                     ", ".join(f"{k} = {v:g}" for k, v in list(bad.items())[:4]) + (" ..." if len(bad) > 4 else ""))]
     if bad:  # nothing below is meaningful with an infinite constant
         return Certificate(tuple(checks))
-    T_s, g = controller.T_s, controller.pofc
+    T_s = controller.T_s
     for j, obs in enumerate(observers):
         checks.append(_observer_check(obs, g.omega_o[j], T_s))
     for j, ch in enumerate(("x", "y", "theta")):

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import casadi as ca
 import mpmath
 import sympy as sp
@@ -38,12 +40,26 @@ _CASADI_MODULE = {
 }
 
 
+def _double(n: sp.Rational) -> float:
+    try:
+        return float(n)
+    except OverflowError:
+        return math.inf if n > 0 else -math.inf
+
+
 def to_casadi(exprs: sp.Matrix, symbols: list[sp.Symbol], values: list[ca.SX]) -> ca.SX:
     """Evaluate SymPy ``exprs`` on CasADi ``values`` substituted for ``symbols``.
 
     Returns a column ``SX`` of ``len(exprs)`` entries.
     """
-    fn = sp.lambdify(symbols, list(exprs), modules=[_CASADI_MODULE])
+    # Exact numbers beyond a double's integer range become doubles first (CasADi cannot
+    # take a Python integer of hundreds of digits; an overflow becomes inf, which the
+    # certificate's health checks then report instead of the generator crashing).
+    def as_double(e: sp.Expr) -> sp.Expr:
+        big = {n: sp.Float(_double(n)) for n in e.atoms(sp.Rational) if abs(n.p) > 2**53 or n.q > 2**53}
+        return e.xreplace(big) if big else e
+
+    fn = sp.lambdify(symbols, [as_double(e) for e in exprs], modules=[_CASADI_MODULE, {"oo": ca.inf}])
     out = fn(*values)
     return ca.vertcat(*[ca.SX(v) if not isinstance(v, ca.SX) else v for v in out])
 

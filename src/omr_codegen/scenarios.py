@@ -11,6 +11,7 @@ ramps: ``theta_d = 0`` for ``t < t_rotate``, ``rate (t - t_rotate)`` after.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,6 +81,10 @@ SHIPPED = ("circle", "lemniscate")
 #: Longest scenario accepted, s (the co-simulation also bounds its sample count).
 MAX_DURATION = 1e5
 
+#: Largest magnitude of any other scenario value (m, s, rad, N m, kg ...): the
+#: controllers' input limit (OMR_INPUT_LIMIT), beyond any real experiment.
+MAX_MAGNITUDE = 1e6
+
 _SECTIONS = {
     "reference": {"ax", "x_period", "ay", "y_period", "t_rotate", "rate"},
     "initial": {"x0", "y0", "theta0"},
@@ -121,14 +126,18 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         for key in sorted(keys):
             signed = section == "initial" or key == "t_rotate" or key == "rate"
             positive = key in ("x_period", "y_period", "omega_coulomb", "v_roll", "ax", "ay")
-            sections[section][key] = number(sub, key, where, minimum=-math.inf if signed else 0.0,
-                                            strict=positive or signed, prefix=f"{section}.")
+            value = number(sub, key, where, minimum=-MAX_MAGNITUDE if signed else 0.0,
+                           strict=positive or signed, prefix=f"{section}.", maximum=MAX_MAGNITUDE)
+            sections[section][key] = value
     duration = number(table, "duration", where, maximum=MAX_DURATION)
     raw_windows = table.get("windows", {})
     if not isinstance(raw_windows, dict):
         raise ConfigError("[windows]", raw_windows, "a table of name = [t_start, t_end]", where)
     windows = []
     for wname, span in raw_windows.items():
+        if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_ .+-]{0,39}", wname) or wname == "whole run":
+            raise ConfigError(f"windows.{wname!r}", span, "a window name of letters, digits, '_', ' ', '.', '+', '-' "
+                              "(at most 40, not 'whole run', which every run has)", where)
         if (not isinstance(span, list) or len(span) != 2 or not all(isinstance(v, (int, float)) and
                                                                      not isinstance(v, bool) for v in span)
                 or not all(math.isfinite(float(v)) for v in span) or not 0 <= span[0] < span[1] <= duration):

@@ -49,6 +49,11 @@ def read_toml(path: str | Path | None, default: str, field: str = "file") -> tup
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("TOML", str(exc), "well-formed TOML", where) from None
+    except ValueError as exc:  # an integer beyond Python's 4300-digit conversion limit
+        raise ConfigError("TOML", str(exc).split(";")[0], "numbers of at most 4300 digits", where) from None
+    except RecursionError:
+        raise ConfigError("TOML", "<nested too deeply>", "a spec file of tables and arrays a few levels deep",
+                          where) from None
     return table, text, where
 
 
