@@ -37,6 +37,17 @@ def test_the_digest_covers_the_templates(tmp_path, monkeypatch):
     path = copy / "fmu" / "model_plant.c"
     path.write_text(path.read_text() + "\n/* edited */\n")
     assert build_digest(robot, controller) != before
+    # and the FMU built now carries the edited template (0.1 shipped the checked-in C)
+    import zipfile
+
+    from omr_codegen.emit import make_stamp
+    from omr_codegen.fmu import compile_fmus
+
+    cert = certify_inputs(robot, controller)
+    built = compile_fmus(robot, controller, make_stamp(robot, controller, cert), tmp_path / "work",
+                         only=("omr_plant",))
+    with zipfile.ZipFile(built["omr_plant"]) as zf:
+        assert zf.read("sources/model_plant.c").decode().endswith("/* edited */\n")
 
 
 def test_generated_is_what_the_generator_produces(tmp_path):
@@ -68,9 +79,11 @@ def test_every_file_carries_provenance_and_the_certificate():
     digest = build_digest(robot, controller)
     cert = certify_inputs(robot, controller)
     manifest = json.loads((GENERATED / MANIFEST).read_text())
-    assert manifest["build_sha256"] == digest and manifest["inputs_sha256"] == inputs_digest(robot, controller)
-    assert manifest["certificate"] == {"sha256": cert.digest(), "holds": True, "summary": cert.summary()}
+    record = manifest["stages"]["generate"]
+    assert record["build_sha256"] == digest and record["inputs_sha256"] == inputs_digest(robot, controller)
+    assert record["certificate"] == {"sha256": cert.digest(), "holds": True, "summary": cert.summary()}
     assert set(manifest["files"]) == tree(GENERATED) - {MANIFEST}
+    assert {e["stage"] for e in manifest["files"].values()} == {"generate"}
     for name in manifest["files"]:
         if name.endswith(".csv"):
             continue

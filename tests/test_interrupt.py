@@ -49,7 +49,7 @@ class Died(BaseException):
 def test_interrupt_before_the_commit_changes_nothing(tmp_path, monkeypatch):
     """Ctrl-C while the temporaries are being written: the old tree, no temporaries."""
     out = tmp_path / "out"
-    publish(OLD, out)
+    publish(OLD, out, stage="generate")
     (out / "mine.txt").write_text("the user's\n")
     before = snapshot(out)
     real = fsutil._write_atomic
@@ -64,11 +64,11 @@ def test_interrupt_before_the_commit_changes_nothing(tmp_path, monkeypatch):
 
         monkeypatch.setattr(fsutil, "_write_atomic", interrupted)
         with pytest.raises(KeyboardInterrupt):
-            publish(NEW, out)
+            publish(NEW, out, stage="generate")
         assert snapshot(out) == before, f"interrupted at write {n}"
         assert temporaries(out) == []
     monkeypatch.setattr(fsutil, "_write_atomic", real)
-    publish(NEW, out)
+    publish(NEW, out, stage="generate")
     assert snapshot(out) == {**{k: v for k, v in before.items() if k not in ("gone.txt", MANIFEST)},
                              **digests(NEW), MANIFEST: snapshot(out)[MANIFEST]}
 
@@ -81,7 +81,7 @@ def test_death_inside_the_commit_leaves_each_file_old_or_new_and_claimed(tmp_pat
     renames = len(NEW) + 2  # claim manifest, the files, final manifest
     for k in range(renames + 1):
         out = tmp_path / f"out{k}"
-        publish(OLD, out)
+        publish(OLD, out, stage="generate")
         (out / "mine.txt").write_text("the user's\n")
         calls = [0]
 
@@ -93,7 +93,7 @@ def test_death_inside_the_commit_leaves_each_file_old_or_new_and_claimed(tmp_pat
 
         monkeypatch.setattr(fsutil.os, "replace", dying)
         with pytest.raises(Died):
-            publish(NEW, out)
+            publish(NEW, out, stage="generate")
             raise Died  # k == renames: the run finished; nothing more to check here
         monkeypatch.setattr(fsutil.os, "replace", real_replace)
         now = snapshot(out)
@@ -104,7 +104,7 @@ def test_death_inside_the_commit_leaves_each_file_old_or_new_and_claimed(tmp_pat
         assert now["mine.txt"] == hashlib.sha256(b"the user's\n").hexdigest()
         claimed = json.loads((out / MANIFEST).read_text())["files"]
         assert {n for n in now if n in set(OLD) | set(NEW)} <= set(claimed), f"unclaimed files after {k} renames"
-        publish(NEW, out)  # the next run: takes the lock, removes the leftovers, completes
+        publish(NEW, out, stage="generate")  # the next run: takes the lock, removes the leftovers, completes
         assert temporaries(out) == []
         assert {n: h for n, h in snapshot(out).items() if n != MANIFEST} == {
             **new, "mine.txt": hashlib.sha256(b"the user's\n").hexdigest()}
@@ -116,18 +116,18 @@ def test_a_held_lock_refuses_a_second_writer(tmp_path):
     from omr_codegen.fsutil import BusyError
 
     out = tmp_path / "out"
-    publish(OLD, out)
+    publish(OLD, out, stage="generate")
     fd = os.open(out, os.O_RDONLY | os.O_DIRECTORY)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         before = snapshot(out)
         with pytest.raises(BusyError) as info:
-            publish(NEW, out, option="--out")
+            publish(NEW, out, stage="generate", option="--out")
         assert "--out" in info.value.line() and "lock" in info.value.line()
         assert snapshot(out) == before
     finally:
         os.close(fd)
-    publish(NEW, out)
+    publish(NEW, out, stage="generate")
 
 
 # --------------------------------------------------------------------- real processes
@@ -170,7 +170,10 @@ def test_a_signal_at_any_moment_leaves_each_file_old_or_new(two_trees, tmp_path,
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=600)
         if sig != signal.SIGKILL:
-            assert proc.returncode in (0, 130), err
+            # 130: interrupted inside main; 0: finished first; -SIGTERM: the signal came
+            # before main installed its handler or after it finished (interpreter start
+            # or exit), where dying is right: nothing is being written then.
+            assert proc.returncode in (0, 130, -signal.SIGTERM), err
             assert "Traceback" not in err
             if proc.returncode == 130:
                 assert err.strip().splitlines() == ["omr-codegen: interrupted (no output file was left partial)"], err

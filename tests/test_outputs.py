@@ -85,11 +85,80 @@ def test_a_second_simulate_keeps_the_first_runs_csv(cli, tmp_path, fmus):
 
 
 def test_prune_removes_only_unchanged_files_it_owned(tmp_path):
-    publish({"a.txt": "a\n", "b.txt": "b\n", "c.txt": "c\n"}, tmp_path)
+    publish({"a.txt": "a\n", "b.txt": "b\n", "c.txt": "c\n"}, tmp_path, stage="generate")
     (tmp_path / "c.txt").write_text("edited by the user\n")
-    publish({"a.txt": "a2\n"}, tmp_path)
+    publish({"a.txt": "a2\n"}, tmp_path, stage="generate")
     assert sorted(p.name for p in tmp_path.iterdir()) == [MANIFEST, "a.txt", "c.txt"]
     assert (tmp_path / "c.txt").read_text() == "edited by the user\n"
+    # the edited file is the user's now: the tool refuses to overwrite it
+    from omr_codegen.fsutil import OwnershipError
+
+    with pytest.raises(OwnershipError):
+        publish({"c.txt": "c2\n"}, tmp_path, stage="generate")
+
+
+@pytest.mark.parametrize("first, second", [(("generate", "--out", "{D}"), ("fmu", "--out", "{D}")),
+                                           (("generate", "--out", "{D}"), ("compile", "--generated", "{D}",
+                                                                           "--out", "{D}"))])
+def test_stages_sharing_a_directory_keep_each_others_files(cli, tmp_path, first, second):
+    """Hostile review: `generate --out D; fmu --out D` deleted all 37 generated files, and
+    `compile --generated D --out D` the sources it had just compiled."""
+    out = tmp_path / "d"
+    fill = lambda argv: [a.replace("{D}", str(out)) for a in argv]  # noqa: E731
+    assert cli(*fill(first)).code == 0
+    before = snapshot(out)
+    res = cli(*fill(second))
+    assert res.code == 0, res.err
+    after = snapshot(out)
+    assert {k: after.get(k) for k in before if k != MANIFEST} == {k: v for k, v in before.items() if k != MANIFEST}
+    assert cli(*fill(first)).code == 0 and cli(*fill(second)).code == 0  # and again, both ways
+    assert set(snapshot(out)) == set(after)
+
+
+def test_an_edited_generated_file_is_not_overwritten_silently(cli, tmp_path):
+    """Hostile review: an edit to a generated file vanished on the next generate."""
+    out = tmp_path / "d"
+    assert cli("generate", "--out", str(out)).code == 0
+    edited = out / "controller" / "omr_pofc.c"
+    edited.write_text(edited.read_text() + "/* my fix */\n")
+    res = cli("generate", "--out", str(out), "--robot", str(_robot(tmp_path, m=30.0)))
+    line = one_line(res)
+    assert res.code == 2 and str(edited) in line and "edited" in line and "--force" in line
+    assert edited.read_text().endswith("/* my fix */\n")
+    assert cli("generate", "--out", str(out), "--robot", str(_robot(tmp_path, m=30.0)), "--force").code == 0
+    assert not edited.read_text().endswith("/* my fix */\n")
+
+
+def test_a_users_file_named_like_the_manifest_is_not_overwritten(tmp_path):
+    from omr_codegen.fsutil import OwnershipError
+
+    (tmp_path / MANIFEST).write_text("my notes\n")
+    with pytest.raises(OwnershipError):
+        publish({"a.txt": "a\n"}, tmp_path, stage="generate")
+    assert (tmp_path / MANIFEST).read_text() == "my notes\n" and not (tmp_path / "a.txt").exists()
+
+
+def test_the_example_program_stays_executable(cli, tmp_path):
+    """Hostile review: every published file was mode 644, so build/controller/example
+    could not run."""
+    tree, build = tmp_path / "gen", tmp_path / "build"
+    assert cli("generate", "--out", str(tree)).code == 0
+    assert cli("compile", "--generated", str(tree), "--out", str(build)).code == 0
+    proc = subprocess.run([str(build / "example"), str(tree / "controller" / "example_input.csv")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_pruning_never_follows_a_symlinked_directory(cli, tmp_path):
+    """Hostile review: with D/controller replaced by a symlink, a later run deleted the
+    files at the link's target."""
+    out, elsewhere = tmp_path / "d", tmp_path / "firmware"
+    assert cli("generate", "--out", str(out)).code == 0
+    (out / "controller").rename(elsewhere)
+    (out / "controller").symlink_to(elsewhere)
+    before = snapshot(elsewhere)
+    publish({"only.txt": "x\n"}, out, stage="generate")  # generate now produces other files: prunes its own
+    assert snapshot(elsewhere) == before
 
 
 @pytest.mark.parametrize("verb", ["generate", "fmu", "report", "all"])
@@ -153,7 +222,7 @@ def test_concurrent_runs_each_succeed_or_refuse_cleanly(tmp_path):
             assert len(err.strip().splitlines()) == 1 and "another run holds its lock" in err, err
     assert any(code == 0 for code, _ in results)
     assert not [p for p in out.rglob("*") if TMP_MARK in p.name]
-    owned = json.loads((out / MANIFEST).read_text())["files"]
+    owned = {k: e["sha256"] for k, e in json.loads((out / MANIFEST).read_text())["files"].items()}
     assert {k: v for k, v in snapshot(out).items() if k != MANIFEST} == owned
 
 
@@ -190,12 +259,12 @@ def test_a_write_error_midway_is_one_line_and_changes_nothing(cli, tmp_path, mon
     before = snapshot(out)
     real, calls = fsutil._write_atomic, [0]
 
-    def failing(target, data, serial):
+    def failing(target, data, serial, *rest):
         calls[0] += 1
         if calls[0] == 5:
             code = getattr(errno, err)
             raise OSError(code, os.strerror(code), str(target))
-        return real(target, data, serial)
+        return real(target, data, serial, *rest)
 
     monkeypatch.setattr(fsutil, "_write_atomic", failing)
     res = cli("generate", "--out", str(out), "--robot", str(_robot(tmp_path, m=30.0)))
@@ -313,7 +382,8 @@ def test_generate_refuses_what_the_certificate_rejects(cli, write, tmp_path, key
     text = (DATA / "controller.toml").read_text()
     lines = [f"{key} = {value}" if line.split("=")[0].strip() == key else line for line in text.splitlines()]
     path = write("c.toml", "\n".join(lines) + "\n")
-    for verb in ("verify", "generate", "fmu"):
+    # fmu only once: each verb certifies again, and huge gains make that slow
+    for verb in ("verify", "generate", *(("fmu",) if key == "T_s" else ())):
         res = cli(verb, "--controller-config", str(path), *(() if verb == "verify" else ("--out", str(tmp_path / verb))))
         assert res.code == 1, (verb, res.out, res.err)
         assert check in (res.err + res.out).lower(), (verb, res.err, res.out)
@@ -373,10 +443,147 @@ def test_a_hostile_manifest_cannot_reach_outside_the_directory(tmp_path):
     outside = tmp_path / "victim.txt"
     outside.write_text("keep me\n")
     out = tmp_path / "out"
-    publish({"a.txt": "a\n"}, out)
+    publish({"a.txt": "a\n"}, out, stage="generate")
     manifest = json.loads((out / MANIFEST).read_text())
-    manifest["files"].update({"../victim.txt": "", str(outside): "", "b/../../victim.txt": ""})
+    hostile = {"sha256": [], "stage": "generate"}
+    manifest["files"].update({"../victim.txt": hostile, str(outside): hostile, "b/../../victim.txt": hostile})
     (out / MANIFEST).write_text(json.dumps(manifest))
-    publish({"a.txt": "a2\n"}, out)  # prunes what the manifest says it owned and no longer produces
+    publish({"a.txt": "a2\n"}, out, stage="generate")  # prunes what it owned and no longer produces
     assert outside.read_text() == "keep me\n"
     assert set(json.loads((out / MANIFEST).read_text())["files"]) == {"a.txt"}
+
+
+def test_a_live_runs_temporaries_survive_a_nested_run(tmp_path):
+    """Hostile review: a run into D/controller deleted the live temporaries of a run
+    into D (different locks); only dead processes' temporaries may go."""
+    sub = tmp_path / "d" / "controller"
+    sub.mkdir(parents=True)
+    sleeper = subprocess.Popen(["sleep", "60"])
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    try:
+        live_tmp = sub / f"{TMP_MARK}{sleeper.pid}-1"
+        dead_tmp = sub / f"{TMP_MARK}{dead.pid}-1"
+        live_tmp.write_text("being written")
+        dead_tmp.write_text("left by a dead run")
+        publish({"x.txt": "x\n"}, sub, stage="compile")
+        assert live_tmp.exists() and not dead_tmp.exists()
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+
+
+def test_a_disk_full_mid_file_leaves_no_temporary_and_names_the_output(cli, tmp_path, monkeypatch):
+    """Hostile review: on a full tmpfs a partial temporary stayed behind, and the error
+    said '?: No space left on device'."""
+    import errno
+
+    from omr_codegen import fsutil
+
+    out = tmp_path / "out"
+    assert cli("generate", "--out", str(out)).code == 0
+    before = snapshot(out)
+    real_write, calls = os.write, [0]
+
+    def full(fd, data):
+        calls[0] += 1
+        if calls[0] == 3:
+            real_write(fd, bytes(data[: len(data) // 2]))
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_write(fd, data)
+
+    monkeypatch.setattr(fsutil.os, "write", full)
+    res = cli("generate", "--out", str(out), "--robot", str(_robot(tmp_path, m=30.0)))
+    monkeypatch.setattr(fsutil.os, "write", real_write)
+    line = one_line(res)
+    assert res.code == 2 and "No space left on device" in line and "?" not in line
+    assert line.split(": ")[2].startswith(str(out)) and TMP_MARK not in line, line
+    assert snapshot(out) == before and not [p for p in out.rglob("*") if TMP_MARK in p.name]
+
+
+# ---------------------------------------------------------------- hostile review: no tracebacks
+
+def test_an_integer_beyond_pythons_digit_limit_is_one_line(cli, write):
+    res = cli("verify", "--robot", str(write("r.toml", "m = " + "1" * 4400 + "\n")))
+    assert res.code == 2 and "4300 digits" in one_line(res)
+
+
+def test_a_gain_whose_products_overflow_fails_the_certificate_not_the_generator(cli, write):
+    """Hostile review: K_d = 1e308 raised TypeError inside the lowering."""
+    text = (DATA / "controller.toml").read_text().replace("K_d = [1.0, 1.0, 1.0]", "K_d = [1e308, 1.0, 1.0]", 1)
+    res = cli("verify", "--controller-config", str(write("c.toml", text)))
+    assert res.code == 1 and "Traceback" not in res.err, res.err
+    assert "kernels finite at the input limits" in res.out and " NO " in res.out
+
+
+def test_a_closed_stdout_from_the_start_is_not_a_traceback():
+    proc = subprocess.run(f"{sys.executable} -m omr_codegen robot >&-", shell=True, capture_output=True, text=True,
+                          executable="/bin/bash", timeout=600)
+    assert "Traceback" not in proc.stderr and proc.returncode in (0, 141), proc.stderr
+
+
+def test_a_scenario_name_that_cannot_make_a_csv_name_is_refused_up_front(cli, tmp_path, fmus):
+    path = tmp_path / "x.omr-tmp-y.toml"
+    path.write_text((DATA / "scenarios" / "circle.toml").read_text())
+    res = cli("simulate", "--scenario", str(path), "--controller", "pofc", "--fmus", str(fmus),
+              "--out", str(tmp_path / "runs"))
+    assert res.code == 2 and "--scenario" in one_line(res)
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_dangling_symlink_as_out_is_named(cli, tmp_path):
+    (tmp_path / "link").symlink_to(tmp_path / "nowhere")
+    res = cli("generate", "--out", str(tmp_path / "link"))
+    assert res.code == 2 and "dangling" in one_line(res)
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda t: t.replace("x0 = 0.8 ", "x0 = 1e308 "), "initial.x0"),
+    (lambda t: t.replace("ax = 0.8 ", "ax = 1e300 "), "reference.ax"),
+    (lambda t: t.replace("steady = [15.0, 30.0]", '"whole run" = [15.0, 30.0]'), "whole run"),
+    (lambda t: t.replace("steady = [15.0, 30.0]", '"a\\nb" = [15.0, 30.0]'), "windows."),
+])
+def test_scenario_values_and_window_names_are_checked_like_robot_files(cli, tmp_path, fmus, edit, needle):
+    """Hostile review: ax = 1e300 failed inside the controller FMU (exit 3) instead of
+    naming the key; a window named 'whole run' duplicated the built-in row."""
+    path = tmp_path / "s.toml"
+    text = (DATA / "scenarios" / "circle.toml").read_text()
+    assert edit(text) != text
+    path.write_text(edit(text))
+    res = cli("simulate", "--scenario", str(path), "--controller", "pofc", "--fmus", str(fmus))
+    assert res.code == 2 and needle in one_line(res), res.err
+
+
+def test_fmus_replaced_in_their_directory_are_refused(cli, tmp_path, fmus):
+    """Hostile review: `--fmus` checked only the manifest's digest, so an FMU copied in
+    from another robot's build, or a damaged one, was used (or crashed FMPy)."""
+    import shutil
+
+    swapped = tmp_path / "fmus"
+    shutil.copytree(fmus, swapped)
+    (swapped / "omr_pofc.fmu").write_bytes((swapped / "omr_rac.fmu").read_bytes())
+    res = cli("simulate", "--scenario", "circle", "--controller", "pofc", "--fmus", str(swapped))
+    assert res.code == 2 and "omr_pofc.fmu" in one_line(res) and "SHA-256" in one_line(res)
+    (swapped / "omr_pofc.fmu").write_bytes(b"PK\x03\x04 truncated")
+    res = cli("simulate", "--scenario", "circle", "--controller", "pofc", "--fmus", str(swapped))
+    assert res.code == 2 and "omr_pofc.fmu" in one_line(res)
+
+
+def test_scratch_directories_of_dead_runs_are_removed(tmp_path, monkeypatch):
+    """Hostile review: `kill -9` left /tmp/omr-generate-* directories that nothing removed."""
+    import tempfile
+
+    from omr_codegen.fsutil import scratch_directory
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    leftover = tmp_path / f"omr-generate-{dead.pid}-abcd"
+    (leftover / "controller").mkdir(parents=True)
+    (leftover / "controller" / "omr_pofc.c").write_text("partial")
+    mine = tmp_path / "omr-notes"  # not a scratch name: kept
+    mine.mkdir()
+    with scratch_directory("fmu") as scratch:
+        assert Path(scratch).parent == tmp_path and f"-{os.getpid()}-" in Path(scratch).name
+        assert not leftover.exists() and mine.exists()
+    assert not Path(scratch).exists()

@@ -312,3 +312,16 @@ def test_paper_tables_match_the_documented_reading():
     parsed = [(r.split("|")[1].strip().lower(), tuple(float(c) for c in r.split("|")[2:-1])) for r in rows]
     assert parsed == [("rac", PAPER_TABLE2["rac"]), ("pofc", PAPER_TABLE2["pofc"]),
                       ("rac", PAPER_TABLE3["rac"]), ("pofc", PAPER_TABLE3["pofc"])]
+
+
+def test_the_page_does_not_depend_on_how_fast_the_machine_was(defaults):
+    """Hostile review: report.md held wall-clock seconds, so the same inputs gave a
+    different page on every run."""
+    robot, controller, scenarios = defaults
+    ix = synthetic(scenarios, pofc_wins)
+    pages = []
+    for wall in (0.5, 7.25):
+        result = ReportResult(Path("."), [], ix, {s.key: wall for s in RUNS},
+                              {s.key: scenarios[s.scenario].duration for s in RUNS})
+        pages.append(markdown(result, scenarios, [], robot, controller))
+    assert pages[0] == pages[1]

@@ -20,7 +20,7 @@ from typing import Any, Callable, Sequence
 
 from omr_codegen import __version__
 from omr_codegen.errors import ConfigError, OmrError, UsageError
-from omr_codegen.fsutil import output_dir
+from omr_codegen.fsutil import TMP_MARK, output_dir, scratch_directory
 
 PROG = "omr-codegen"
 
@@ -241,7 +241,6 @@ def cmd_generate(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> i
 def cmd_compile(args: argparse.Namespace) -> int:
     """Build the generated controller library and example with the generated Makefile."""
     import subprocess
-    import tempfile
     from pathlib import Path
 
     from omr_codegen.emit import DEFAULT_OUT
@@ -252,7 +251,7 @@ def cmd_compile(args: argparse.Namespace) -> int:
     src = output_dir(args.generated, DEFAULT_OUT, "--generated") / "controller"
     if not (src / "Makefile").is_file():
         raise ConfigError("--generated", str(src.parent), "a generated tree (run `omr-codegen generate` first)")
-    with tempfile.TemporaryDirectory(prefix="omr-compile-") as scratch:
+    with scratch_directory("compile") as scratch:
         try:
             proc = subprocess.run(["make", "-s", "-C", str(src), f"O={scratch}"], capture_output=True, text=True)
         except FileNotFoundError:
@@ -260,7 +259,7 @@ def cmd_compile(args: argparse.Namespace) -> int:
         if proc.returncode != 0:
             errors = [line for line in proc.stderr.splitlines() if "error" in line] or proc.stderr.splitlines()
             raise BuildError("make", str(src), errors[0].strip() if errors else f"exit status {proc.returncode}")
-        published = publish(read_tree(Path(scratch)), out, force=args.force, prune=True,
+        published = publish(read_tree(Path(scratch)), out, stage="compile", force=args.force, prune=True,
                             about={"generator": f"{PROG} {__version__}", "source": str(src.resolve())})
     print(f"built {len(published.files)} files into {published.root}: {', '.join(published.files)}")
     return 0
@@ -278,7 +277,6 @@ def cmd_fmu(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    import tempfile
     from pathlib import Path
 
     from omr_codegen.cosim import check_controller, sample_count, simulate
@@ -291,17 +289,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     inputs = _Inputs(args)
     out = output_dir(args.out, "") if args.out is not None else None
+    name = f"{scenario.name}_{args.controller}.csv"
+    if out is not None and (TMP_MARK in name or len(name.encode()) > 255 or name.startswith(".omr-")):
+        raise ConfigError("--scenario", args.scenario, "a file name that makes a plain CSV name (no '.omr-' "
+                          "prefix or '.omr-tmp-', at most 255 bytes with the controller's name)")
     sample_count(scenario.duration, inputs.controller.T_s)
     check_sampling(scenario, inputs.controller.T_s)
     for line in scenario.warnings:
         _warn(line)
-    with tempfile.TemporaryDirectory(prefix="omr-simulate-") as scratch:
+    with scratch_directory("simulate") as scratch:
         fmus = _fmus_for(inputs, args, scratch)
         run = simulate(scenario, args.controller, fmus, payload=args.payload)
     windows = run_indices(run.data, scenario.all_windows())
-    name = f"{scenario.name}_{args.controller}.csv"
     if out is not None:
-        publish({name: run_csv(run)}, out, force=args.force, prune=False,
+        publish({name: run_csv(run)}, out, stage="simulate", force=args.force, prune=False,
                 about={"generator": f"{PROG} {__version__}"})
     if args.json:
         _print_json({"scenario": scenario.name, "controller": args.controller,
@@ -319,7 +320,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: Any = None) -> int:
-    import tempfile
     from pathlib import Path
 
     from omr_codegen.emit import make_stamp, require_certificate
@@ -331,7 +331,7 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
 
     inputs = inputs or _Inputs(args)
     out = output_dir(args.out, DEFAULT_REPORT_DIR)
-    with tempfile.TemporaryDirectory(prefix="omr-report-") as scratch:
+    with scratch_directory("report") as scratch:
         fmus = fmus or _fmus_for(inputs, args, scratch)
         kd0 = inputs.controller.with_pofc(K_d=(0.0, 0.0, 0.0))
         kd0_cert = inputs.certificate_for(kd0)
@@ -501,9 +501,11 @@ def _terminate(signum: int, frame: object) -> None:
 
 
 def _os_error_line(exc: OSError) -> str:
-    where = exc.filename if exc.filename is not None else "?"
+    what = exc.strerror or exc.__class__.__name__
+    if exc.filename is None:  # a write to stdout (`> /dev/full`) is the only unnamed one
+        return f"writing the output: {what}"
     other = f" -> {exc.filename2}" if exc.filename2 is not None else ""
-    return f"{where}{other}: {exc.strerror or exc.__class__.__name__}"
+    return f"{exc.filename}{other}: {what}"
 
 
 def _stdout_closed() -> int:
@@ -518,6 +520,10 @@ def _stdout_closed() -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (see :mod:`omr_codegen.errors`)."""
+    if sys.stdout is None:  # started with stdout closed (`>&-`): output goes nowhere
+        sys.stdout = open(os.devnull, "w")
+    if sys.stderr is None:
+        sys.stderr = open(os.devnull, "w")
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         try:

@@ -22,8 +22,8 @@ import numpy as np
 import sympy as sp
 
 from omr_codegen import __version__
-from omr_codegen.errors import CertificateError, ConfigError
-from omr_codegen.fsutil import publish, read_tree, write_text
+from omr_codegen.errors import BuildError, CertificateError, ConfigError
+from omr_codegen.fsutil import publish, read_tree, scratch_directory, write_text
 from omr_codegen.passivity import Certificate
 from omr_codegen.lower import discrete_observers, pofc_state_layout, pofc_state_size, pofc_step, rac_step
 from omr_codegen.model import WHEEL_DRIVE_ANGLES
@@ -215,6 +215,11 @@ def _defined_name(item: str) -> str | None:
     return names[-1] if names else None
 
 
+#: CasADi's macros for special constants, and their C99 <math.h> spelling (an
+#: uncertified controller, built with --allow-uncertified, may hold an infinity).
+C99_MACROS = {"casadi_inf": "INFINITY", "casadi_nan": "NAN"}
+
+
 def static_kernel(fn: ca.Function, real: str = "omr_real") -> StaticKernel:
     """Generate ``fn`` with CasADi and keep only what evaluating it needs, as static C.
 
@@ -239,7 +244,7 @@ def static_kernel(fn: ca.Function, real: str = "omr_real") -> StaticKernel:
         if defined in internal:
             defs[defined] = (k, item)
     if "casadi_f0" not in defs:
-        raise ConfigError("casadi", name, "CasADi output defining casadi_f0")
+        raise BuildError("casadi", name, "CasADi's output defines no casadi_f0")
     keep: set[str] = set()
     todo = ["casadi_f0"]
     while todo:
@@ -250,16 +255,18 @@ def static_kernel(fn: ca.Function, real: str = "omr_real") -> StaticKernel:
     kept = [defs[sym][1] for sym in sorted(keep, key=lambda s: defs[s][0])]
     kept = [item if item.startswith("static ") else "static " + item for item in kept]
     code = "\n\n".join(kept)
-    unknown = set(re.findall(r"\b(?:casadi|CASADI)_\w+", code)) - keep - {"casadi_real", "casadi_int"}
+    unknown = set(re.findall(r"\b(?:casadi|CASADI)_\w+", code)) - keep - {"casadi_real", "casadi_int", *C99_MACROS}
     if unknown:
-        raise ConfigError("casadi", ", ".join(sorted(unknown)), f"self-contained static code for {name}")
+        raise BuildError("casadi", name, f"CasADi's code refers to {', '.join(sorted(unknown))}, which the "
+                         "generator cannot make self-contained")
     sizes = dict(re.findall(r"if \(sz_(arg|res|iw|w)\) \*sz_\1 = (\d+);", text))
     if sorted(sizes) != ["arg", "iw", "res", "w"]:
-        raise ConfigError("casadi", name, "CasADi output with a work-size function")
+        raise BuildError("casadi", name, "CasADi's output has no work-size function")
 
     def rename(match: re.Match[str]) -> str:
         word = match.group(0)
-        return {"casadi_f0": name, "casadi_real": real, "casadi_int": "int"}.get(word, f"{name}_{word[7:]}")
+        return {"casadi_f0": name, "casadi_real": real, "casadi_int": "int", **C99_MACROS}.get(word,
+                                                                                          f"{name}_{word[7:]}")
 
     signature = re.search(rf"^/\* ({re.escape(name)}:\(.*\)->\(.*\)) \*/$", text, re.M)
     return StaticKernel(name=name, signature=signature.group(1) if signature else name,
@@ -364,13 +371,12 @@ def generate(robot: RobotSpec, controller: ControllerSpec, certificate: Certific
     overwrites others), each atomically; the manifest lists every file with its
     SHA-256, the inputs and the certificate. Returns a :class:`GeneratedPaths` record.
     """
-    import tempfile
 
     require_certificate(certificate, allow_uncertified)
     stamp = make_stamp(robot, controller, certificate)
     if stages is None:
         stages = default_stages()
-    with tempfile.TemporaryDirectory(prefix="omr-generate-") as scratch:
+    with scratch_directory("generate") as scratch:
         tmp = Path(scratch)
         for sub, stage in stages.items():
             stage(robot, controller, tmp / sub, stamp)
@@ -381,7 +387,7 @@ def generate(robot: RobotSpec, controller: ControllerSpec, certificate: Certific
             "certificate": {"sha256": stamp.certificate_sha256, "holds": certificate.holds,
                             "summary": stamp.certificate_summary},
         }
-        published = publish(read_tree(tmp), out_dir, force=force, prune=True, about=about)
+        published = publish(read_tree(tmp), out_dir, stage="generate", force=force, prune=True, about=about)
     return GeneratedPaths(root=published.root, files=published.files, inputs_sha256=stamp.digest)
 
 

@@ -18,7 +18,6 @@ one binary.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import shutil
 import subprocess
@@ -33,7 +32,7 @@ from omr_codegen import __version__
 from omr_codegen.emit import Stamp, build_digest, c_comment, casadi_kernel, environment, make_stamp, provenance, \
     require_certificate
 from omr_codegen.errors import BuildError, ConfigError
-from omr_codegen.fsutil import MANIFEST, publish, write_text
+from omr_codegen.fsutil import MANIFEST, owned_files, publish, scratch_directory, stage_record, write_text
 from omr_codegen.passivity import Certificate
 from omr_codegen.lower import PLANT_PARAMS, plant_rk4
 from omr_codegen.spec import ControllerSpec, RobotSpec
@@ -391,37 +390,44 @@ def build_fmus(robot: RobotSpec, controller: ControllerSpec, certificate: Certif
     directory and published: only files the tool owns are replaced (``force``
     overwrites others); the manifest records the build digest and the certificate.
     """
-    import tempfile
 
     require_certificate(certificate, allow_uncertified)
     stamp = make_stamp(robot, controller, certificate)
-    with tempfile.TemporaryDirectory(prefix="omr-fmu-") as scratch:
+    with scratch_directory("fmu") as scratch:
         built = compile_fmus(robot, controller, stamp, Path(scratch))
         about = {"generator": f"omr_codegen {__version__}", "build_sha256": stamp.digest,
                  "certificate": {"sha256": stamp.certificate_sha256, "holds": certificate.holds,
                                  "summary": stamp.certificate_summary}}
-        published = publish({p.name: p for p in built.values()}, out_dir, force=force, prune=True, about=about)
+        published = publish({p.name: p for p in built.values()}, out_dir, stage="fmu", force=force, prune=True,
+                            about=about)
     return BuiltFmus(published.root, {k: published.root / p.name for k, p in built.items()}, stamp.digest)
 
 
 def load_fmus(directory: str | Path, robot: RobotSpec, controller: ControllerSpec,
               option: str = "--fmus") -> dict[str, Path]:
     """The FMUs that :func:`build_fmus` wrote into ``directory``, checked to be built
-    from exactly these inputs (robot, controller, templates, generator): never stale.
-    Raises :class:`ConfigError` naming ``option`` otherwise."""
+    from exactly these inputs (robot, controller, templates, generator) and to be
+    the very files it wrote (their SHA-256 against its manifest): never stale, never
+    swapped or damaged. Raises :class:`ConfigError` naming ``option`` otherwise."""
+    import hashlib
+
     root = Path(directory)
-    manifest = root / MANIFEST
-    try:
-        built = json.loads(manifest.read_text("utf-8")).get("build_sha256")
-    except (OSError, ValueError, AttributeError):
-        raise ConfigError(option, str(root), "a directory written by `omr-codegen fmu` (no readable "
-                          f"{MANIFEST})") from None
-    expected = build_digest(robot, controller)
+    record = stage_record(root, "fmu")
+    if record is None:
+        raise ConfigError(option, str(root), f"a directory written by `omr-codegen fmu` (its {MANIFEST} "
+                          "records no fmu run)")
+    built, expected = record.get("build_sha256"), build_digest(robot, controller)
     if built != expected:
         raise ConfigError(option, str(root), f"FMUs built from these inputs (its manifest has build sha256 "
                           f"{str(built)[:12]}, these inputs give {expected[:12]}): rebuild with `omr-codegen fmu`")
+    owned = owned_files(root)
     fmus = {spec.identifier: root / f"{spec.identifier}.fmu" for spec in fmu_specs(robot, controller)}
     for path in fmus.values():
         if not path.is_file():
             raise ConfigError(option, str(root), f"a directory holding {path.name}")
+        entry = owned.get(path.name)
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        if entry is None or entry.stage != "fmu" or digest not in entry.hashes:
+            raise ConfigError(option, str(path), "the FMU `omr-codegen fmu` wrote there (its SHA-256 differs from "
+                              "the manifest's: replaced or damaged since); rebuild with `omr-codegen fmu`")
     return fmus

@@ -3,22 +3,26 @@
 :func:`publish` puts a finished set of files (rendered first into a scratch
 directory) into an output directory:
 
-- **Ownership.** The files the tool wrote are listed, with their SHA-256, in the
-  manifest ``.omr-manifest.json`` inside the output directory. A file it does not
-  own is never deleted or overwritten: where an output's path is taken by such a
-  file, :class:`OwnershipError` names it and the ``--force`` flag that overwrites it.
+- **Ownership.** The files the tool wrote are listed in the manifest
+  ``.omr-manifest.json`` inside the output directory, each with its SHA-256 and the
+  stage (``generate``, ``compile``, ``fmu``, ``report``, ``simulate``) that wrote it.
+  A file the tool did not write, or one edited since it wrote it, is never
+  overwritten or deleted: where an output's path is taken by such a file,
+  :class:`OwnershipError` names it and the ``--force`` flag that overwrites it.
 - **Atomic files.** Each file is first written to a temporary sibling
-  (``.NAME.omr-tmp-PID-N``), flushed to disk, then renamed over its target; the
-  manifest is written the same way, twice: before the renames it claims every file
-  old and new, after them it lists exactly what is there. An interrupted run
-  (Ctrl-C, SIGTERM, ``kill -9``, a full disk) leaves every file old or new, never
-  partial, and every file it may have written claimed.
+  (``.omr-tmp-PID-N``), flushed to disk, then renamed over its target; the manifest
+  is written the same way, twice: before the renames it claims every file old and
+  new (with both contents' digests), after them it lists exactly what is there. An
+  interrupted run (Ctrl-C, SIGTERM, ``kill -9``, a full disk) leaves every file old or
+  new, never partial, and every file it may have written claimed.
 - **One writer.** The output directory is locked (``flock`` on the directory) for
   the whole publication; a concurrent run refuses cleanly with :class:`BusyError`.
-  Under the lock, any ``.omr-tmp-`` sibling is a dead run's leftover and is removed.
-- **Pruning.** A stage whose product is the whole tree (``generate``, ``fmu``,
-  ``report``) removes the files it owned and no longer produces; one that adds to a
-  directory (``simulate``) keeps them.
+  Temporaries whose process is dead are removed by the next run (a live run's, in
+  a nested output directory under another lock, are left alone).
+- **Pruning, per stage.** A stage whose product is a whole tree (``generate``,
+  ``compile``, ``fmu``, ``report``) removes the files *it* wrote before and no longer
+  produces, if unchanged since and never through a symbolic link; files of other
+  stages sharing the directory are kept. ``simulate`` only adds.
 """
 
 from __future__ import annotations
@@ -26,16 +30,21 @@ from __future__ import annotations
 import errno
 import fcntl
 import hashlib
+import itertools
 import json
 import os
+import re
+import shutil
 import signal
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
 from omr_codegen.errors import ConfigError
 
-__all__ = ["MANIFEST", "BusyError", "OwnershipError", "Published", "publish", "owned_files", "output_dir"]
+__all__ = ["MANIFEST", "BusyError", "OwnershipError", "Published", "publish", "owned_files", "output_dir",
+           "scratch_directory"]
 
 #: The ownership manifest, inside every output directory the tool writes.
 MANIFEST = ".omr-manifest.json"
@@ -43,19 +52,29 @@ MANIFEST = ".omr-manifest.json"
 #: Marker in the names of temporary siblings (never a user's file name by accident).
 TMP_MARK = ".omr-tmp-"
 
+#: A temporary sibling's name: ``.omr-tmp-PID-N`` (0.1 put the target's name first).
+_TMP_NAME = re.compile(r"^\.(?:.*\.)?omr-tmp-(\d+)-\d+$")
+
 #: The manifest of omr_codegen 0.1's generated tree: honoured as a claim of ownership.
 LEGACY_MANIFEST = "manifest.json"
 
+#: The manifest layout this version writes.
+MANIFEST_SCHEMA = 2
+
+#: Prefix of the scratch directories (``<tmp>/omr-STAGE-PID-XXXX``).
+SCRATCH_PREFIX = "omr-"
+
 
 class OwnershipError(ConfigError):
-    """An output's path is taken by a file the tool did not write."""
+    """An output's path is taken by a file the tool did not write (or one edited since)."""
 
-    def __init__(self, path: Path, flag: str = "--force"):
-        self.path, self.flag = path, flag
+    def __init__(self, path: Path, flag: str = "--force", edited: bool = False):
+        self.path, self.flag, self.edited = path, flag, edited
         super().__init__(str(path), "<not written by omr-codegen>", f"a path the tool owns; pass {flag} to overwrite it")
 
     def line(self) -> str:
-        return f"{self.path}: this file was not written by omr-codegen; refusing to overwrite it (pass {self.flag} to)"
+        why = "was edited since omr-codegen wrote it" if self.edited else "was not written by omr-codegen"
+        return f"{self.path}: this file {why}; refusing to overwrite it (pass {self.flag} to)"
 
 
 class BusyError(ConfigError):
@@ -64,6 +83,18 @@ class BusyError(ConfigError):
     def __init__(self, root: Path, option: str):
         super().__init__(option, str(root), "a directory no other omr-codegen run is writing to right now "
                          "(another run holds its lock; try again when it has finished)")
+
+
+@dataclass(frozen=True)
+class Owned:
+    """A manifest entry: the digests the file may have (one; two while a run commits;
+    none when unknown, for 0.1's manifest) and the stage that wrote it."""
+
+    hashes: tuple[str, ...]
+    stage: str
+
+    def matches(self, digest: str) -> bool:
+        return not self.hashes or digest in self.hashes
 
 
 @dataclass(frozen=True)
@@ -78,14 +109,17 @@ class Published:
 def output_dir(path: str | Path | None, default: str | Path, option: str = "--out") -> Path:
     """The output directory a user named with ``option`` (``default`` when not given).
 
-    Raises :class:`ConfigError` for an empty name, or one that names an existing
-    non-directory: a typo must never silently mean the default or replace a file.
+    Raises :class:`ConfigError` for an empty name, one that names an existing
+    non-directory or a dangling symbolic link: a typo must never silently mean the
+    default or replace a file.
     """
     if path is None:
         return Path(default)
     if str(path) == "":
         raise ConfigError(option, "", "a directory name (leave the option out for the default)")
     p = Path(path)
+    if p.is_symlink() and not p.exists():
+        raise ConfigError(option, str(p), "a directory; it is a symbolic link to nothing (dangling or a loop)")
     if p.exists() and not p.is_dir():
         raise ConfigError(option, str(p), "a directory; it names an existing file")
     return p
@@ -106,34 +140,57 @@ def _safe_name(name: str) -> bool:
             and TMP_MARK not in name and "\x00" not in name)
 
 
-def owned_files(root: Path) -> dict[str, str]:
-    """The files the tool owns under ``root``: relative path -> SHA-256 (or '' unknown).
+def _read_manifest(root: Path) -> tuple[dict[str, Any] | None, bool]:
+    """The parsed manifest (None if absent) and whether a file of that name exists
+    that is not one of ours (then it is the user's file, not a manifest)."""
+    path = root / MANIFEST
+    if not (path.exists() or path.is_symlink()):
+        return None, False
+    try:
+        data = json.loads(path.read_text("utf-8"))
+    except (OSError, ValueError):
+        return None, True
+    ours = isinstance(data, dict) and str(data.get("generator", "")).startswith(("omr-codegen", "omr_codegen")) \
+        and isinstance(data.get("files"), dict)
+    return (data, False) if ours else (None, True)
+
+
+def owned_files(root: Path) -> dict[str, Owned]:
+    """The files the tool owns under ``root``, by relative path.
 
     Entries that are not plain relative paths inside ``root`` (a damaged or hostile
     manifest naming ``../x`` or ``/etc/x``) are ignored: the tool never acts outside
     the directory."""
-    return {k: v for k, v in _read_manifest(root).items() if _safe_name(k)}
+    data, _ = _read_manifest(root)
+    out: dict[str, Owned] = {}
+    if data is not None:
+        for name, entry in data["files"].items():
+            if not isinstance(name, str) or not _safe_name(name):
+                continue
+            if isinstance(entry, str):  # schema 1: name -> sha256, stage unknown
+                out[name] = Owned((entry,) if entry else (), "")
+            elif isinstance(entry, dict):
+                digests = entry.get("sha256", [])
+                digests = [digests] if isinstance(digests, str) else digests
+                out[name] = Owned(tuple(str(d) for d in digests if d), str(entry.get("stage", "")))
+        return out
+    try:
+        legacy = json.loads((root / LEGACY_MANIFEST).read_text("utf-8"))
+        if str(legacy.get("generator", "")).startswith("omr_codegen") and isinstance(legacy.get("files"), dict):
+            out = {k: Owned((), "generate") for k in legacy["files"] if isinstance(k, str) and _safe_name(k)}
+            out[LEGACY_MANIFEST] = Owned((), "generate")
+    except (OSError, ValueError, AttributeError):
+        pass
+    return out
 
 
-def _read_manifest(root: Path) -> dict[str, str]:
-    manifest = root / MANIFEST
-    try:
-        data = json.loads(manifest.read_text("utf-8"))
-        files = data.get("files", {})
-        if isinstance(files, dict) and all(isinstance(k, str) for k in files):
-            return {k: str(v) for k, v in files.items()}
-    except FileNotFoundError:
-        pass
-    except (OSError, ValueError, AttributeError):
-        return {}
-    legacy = root / LEGACY_MANIFEST
-    try:
-        data = json.loads(legacy.read_text("utf-8"))
-        if str(data.get("generator", "")).startswith("omr_codegen") and isinstance(data.get("files"), dict):
-            return {**{k: "" for k in data["files"]}, LEGACY_MANIFEST: ""}
-    except (OSError, ValueError, AttributeError):
-        pass
-    return {}
+def stage_record(root: Path, stage: str) -> dict[str, Any] | None:
+    """What ``stage`` recorded about its last run into ``root`` (its ``about``), or None."""
+    data, _ = _read_manifest(root)
+    if data is None or not isinstance(data.get("stages"), dict):
+        return None
+    record = data["stages"].get(stage)
+    return record if isinstance(record, dict) else None
 
 
 class _Lock:
@@ -157,29 +214,67 @@ class _Lock:
         os.close(self.fd)  # releases the lock
 
 
-def _remove_stale_temporaries(directory: Path) -> None:
-    """Remove dead runs' temporary siblings in ``directory`` (call with the lock held)."""
+#: Temporaries this process is writing right now (its own leftovers are the rest).
+_LIVE: set[Path] = set()
+
+#: Serial numbers of temporaries, for the whole process (a name is never reused).
+_SERIAL = itertools.count(1)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def _remove_dead_temporaries(directory: Path) -> None:
+    """Remove temporaries of dead runs in ``directory``; a live run's are left alone
+    (it may be publishing into a nested output directory under its own lock)."""
     try:
         entries = list(directory.iterdir())
-    except (FileNotFoundError, NotADirectoryError):
+    except OSError:
         return
     for entry in entries:
-        if TMP_MARK in entry.name and entry.name.startswith(".") and entry.is_file():
+        match = _TMP_NAME.match(entry.name)
+        if not match or not entry.is_file() or entry.is_symlink():
+            continue
+        pid = int(match.group(1))
+        dead = entry not in _LIVE if pid == os.getpid() else not _alive(pid)
+        if dead:
             entry.unlink(missing_ok=True)
 
 
-def _write_atomic(target: Path, data: bytes, serial: list[int]) -> Path:
-    """Write ``data`` to a fresh temporary sibling of ``target``; returns its path."""
+def _write_atomic(target: Path, data: bytes, serial: list[int], mode: int = 0o644) -> Path:
+    """Write ``data`` to a fresh temporary sibling of ``target``; returns its path.
+    On failure the temporary is removed and the error names ``target``. (``serial``
+    counts this publication's temporaries; names come from a process-wide counter.)"""
     serial[0] += 1
-    tmp = target.parent / f".{target.name}{TMP_MARK}{os.getpid()}-{serial[0]}"
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    tmp = target.parent / f"{TMP_MARK}{os.getpid()}-{next(_SERIAL)}"
     try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view):]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(target)) from None
+    _LIVE.add(tmp)
+    try:
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        _LIVE.discard(tmp)
+        raise OSError(exc.errno, exc.strerror, str(target)) from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        _LIVE.discard(tmp)
+        raise
     return tmp
 
 
@@ -187,61 +282,104 @@ def _manifest_bytes(manifest: Mapping[str, Any]) -> bytes:
     return (json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
 
 
-def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, force: bool = False,
+def _entry(digests: list[str], stage: str) -> dict[str, Any]:
+    unique = list(dict.fromkeys(d for d in digests if d))
+    return {"sha256": unique[0] if len(unique) == 1 else unique, "stage": stage}
+
+
+def _no_symlink_between(root: Path, target: Path) -> bool:
+    """True when no directory between ``root`` and ``target`` is a symbolic link."""
+    here = target.parent
+    while here != root:
+        if here.is_symlink():
+            return False
+        here = here.parent
+    return True
+
+
+def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, stage: str, force: bool = False,
             prune: bool = True, about: Mapping[str, Any] | None = None, option: str = "--out") -> Published:
     """Put ``files`` (relative path -> source file, bytes or text) into ``out_dir``.
 
-    ``force`` lets the tool overwrite files it does not own; ``prune`` removes the
-    files it owned and no longer produces; ``about`` is recorded in the manifest
-    (the generator, the inputs' digest, the certificate). ``option`` is the CLI flag
-    that named ``out_dir``, for messages. Returns a :class:`Published` record.
-    Raises :class:`OwnershipError`, :class:`BusyError` or :class:`ConfigError`
-    before anything in ``out_dir`` changed.
+    ``stage`` names the verb writing (its files are pruned only by itself);
+    ``force`` lets the tool overwrite files it does not own or that were edited;
+    ``prune`` removes the files this stage owned and no longer produces; ``about``
+    is recorded in the manifest under the stage (the generator, the inputs' digest,
+    the certificate). ``option`` is the CLI flag that named ``out_dir``. A source
+    file's permission bits are kept (an executable stays executable). Returns a
+    :class:`Published` record. Raises :class:`OwnershipError`, :class:`BusyError`
+    or :class:`ConfigError` before anything in ``out_dir`` changed, and ``OSError``
+    (naming the output file) if writing fails, leaving every file old or new.
     """
+    from omr_codegen import __version__
+
     root = Path(out_dir)
     if root.exists() and not root.is_dir():
         raise ConfigError(option, str(root), "a directory; it names an existing file")
     names = sorted(files)
     for name in names:
-        rel = Path(name)
         if not _safe_name(name):
             raise ValueError(f"not a relative output path: {name}")
     root.mkdir(parents=True, exist_ok=True)
     with _Lock(root, option):
+        data, foreign_manifest = _read_manifest(root)
+        if foreign_manifest and not force:
+            raise OwnershipError(root / MANIFEST)
         previous = owned_files(root)
         targets = {name: root / name for name in names}
+        old_digest: dict[str, str] = {}
         for name, target in targets.items():
             for parent in reversed(Path(name).parents[:-1]):
                 p = root / parent
                 if p.exists() and not p.is_dir():
                     raise ConfigError(option, str(p), "a directory for the tool's files; it is a file")
-            if target.is_dir():
+            if target.is_dir() and not target.is_symlink():
                 raise ConfigError(option, str(target), "a file path the tool can write; it is a directory")
-            if (target.exists() or target.is_symlink()) and name not in previous and not force:
-                raise OwnershipError(target)
-        stale = [n for n in previous if n not in files] if prune else []
-        directories = {root} | {t.parent for t in targets.values()}
+            if target.is_symlink() or target.exists():
+                if name not in previous and not force:
+                    raise OwnershipError(target)
+                if target.is_file() and not target.is_symlink():
+                    old_digest[name] = _sha256(target)
+                    if name in previous and not previous[name].matches(old_digest[name]) and not force:
+                        raise OwnershipError(target, edited=True)
+        stale = [n for n, o in previous.items() if n not in files and o.stage == stage] if prune else []
+        stages = dict(data.get("stages", {})) if data and isinstance(data.get("stages"), dict) else {}
+        stages[stage] = dict(about or {})
+        head = {"generator": f"omr-codegen {__version__}", "schema": MANIFEST_SCHEMA, "stages": stages}
+        kept = {n: o for n, o in previous.items() if n not in files and n not in stale}
+        sweep = {root} | {t.parent for t in targets.values()} | {(root / n).parent for n in previous}
         temporaries: dict[str, Path] = {}
         claim_tmp = final_tmp = None
         serial = [0]
         try:
-            for directory in sorted(directories):
+            for directory in sorted({t.parent for t in targets.values()}):
                 directory.mkdir(parents=True, exist_ok=True)
-                _remove_stale_temporaries(directory)
+            for directory in sorted(sweep):
+                _remove_dead_temporaries(directory)
+            hashes: dict[str, str] = {}
             for name, target in targets.items():
                 src = files[name]
-                data = src.encode() if isinstance(src, str) else src if isinstance(src, bytes) else src.read_bytes()
-                temporaries[name] = _write_atomic(target, data, serial)
-            hashes = {name: hashlib.sha256(temporaries[name].read_bytes()).hexdigest() for name in names}
-            kept = {} if prune else {n: h for n, h in previous.items() if n not in files}
-            manifest = {**(about or {}), "files": {**kept, **hashes}}
-            claim = {**(about or {}), "files": {**previous, **hashes}}
+                mode = 0o644
+                if isinstance(src, Path):
+                    mode = src.stat().st_mode & 0o777
+                    payload = src.read_bytes()
+                else:
+                    payload = src.encode() if isinstance(src, str) else src
+                hashes[name] = hashlib.sha256(payload).hexdigest()
+                temporaries[name] = _write_atomic(target, payload, serial, mode)
+            as_kept = {n: _entry(list(o.hashes), o.stage) for n, o in kept.items()}
+            claim = {**head, "files": {**as_kept,
+                                       **{n: _entry(list(o.hashes), o.stage) for n, o in previous.items()
+                                          if n in stale},
+                                       **{n: _entry([old_digest.get(n, ""), h], stage) for n, h in hashes.items()}}}
+            manifest = {**head, "files": {**as_kept, **{n: _entry([h], stage) for n, h in hashes.items()}}}
             claim_tmp = _write_atomic(root / MANIFEST, _manifest_bytes(claim), serial)
             final_tmp = _write_atomic(root / MANIFEST, _manifest_bytes(manifest), serial)
         except BaseException:
             for tmp in [*temporaries.values(), claim_tmp, final_tmp]:
                 if tmp is not None:
                     tmp.unlink(missing_ok=True)
+                    _LIVE.discard(tmp)
             raise
         # The commit: no SIGINT/SIGTERM may land inside it (kill -9 still leaves every
         # file old or new, and claimed by the manifest written first).
@@ -253,12 +391,14 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, for
                 os.replace(temporaries[name], targets[name])
             for name in stale:
                 target = root / name
-                if target.is_file() and (previous[name] in ("", _sha256(target))):
+                if (target.is_file() and not target.is_symlink() and _no_symlink_between(root, target)
+                        and previous[name].matches(_sha256(target))):
                     target.unlink()
                     _remove_empty_parents(target.parent, root)
             os.replace(final_tmp, root / MANIFEST)
             _fsync_directory(root)
         finally:
+            _LIVE.difference_update([*temporaries.values(), claim_tmp, final_tmp])
             signal.pthread_sigmask(signal.SIG_SETMASK, previous_mask)
     return Published(root.resolve(), tuple(names), manifest)
 
@@ -290,3 +430,34 @@ def write_text(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", encoding="utf-8", newline="\n") as fh:
         fh.write(text)
+
+
+class scratch_directory:
+    """A private scratch directory ``<tmp>/omr-STAGE-PID-XXXX``, removed on exit.
+
+    ``kill -9`` skips the removal; so on entry, scratch directories of dead
+    processes (by the PID in their name) are removed first, and they never pile up.
+    """
+
+    _NAME = re.compile(rf"^{SCRATCH_PREFIX}[a-z0-9]+-(\d+)-")
+
+    def __init__(self, stage: str):
+        self.stage = stage
+        self.path: Path | None = None
+
+    def __enter__(self) -> str:
+        base = Path(tempfile.gettempdir())
+        try:
+            for entry in base.iterdir():
+                match = self._NAME.match(entry.name)
+                if match and not _alive(int(match.group(1))) and entry.is_dir() and not entry.is_symlink():
+                    shutil.rmtree(entry, ignore_errors=True)
+        except OSError:
+            pass
+        self.path = Path(tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{self.stage}-{os.getpid()}-"))
+        return str(self.path)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.path is not None:
+            shutil.rmtree(self.path, ignore_errors=True)
+

@@ -15,7 +15,7 @@ import numpy as np
 from omr_codegen import __version__
 from omr_codegen.cosim import SIGNALS, Run, simulate
 from omr_codegen.errors import ConfigError
-from omr_codegen.fsutil import publish, read_tree, write_text
+from omr_codegen.fsutil import publish, read_tree, scratch_directory, write_text
 from omr_codegen.metrics import Indices, run_indices
 from omr_codegen.scenarios import Scenario, load_scenario
 from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
@@ -96,12 +96,11 @@ def make_report(robot: RobotSpec, controller: ControllerSpec, fmus: Mapping[str,
     ``K_d = 0``. Everything is written into a scratch directory and then published
     into ``out_dir`` (only files the tool owns are replaced; ``force`` overwrites others).
     """
-    import tempfile
 
     say = progress or (lambda _: None)
     scenarios = {name: load_scenario(name) for name in ("circle", "lemniscate")}
     kd0 = {**fmus, "omr_pofc": kd0_pofc_fmu}
-    with tempfile.TemporaryDirectory(prefix="omr-report-") as scratch:
+    with scratch_directory("report") as scratch:
         tmp = Path(scratch)
         runs: dict[str, Run] = {}
         result = ReportResult(Path(out_dir).resolve(), [], {})
@@ -119,7 +118,7 @@ def make_report(robot: RobotSpec, controller: ControllerSpec, fmus: Mapping[str,
         figures = plot_figures(runs, scenarios, tmp)
         say(f"figures in {time.perf_counter() - start:.2f} s")
         write_text(tmp / "report.md", markdown(result, scenarios, figures, robot, controller))
-        published = publish(read_tree(tmp), out_dir, force=force, prune=True,
+        published = publish(read_tree(tmp), out_dir, stage="report", force=force, prune=True,
                             about={"generator": f"omr_codegen {__version__}",
                                    "inputs_sha256": inputs_digest(robot, controller)})
         result.root, result.files = published.root, list(published.files)
@@ -522,9 +521,11 @@ def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list
     lines += ["", "## Figures", ""]
     for fname, caption in figures:
         lines += [f"![{caption}]({fname})", "", caption, ""]
-    lines += [discussion(ix, scenarios, robot, controller), "## Runs", "", "| run | robot time (s) | wall (s) | real-time factor | CSV |",
-              "|---|---|---|---|---|"]
+    # Wall-clock times are not in the page (same inputs, byte-identical report): the
+    # CLI prints them as it goes, and benchmarks/bench_report.py measures them.
+    lines += [discussion(ix, scenarios, robot, controller), "## Runs", "", "| run | robot time (s) | CSV |",
+              "|---|---|---|"]
     for spec in RUNS:
-        wall, rt = result.wall_time[spec.key], result.robot_time[spec.key]
-        lines.append(f"| {spec.label} | {rt:g} | {wall:.2f} | {rt / wall:,.0f}x | [{spec.key}.csv]({spec.key}.csv) |")
+        rt = result.robot_time[spec.key]
+        lines.append(f"| {spec.label} | {rt:g} | [{spec.key}.csv]({spec.key}.csv) |")
     return "\n".join(lines) + "\n"
