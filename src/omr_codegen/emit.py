@@ -117,22 +117,16 @@ def c_comment(lines: list[str]) -> str:
     return "/*\n" + "".join(f" * {line}\n" for line in lines) + " */\n"
 
 
-def casadi_kernel(fn: ca.Function, out: Path, digest: str) -> list[str]:
-    """Generate ``<name>.c`` and ``<name>.h`` for ``fn`` with CasADi, provenance-headed
-    (the plant FMU's kernel, which its model C includes; the controllers embed theirs
-    with :func:`static_kernel`). Returns the two file names."""
-    name = fn.name()
-    gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_int": "int", "verbose": False})
-    gen.add(fn)
-    out.mkdir(parents=True, exist_ok=True)
-    gen.generate(str(out) + os.sep)
-    written = []
-    for suffix in (".c", ".h"):
-        path = out / f"{name}{suffix}"
-        header = c_comment(provenance(f"CasADi CodeGenerator ({name}{suffix})", digest))
-        write_text(path, header + path.read_text())
-        written.append(path.name)
-    return written
+def kernel_header(fn: ca.Function, digest: str) -> str:
+    """``<name>.h`` for ``fn``: its :func:`static_kernel` code in ``double``, with
+    ``<name>_SZ_ARG`` .. ``<name>_SZ_W``, provenance-headed (the plant FMU's kernel,
+    included by its model C only, so it defines no symbol of its own)."""
+    k = static_kernel(fn, real="double")
+    guard = f"{k.name.upper()}_H"
+    sizes = "".join(f"#define {k.name}_SZ_{s.upper()} {getattr(k, f'sz_{s}')}\n" for s in ("arg", "res", "iw", "w"))
+    return (c_comment(provenance(f"CasADi CodeGenerator ({k.name}, static)", digest))
+            + f"#ifndef {guard}\n#define {guard}\n\n#include <math.h>\n\n/* {k.signature} */\n{sizes}\n"
+            + k.code + f"\n#endif /* {guard} */\n")
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from pathlib import Path
 import fmpy
 
 from omr_codegen import __version__
-from omr_codegen.emit import Stamp, build_digest, c_comment, casadi_kernel, environment, make_stamp, provenance, \
+from omr_codegen.emit import Stamp, build_digest, c_comment, environment, kernel_header, make_stamp, provenance, \
     require_certificate
 from omr_codegen.errors import BuildError, ConfigError
 from omr_codegen.fsutil import MANIFEST, owned_files, publish, scratch_directory, stage_record, write_text
@@ -275,9 +275,9 @@ def render_fmu_sources(robot: RobotSpec, controller: ControllerSpec, out: Path, 
         controller_dir = out / "_controller"
         render_controller(robot, controller, controller_dir, digest)
     if any(spec.kind == "plant" for spec in specs):
-        casadi_kernel(plant_rk4(), out / "_plant", digest)
+        write_text(out / "_plant" / "omr_plant_kernel.h", kernel_header(plant_rk4(), digest))
     copies = {
-        "plant": [out / "_plant" / f for f in ("omr_plant_kernel.c", "omr_plant_kernel.h")],
+        "plant": [out / "_plant" / "omr_plant_kernel.h"],
         "pofc": [controller_dir / f for f in ("omr_pofc.c", "omr_pofc.h", "omr_real.h", "omr_status.h")],
         "rac": [controller_dir / f for f in ("omr_rac.c", "omr_rac.h", "omr_real.h", "omr_status.h")],
     }

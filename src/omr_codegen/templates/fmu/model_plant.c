@@ -7,7 +7,6 @@
 #include <math.h>
 
 #include "omr_fmu.h"
-#include "omr_plant_kernel.h"
 
 /* Two warnings are silenced, for the CasADi kernel only: its calling convention passes
  * work arrays and a memory index to every kernel, used or not (-Wunused-parameter), and
@@ -20,7 +19,7 @@
 #if defined(__clang__)
 #pragma clang diagnostic ignored "-Wfloat-conversion"
 #endif
-#include "omr_plant_kernel.c"
+#include "omr_plant_kernel.h" /* static: defines no symbol of its own */
 #if defined(__GNUC__)
 #pragma GCC diagnostic pop
 #endif
@@ -111,10 +110,10 @@ fmi2Status omr_model_check_step(omr_instance *m, double t, double h) {
 /* Integrate n substeps of d / n with the payload flag fixed; nonzero if the state
  * became non-finite. */
 static int omr_plant_integrate(omr_instance *m, const double p[OMR_PLANT_NP], double d, double on, long n) {
-    const casadi_real *arg[omr_plant_kernel_SZ_ARG];
-    casadi_real *res[omr_plant_kernel_SZ_RES];
-    casadi_int iw[omr_plant_kernel_SZ_IW + 1];
-    casadi_real w[omr_plant_kernel_SZ_W + 1];
+    const double *arg[omr_plant_kernel_SZ_ARG];
+    double *res[omr_plant_kernel_SZ_RES];
+    int iw[omr_plant_kernel_SZ_IW + 1];
+    double w[omr_plant_kernel_SZ_W + 1];
     double u[3], next[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, h = d / (double)n;
     long k;
     int i;
