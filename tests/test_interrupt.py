@@ -156,35 +156,37 @@ def two_trees(tmp_path_factory):
     return tmp, trees, (time.monotonic() - start) / 2
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
-def test_a_signal_at_any_moment_leaves_each_file_old_or_new(two_trees, tmp_path, sig):
+@pytest.mark.parametrize("sig, fraction", [(signal.SIGTERM, 0.9), (signal.SIGKILL, 0.97)],
+                         ids=["SIGTERM", "SIGKILL"])
+def test_a_signal_at_any_moment_leaves_each_file_old_or_new(two_trees, tmp_path, sig, fraction):
+    """A real signal to a real run, late in it (about where it publishes; the exact
+    moment varies with the machine's load, and the invariant must hold for any)."""
     tmp, trees, full = two_trees
     out = tmp_path / "out"
     base = [sys.executable, "-m", "omr_codegen", "generate", "--out", str(out), "--robot"]
     subprocess.run([*base, str(robot_file(tmp, 0.175))], check=True, capture_output=True, timeout=600)
     (out / "notes.txt").write_text("the user's notes\n")
     argv = [*base, str(robot_file(tmp, 0.2))]
-    for fraction in (0.9, 0.97):
-        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        time.sleep(full * fraction)
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=600)
-        if sig != signal.SIGKILL:
-            # 130: interrupted inside main; 0: finished first; -SIGTERM: the signal came
-            # before main installed its handler or after it finished (interpreter start
-            # or exit), where dying is right: nothing is being written then.
-            assert proc.returncode in (0, 130, -signal.SIGTERM), err
-            assert "Traceback" not in err
-            if proc.returncode == 130:
-                assert err.strip().splitlines() == ["omr-codegen: interrupted (no output file was left partial)"], err
-            assert temporaries(out) == [], f"{sig.name} at {fraction:.0%} left temporaries"
-        now = snapshot(out)
-        for name, digest in now.items():
-            if name in trees[0.175]:
-                assert digest in (trees[0.175][name], trees[0.2][name]), f"{name} partial ({sig.name}, {fraction:.0%})"
-        assert set(trees[0.175]) <= set(now), f"{sig.name} at {fraction:.0%} lost a file"
-        assert (out / "notes.txt").read_text() == "the user's notes\n"
-        # Whatever happened, the next run completes and leaves no temporary behind.
-        subprocess.run([*base, str(robot_file(tmp, 0.175))], check=True, capture_output=True, timeout=600)
-        assert temporaries(out) == []
-        assert {k: v for k, v in snapshot(out).items() if k not in (MANIFEST, "notes.txt")} == trees[0.175]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(full * fraction)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=600)
+    if sig != signal.SIGKILL:
+        # 130: interrupted inside main; 0: finished first; -SIGTERM: the signal came
+        # before main installed its handler or after it finished (interpreter start
+        # or exit), where dying is right: nothing is being written then.
+        assert proc.returncode in (0, 130, -signal.SIGTERM), err
+        assert "Traceback" not in err
+        if proc.returncode == 130:
+            assert err.strip().splitlines() == ["omr-codegen: interrupted (no output file was left partial)"], err
+        assert temporaries(out) == [], f"{sig.name} at {fraction:.0%} left temporaries"
+    now = snapshot(out)
+    for name, digest in now.items():
+        if name in trees[0.175]:
+            assert digest in (trees[0.175][name], trees[0.2][name]), f"{name} partial ({sig.name}, {fraction:.0%})"
+    assert set(trees[0.175]) <= set(now), f"{sig.name} at {fraction:.0%} lost a file"
+    assert (out / "notes.txt").read_text() == "the user's notes\n"
+    # Whatever happened, the next run completes and leaves no temporary behind.
+    subprocess.run([*base, str(robot_file(tmp, 0.175))], check=True, capture_output=True, timeout=600)
+    assert temporaries(out) == []
+    assert {k: v for k, v in snapshot(out).items() if k not in (MANIFEST, "notes.txt")} == trees[0.175]

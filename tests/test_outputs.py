@@ -570,20 +570,147 @@ def test_fmus_replaced_in_their_directory_are_refused(cli, tmp_path, fmus):
 
 
 def test_scratch_directories_of_dead_runs_are_removed(tmp_path, monkeypatch):
-    """Hostile review: `kill -9` left /tmp/omr-generate-* directories that nothing removed."""
+    """Hostile review: `kill -9` left /tmp/omr-generate-* directories that nothing
+    removed. A second review: the cleanup must never take a user's directory that
+    merely looks alike (it needs the tool's marker, this host, a dead PID)."""
     import tempfile
 
-    from omr_codegen.fsutil import scratch_directory
+    from omr_codegen.fsutil import SCRATCH_MARK, scratch_directory
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     dead = subprocess.Popen(["true"])
     dead.wait()
-    leftover = tmp_path / f"omr-generate-{dead.pid}-abcd"
+    leftover = tmp_path / f"omr-generate-{dead.pid}-abcd1234"
     (leftover / "controller").mkdir(parents=True)
+    (leftover / SCRATCH_MARK).write_text(os.uname().nodename)
     (leftover / "controller" / "omr_pofc.c").write_text("partial")
-    mine = tmp_path / "omr-notes"  # not a scratch name: kept
-    mine.mkdir()
+    lookalikes = [tmp_path / f"omr-generate-{dead.pid}-abcd5678",  # no marker
+                  tmp_path / "omr-notes-2024-05-01",  # not a verb
+                  tmp_path / f"omr-fmu-{dead.pid}-results"]  # not mkdtemp's suffix
+    for d in lookalikes:
+        d.mkdir()
+        (d / "todo.txt").write_text("precious")
     with scratch_directory("fmu") as scratch:
         assert Path(scratch).parent == tmp_path and f"-{os.getpid()}-" in Path(scratch).name
-        assert not leftover.exists() and mine.exists()
+        assert not leftover.exists()
+        assert all((d / "todo.txt").read_text() == "precious" for d in lookalikes)
     assert not Path(scratch).exists()
+
+
+def test_a_01_tree_keeps_its_hand_edits(cli, tmp_path):
+    """Second review: 0.1's manifest.json was honoured without its digests, so an edit
+    in a 0.1 tree was overwritten (or pruned) without --force."""
+    import hashlib as h
+
+    tree = tmp_path / "generated"
+    (tree / "controller").mkdir(parents=True)
+    files = {"controller/omr_pofc.c": "/* 0.1's controller */\n", "controller/omr_pofc_kernel.c": "/* 0.1 */\n"}
+    for name, text in files.items():
+        (tree / name).write_text(text)
+    (tree / "manifest.json").write_text(json.dumps({"generator": "omr_codegen 0.1.0", "files": {
+        k: h.sha256(v.encode()).hexdigest() for k, v in files.items()}}))
+    (tree / "controller" / "omr_pofc_kernel.c").write_text("/* 0.1, and my edit */\n")
+    res = cli("generate", "--out", str(tree))
+    assert res.code == 0, res.err  # omr_pofc.c was unchanged: replaced; the kernel file: edited, so kept
+    assert "omr_pofc_step" in (tree / "controller" / "omr_pofc.c").read_text()
+    assert (tree / "controller" / "omr_pofc_kernel.c").read_text() == "/* 0.1, and my edit */\n"
+    (tree / "controller" / "omr_pofc.c").write_text("/* edited */\n")
+    res = cli("generate", "--out", str(tree))
+    assert res.code == 2 and "edited" in one_line(res)
+
+
+def test_one_verb_does_not_replace_another_verbs_file(tmp_path):
+    """Second review: `simulate --out REP` silently replaced report's circle_pofc.csv."""
+    from omr_codegen.fsutil import OwnershipError
+
+    publish({"circle_pofc.csv": "report's\n"}, tmp_path, stage="report")
+    with pytest.raises(OwnershipError) as info:
+        publish({"circle_pofc.csv": "simulate's\n"}, tmp_path, stage="simulate")
+    assert "omr-codegen report" in info.value.line() and "--force" in info.value.line()
+    assert (tmp_path / "circle_pofc.csv").read_text() == "report's\n"
+
+
+def test_symlinks_inside_the_output_are_never_written_through(tmp_path):
+    """Second review: a generated file replaced by a link was silently replaced, and a
+    linked subdirectory was written into (outside --out)."""
+    from omr_codegen.errors import ConfigError
+    from omr_codegen.fsutil import OwnershipError
+
+    out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
+    publish({"a.c": "a\n", "sub/b.c": "b\n"}, out, stage="generate")
+    elsewhere.mkdir()
+    (elsewhere / "a.c").write_text("my copy\n")
+    (out / "a.c").unlink()
+    (out / "a.c").symlink_to(elsewhere / "a.c")
+    with pytest.raises(OwnershipError):
+        publish({"a.c": "a2\n", "sub/b.c": "b2\n"}, out, stage="generate")
+    (out / "a.c").unlink()
+    (out / "sub").rename(elsewhere / "sub")
+    (out / "sub").symlink_to(elsewhere / "sub")
+    with pytest.raises(ConfigError) as info:
+        publish({"a.c": "a2\n", "sub/b.c": "b2\n"}, out, stage="generate", force=True)
+    assert "symbolic link" in info.value.line()
+    assert (elsewhere / "sub" / "b.c").read_text() == "b\n" and (elsewhere / "a.c").read_text() == "my copy\n"
+
+
+@pytest.mark.parametrize("entry", ['{"sha256": 5, "stage": "simulate"}', "null", '{"sha256": null}', "true",
+                                   '{"sha256": ["../x"], "stage": 3}'])
+def test_a_damaged_manifest_entry_is_not_a_traceback(tmp_path, entry):
+    (tmp_path / MANIFEST).write_text('{"generator": "omr-codegen 0.1.0", "files": {"a": %s}}' % entry)
+    publish({"b.txt": "b\n"}, tmp_path, stage="simulate", prune=False)
+    assert (tmp_path / "b.txt").read_text() == "b\n"
+
+
+def test_a_damaged_manifest_is_named_as_such(tmp_path):
+    from omr_codegen.fsutil import OwnershipError
+
+    (tmp_path / MANIFEST).write_text('{"generator": "omr-codegen 0.1.0", "fil')
+    with pytest.raises(OwnershipError) as info:
+        publish({"b.txt": "b\n"}, tmp_path, stage="generate")
+    assert "damaged" in info.value.line()
+
+
+def test_a_kill_while_temporaries_are_written_is_cleaned_by_any_verb(tmp_path):
+    """Second review: temporaries of a run killed before its manifest existed stayed in
+    subdirectories no later run of another verb looked at."""
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    deep = tmp_path / "controller" / "sub"
+    deep.mkdir(parents=True)
+    stray = deep / f"{TMP_MARK}{dead.pid}-7"
+    stray.write_text("partial")
+    publish({"x.fmu": b"x"}, tmp_path, stage="fmu")
+    assert not stray.exists()
+
+
+def test_an_interrupted_fmu_run_is_not_taken_by_fmus(tmp_path, monkeypatch, fmus):
+    """Second review: after a kill -9 mid-commit the claim manifest already held the new
+    build's digest, so --fmus accepted the old FMUs as the new inputs'."""
+    import shutil
+
+    from omr_codegen import fsutil
+    from omr_codegen.errors import ConfigError
+    from omr_codegen.fmu import load_fmus
+    from omr_codegen.spec import load_controller, load_robot
+
+    copy = tmp_path / "fmus"
+    shutil.copytree(fmus, copy)
+    real, calls = os.replace, [0]
+
+    def dying(src, dst):
+        calls[0] += 1
+        if calls[0] == 3:  # after the claim and one FMU
+            raise Died
+        return real(src, dst)
+
+    class Died(BaseException):
+        pass
+
+    files = {p.name: p.read_bytes() + b"" for p in copy.glob("*.fmu")}
+    files["omr_pofc.fmu"] = files["omr_pofc.fmu"] + b"\0"  # another build's bytes
+    monkeypatch.setattr(fsutil.os, "replace", dying)
+    with pytest.raises(Died):
+        publish(files, copy, stage="fmu", about={"build_sha256": "another build"})
+    monkeypatch.setattr(fsutil.os, "replace", real)
+    with pytest.raises(ConfigError):
+        load_fmus(copy, load_robot(), load_controller())

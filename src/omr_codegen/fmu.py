@@ -427,7 +427,8 @@ def load_fmus(directory: str | Path, robot: RobotSpec, controller: ControllerSpe
             raise ConfigError(option, str(root), f"a directory holding {path.name}")
         entry = owned.get(path.name)
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
-        if entry is None or entry.stage != "fmu" or digest not in entry.hashes:
+        if entry is None or entry.stage != "fmu" or entry.hashes != (digest,):
             raise ConfigError(option, str(path), "the FMU `omr-codegen fmu` wrote there (its SHA-256 differs from "
-                              "the manifest's: replaced or damaged since); rebuild with `omr-codegen fmu`")
+                              "the manifest's: replaced or damaged since, or left by an interrupted run); "
+                              "rebuild with `omr-codegen fmu`")
     return fmus

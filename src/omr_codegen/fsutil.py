@@ -38,7 +38,7 @@ import shutil
 import signal
 import tempfile
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any, Mapping
 
 from omr_codegen.errors import ConfigError
@@ -68,13 +68,14 @@ SCRATCH_PREFIX = "omr-"
 class OwnershipError(ConfigError):
     """An output's path is taken by a file the tool did not write (or one edited since)."""
 
-    def __init__(self, path: Path, flag: str = "--force", edited: bool = False):
+    def __init__(self, path: Path, flag: str = "--force", edited: bool = False, reason: str = ""):
         self.path, self.flag, self.edited = path, flag, edited
+        self.reason = reason or ("was edited since omr-codegen wrote it" if edited else
+                                 "was not written by omr-codegen")
         super().__init__(str(path), "<not written by omr-codegen>", f"a path the tool owns; pass {flag} to overwrite it")
 
     def line(self) -> str:
-        why = "was edited since omr-codegen wrote it" if self.edited else "was not written by omr-codegen"
-        return f"{self.path}: this file {why}; refusing to overwrite it (pass {self.flag} to)"
+        return f"{self.path}: this file {self.reason}; refusing to overwrite it (pass {self.flag} to)"
 
 
 class BusyError(ConfigError):
@@ -134,10 +135,17 @@ def _sha256(path: Path) -> str:
 
 
 def _safe_name(name: str) -> bool:
-    """A manifest entry the tool may act on: a plain relative path inside the directory."""
-    rel = Path(name)
-    return (bool(name) and not rel.is_absolute() and ".." not in rel.parts and name != MANIFEST
-            and TMP_MARK not in name and "\x00" not in name)
+    """A manifest entry the tool may act on: a plain, normalized relative path inside
+    the directory (no ``..``, ``.``, empty parts or absolute path), not the manifest."""
+    rel = PurePosixPath(name)
+    return (bool(name) and not rel.is_absolute() and str(rel) == name and ".." not in rel.parts
+            and "." not in rel.parts and name != MANIFEST and TMP_MARK not in name and "\x00" not in name)
+
+
+def _digests(value: Any) -> tuple[str, ...]:
+    """The digests of a manifest entry's ``sha256`` (a string or a list of them)."""
+    values = [value] if isinstance(value, str) else value if isinstance(value, list) else []
+    return tuple(v for v in values if isinstance(v, str) and re.fullmatch(r"[0-9a-f]{64}", v))
 
 
 def _read_manifest(root: Path) -> tuple[dict[str, Any] | None, bool]:
@@ -167,18 +175,18 @@ def owned_files(root: Path) -> dict[str, Owned]:
         for name, entry in data["files"].items():
             if not isinstance(name, str) or not _safe_name(name):
                 continue
-            if isinstance(entry, str):  # schema 1: name -> sha256, stage unknown
-                out[name] = Owned((entry,) if entry else (), "")
-            elif isinstance(entry, dict):
-                digests = entry.get("sha256", [])
-                digests = [digests] if isinstance(digests, str) else digests
-                out[name] = Owned(tuple(str(d) for d in digests if d), str(entry.get("stage", "")))
+            if isinstance(entry, dict):
+                out[name] = Owned(_digests(entry.get("sha256")), str(entry.get("stage", "")))
+            else:  # an earlier layout: name -> sha256
+                out[name] = Owned(_digests(entry), "")
         return out
     try:
         legacy = json.loads((root / LEGACY_MANIFEST).read_text("utf-8"))
         if str(legacy.get("generator", "")).startswith("omr_codegen") and isinstance(legacy.get("files"), dict):
-            out = {k: Owned((), "generate") for k in legacy["files"] if isinstance(k, str) and _safe_name(k)}
-            out[LEGACY_MANIFEST] = Owned((), "generate")
+            # 0.1 recorded every file's SHA-256: an edit since is recognised as one
+            out = {k: Owned(_digests(v) or ("0" * 64,), "generate") for k, v in legacy["files"].items()
+                   if isinstance(k, str) and _safe_name(k)}
+            out[LEGACY_MANIFEST] = Owned((_sha256(root / LEGACY_MANIFEST),), "generate")
     except (OSError, ValueError, AttributeError):
         pass
     return out
@@ -245,7 +253,10 @@ def _remove_dead_temporaries(directory: Path) -> None:
         pid = int(match.group(1))
         dead = entry not in _LIVE if pid == os.getpid() else not _alive(pid)
         if dead:
-            entry.unlink(missing_ok=True)
+            try:
+                entry.unlink(missing_ok=True)
+            except OSError:  # a read-only disk: the run's own write will say so, naming its output
+                pass
 
 
 def _write_atomic(target: Path, data: bytes, serial: list[int], mode: int = 0o644) -> Path:
@@ -319,38 +330,63 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, sta
     names = sorted(files)
     for name in names:
         if not _safe_name(name):
-            raise ValueError(f"not a relative output path: {name}")
+            raise ConfigError(option, name, "outputs with plain relative names (this one is reserved or not "
+                              f"normalized: {MANIFEST} and names holding {TMP_MARK!r} belong to the tool)")
     root.mkdir(parents=True, exist_ok=True)
     with _Lock(root, option):
         data, foreign_manifest = _read_manifest(root)
+        if (root / MANIFEST).is_dir() or (root / MANIFEST).is_symlink():
+            raise ConfigError(option, str(root / MANIFEST), "the tool's manifest file; it is a directory or a link")
         if foreign_manifest and not force:
-            raise OwnershipError(root / MANIFEST)
+            raise OwnershipError(root / MANIFEST, reason="is not a manifest omr-codegen can read (yours, or damaged)")
         previous = owned_files(root)
         targets = {name: root / name for name in names}
         old_digest: dict[str, str] = {}
         for name, target in targets.items():
             for parent in reversed(Path(name).parents[:-1]):
                 p = root / parent
+                if p.is_symlink():
+                    raise ConfigError(option, str(p), "a real directory inside the output directory; it is a "
+                                      "symbolic link, and the tool writes nowhere else")
                 if p.exists() and not p.is_dir():
                     raise ConfigError(option, str(p), "a directory for the tool's files; it is a file")
             if target.is_dir() and not target.is_symlink():
                 raise ConfigError(option, str(target), "a file path the tool can write; it is a directory")
-            if target.is_symlink() or target.exists():
-                if name not in previous and not force:
-                    raise OwnershipError(target)
-                if target.is_file() and not target.is_symlink():
-                    old_digest[name] = _sha256(target)
-                    if name in previous and not previous[name].matches(old_digest[name]) and not force:
-                        raise OwnershipError(target, edited=True)
+            if not (target.is_symlink() or target.exists()) or force:
+                continue
+            owner = previous.get(name)
+            if owner is None:
+                raise OwnershipError(target)
+            if target.is_symlink():
+                raise OwnershipError(target, reason="was replaced by a symbolic link")
+            old_digest[name] = _sha256(target)
+            if not owner.matches(old_digest[name]):
+                raise OwnershipError(target, edited=True)
+            if owner.stage and owner.stage != stage:
+                raise OwnershipError(target, reason=f"was written by `omr-codegen {owner.stage}`, not {stage}")
+        for name, target in targets.items():
+            if force and target.is_file() and not target.is_symlink():
+                old_digest[name] = _sha256(target)
         stale = [n for n, o in previous.items() if n not in files and o.stage == stage] if prune else []
-        stages = dict(data.get("stages", {})) if data and isinstance(data.get("stages"), dict) else {}
-        stages[stage] = dict(about or {})
-        head = {"generator": f"omr-codegen {__version__}", "schema": MANIFEST_SCHEMA, "stages": stages}
+        old_stages = dict(data.get("stages", {})) if data and isinstance(data.get("stages"), dict) else {}
+        new_stages = {**old_stages, stage: dict(about or {})}
+        head = {"generator": f"omr-codegen {__version__}", "schema": MANIFEST_SCHEMA}
         kept = {n: o for n, o in previous.items() if n not in files and n not in stale}
         sweep = {root} | {t.parent for t in targets.values()} | {(root / n).parent for n in previous}
+        sweep |= set(_subdirectories(root))
         temporaries: dict[str, Path] = {}
         claim_tmp = final_tmp = None
         serial = [0]
+
+        def discard_temporaries() -> None:
+            for tmp in [*temporaries.values(), claim_tmp, final_tmp]:
+                if tmp is not None:
+                    try:
+                        tmp.unlink(missing_ok=True)
+                    except OSError:
+                        pass
+                    _LIVE.discard(tmp)
+
         try:
             for directory in sorted({t.parent for t in targets.values()}):
                 directory.mkdir(parents=True, exist_ok=True)
@@ -368,18 +404,19 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, sta
                 hashes[name] = hashlib.sha256(payload).hexdigest()
                 temporaries[name] = _write_atomic(target, payload, serial, mode)
             as_kept = {n: _entry(list(o.hashes), o.stage) for n, o in kept.items()}
-            claim = {**head, "files": {**as_kept,
-                                       **{n: _entry(list(o.hashes), o.stage) for n, o in previous.items()
-                                          if n in stale},
-                                       **{n: _entry([old_digest.get(n, ""), h], stage) for n, h in hashes.items()}}}
-            manifest = {**head, "files": {**as_kept, **{n: _entry([h], stage) for n, h in hashes.items()}}}
+            # The claim keeps the stages' old records: until the final manifest is in
+            # place, nothing reads this run's record (a --fmus check after a kill -9
+            # mid-commit sees the old build, and the files' two digests, and refuses).
+            claim = {**head, "stages": old_stages,
+                     "files": {**as_kept,
+                               **{n: _entry(list(o.hashes), o.stage) for n, o in previous.items() if n in stale},
+                               **{n: _entry([old_digest.get(n, ""), h], stage) for n, h in hashes.items()}}}
+            manifest = {**head, "stages": new_stages,
+                        "files": {**as_kept, **{n: _entry([h], stage) for n, h in hashes.items()}}}
             claim_tmp = _write_atomic(root / MANIFEST, _manifest_bytes(claim), serial)
             final_tmp = _write_atomic(root / MANIFEST, _manifest_bytes(manifest), serial)
         except BaseException:
-            for tmp in [*temporaries.values(), claim_tmp, final_tmp]:
-                if tmp is not None:
-                    tmp.unlink(missing_ok=True)
-                    _LIVE.discard(tmp)
+            discard_temporaries()
             raise
         # The commit: no SIGINT/SIGTERM may land inside it (kill -9 still leaves every
         # file old or new, and claimed by the manifest written first).
@@ -397,10 +434,31 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, sta
                     _remove_empty_parents(target.parent, root)
             os.replace(final_tmp, root / MANIFEST)
             _fsync_directory(root)
+        except BaseException:
+            discard_temporaries()  # those not renamed yet; every file is still old or new
+            raise
         finally:
             _LIVE.difference_update([*temporaries.values(), claim_tmp, final_tmp])
             signal.pthread_sigmask(signal.SIG_SETMASK, previous_mask)
     return Published(root.resolve(), tuple(names), manifest)
+
+
+def _subdirectories(root: Path, depth: int = 6) -> list[Path]:
+    """Real (not linked), not hidden subdirectories of ``root``, ``depth`` levels deep:
+    where a killed run of any verb may have left temporaries."""
+    found: list[Path] = []
+    level = [root]
+    for _ in range(depth):
+        nxt = []
+        for directory in level:
+            try:
+                entries = list(directory.iterdir())
+            except OSError:
+                continue
+            nxt += [e for e in entries if not e.name.startswith(".") and e.is_dir() and not e.is_symlink()]
+        found += nxt
+        level = nxt
+    return found
 
 
 def _remove_empty_parents(directory: Path, root: Path) -> None:
@@ -422,7 +480,8 @@ def _fsync_directory(directory: Path) -> None:
 
 def read_tree(root: Path) -> dict[str, Path]:
     """Every file under ``root`` (a scratch directory), relative path -> path."""
-    return {str(p.relative_to(root)): p for p in sorted(root.rglob("*")) if p.is_file()}
+    return {str(p.relative_to(root)): p for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != SCRATCH_MARK}
 
 
 def write_text(path: Path, text: str) -> None:
@@ -432,32 +491,58 @@ def write_text(path: Path, text: str) -> None:
         fh.write(text)
 
 
-class scratch_directory:
-    """A private scratch directory ``<tmp>/omr-STAGE-PID-XXXX``, removed on exit.
+#: The verbs that make scratch directories.
+SCRATCH_STAGES = ("generate", "compile", "fmu", "report", "simulate")
 
-    ``kill -9`` skips the removal; so on entry, scratch directories of dead
-    processes (by the PID in their name) are removed first, and they never pile up.
+#: The marker file inside every scratch directory: only a directory holding it is ever
+#: removed as a dead run's leftover (never a user's directory that looks alike).
+SCRATCH_MARK = ".omr-scratch"
+
+
+class scratch_directory:
+    """A private scratch directory ``<tmp>/omr-STAGE-PID-XXXXXXXX``, removed on exit.
+
+    ``kill -9`` skips the removal; so on entry, scratch directories of dead processes
+    (by the PID in their name, holding this tool's marker file, on this machine) are
+    removed first, and they never pile up. An OSError without a file name inside
+    (a full ``$TMPDIR``) is re-raised naming the scratch directory.
     """
 
-    _NAME = re.compile(rf"^{SCRATCH_PREFIX}[a-z0-9]+-(\d+)-")
+    _NAME = re.compile(rf"^{SCRATCH_PREFIX}(?:{'|'.join(SCRATCH_STAGES)})-(\d+)-[a-z0-9_]{{8}}$")
 
     def __init__(self, stage: str):
+        if stage not in SCRATCH_STAGES:
+            raise ValueError(stage)
         self.stage = stage
         self.path: Path | None = None
+
+    @staticmethod
+    def _host() -> str:
+        return os.uname().nodename
 
     def __enter__(self) -> str:
         base = Path(tempfile.gettempdir())
         try:
             for entry in base.iterdir():
                 match = self._NAME.match(entry.name)
-                if match and not _alive(int(match.group(1))) and entry.is_dir() and not entry.is_symlink():
-                    shutil.rmtree(entry, ignore_errors=True)
+                if not match or _alive(int(match.group(1))) or entry.is_symlink() or not entry.is_dir():
+                    continue
+                try:
+                    if (entry / SCRATCH_MARK).read_text() == self._host():
+                        shutil.rmtree(entry, ignore_errors=True)
+                except OSError:
+                    continue
         except OSError:
             pass
-        self.path = Path(tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{self.stage}-{os.getpid()}-"))
+        try:
+            self.path = Path(tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{self.stage}-{os.getpid()}-"))
+            (self.path / SCRATCH_MARK).write_text(self._host())
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, f"{base} (the scratch directory, $TMPDIR)") from None
         return str(self.path)
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, kind, exc, tb) -> None:
         if self.path is not None:
             shutil.rmtree(self.path, ignore_errors=True)
-
+        if isinstance(exc, OSError) and exc.filename is None:
+            raise OSError(exc.errno, exc.strerror, f"{self.path} (the scratch directory, $TMPDIR)") from None
