@@ -656,9 +656,16 @@ def test_symlinks_inside_the_output_are_never_written_through(tmp_path):
 @pytest.mark.parametrize("entry", ['{"sha256": 5, "stage": "simulate"}', "null", '{"sha256": null}', "true",
                                    '{"sha256": ["../x"], "stage": 3}'])
 def test_a_damaged_manifest_entry_is_not_a_traceback(tmp_path, entry):
+    from omr_codegen.fsutil import OwnershipError
+
+    (tmp_path / "a").write_text("whatever a is now\n")
     (tmp_path / MANIFEST).write_text('{"generator": "omr-codegen 0.1.0", "files": {"a": %s}}' % entry)
-    publish({"b.txt": "b\n"}, tmp_path, stage="simulate", prune=False)
+    publish({"b.txt": "b\n"}, tmp_path, stage="simulate")
     assert (tmp_path / "b.txt").read_text() == "b\n"
+    # an entry without a usable digest proves nothing: the file is kept and not replaced
+    assert (tmp_path / "a").read_text() == "whatever a is now\n"
+    with pytest.raises(OwnershipError):
+        publish({"a": "mine\n"}, tmp_path, stage="simulate")
 
 
 def test_a_damaged_manifest_is_named_as_such(tmp_path):

@@ -88,14 +88,15 @@ class BusyError(ConfigError):
 
 @dataclass(frozen=True)
 class Owned:
-    """A manifest entry: the digests the file may have (one; two while a run commits;
-    none when unknown, for 0.1's manifest) and the stage that wrote it."""
+    """A manifest entry: the digests the file may have (one; two while a run commits)
+    and the stage that wrote it. An entry without a digest (a damaged manifest)
+    matches nothing: such a file is treated as edited, never replaced or pruned."""
 
     hashes: tuple[str, ...]
     stage: str
 
     def matches(self, digest: str) -> bool:
-        return not self.hashes or digest in self.hashes
+        return digest in self.hashes
 
 
 @dataclass(frozen=True)
