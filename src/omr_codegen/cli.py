@@ -190,18 +190,14 @@ def cmd_verify(args: argparse.Namespace) -> int:
 def cmd_gains(args: argparse.Namespace) -> int:
     import sympy as sp
 
+    from omr_codegen.lower import to_double
     from omr_codegen.observer import observer_gains, verify_observer
     from omr_codegen.spec import MAX_OBSERVER_ORDER
 
     order = _bounded_int("--order", args.order, MAX_OBSERVER_ORDER)
     omega = _positive_float("--omega", args.omega)
     gains = observer_gains(order, omega)
-    values = []
-    for g in gains:
-        try:
-            values.append(float(g))
-        except OverflowError:
-            values.append(math.inf)
+    values = [to_double(g) for g in gains]
     if not all(math.isfinite(v) and v >= sys.float_info.min for v in values):
         raise ConfigError("--omega", args.omega, f"a pole location whose gains up to omega^{order + 2} are finite "
                           "and normal in double precision")

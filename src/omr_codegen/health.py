@@ -35,7 +35,7 @@ import mpmath
 import numpy as np
 import sympy as sp
 
-from omr_codegen.lower import DiscreteObserver, discrete_observers, input_map, pofc_step, rac_step
+from omr_codegen.lower import DiscreteObserver, discrete_observers, input_map, pofc_step, rac_step, to_double
 from omr_codegen.observer import observer_gains
 from omr_codegen.model import RobotModel, substitutions
 from omr_codegen.passivity import Certificate, Check
@@ -73,17 +73,10 @@ def _constants(robot: RobotSpec, controller: ControllerSpec, model: RobotModel,
             for k in range(mat.cols):
                 numbers = sp.expand(mat[i, k].subs(subs)).atoms(sp.Number)
                 for n, value in enumerate(sorted(numbers, key=str)):
-                    out[f"{name}[{i}][{k}]#{n}"] = _to_float(value)
+                    out[f"{name}[{i}][{k}]#{n}"] = to_double(value)
     for j in range(3):
         out[f"rac.K_p[{j}]"], out[f"rac.K_d[{j}]"] = controller.rac.K_p[j], controller.rac.K_d[j]
     return out
-
-
-def _to_float(expr: sp.Expr) -> float:
-    try:
-        return float(expr)
-    except (OverflowError, TypeError):
-        return math.inf
 
 
 def _observer_check(obs: DiscreteObserver, omega: float, T_s: float) -> Check:
@@ -155,7 +148,7 @@ def numerical_health(robot: RobotSpec, controller: ControllerSpec, model: RobotM
     # The continuous gains first: when one already overflows a double, the exact
     # discretisation (50-digit matrix exponentials of enormous matrices, seconds each)
     # is pointless; the constants check fails on the gains alone.
-    gains = {f"lambda_{i}[{ch}]": _to_float(v) for j, ch in enumerate(("x", "y", "theta"))
+    gains = {f"lambda_{i}[{ch}]": to_double(v) for j, ch in enumerate(("x", "y", "theta"))
              for i, v in enumerate(observer_gains(g.order, g.omega_o[j]))}
     overflow = {k: v for k, v in gains.items() if not _finite_normal(v)}
     if overflow:

@@ -40,11 +40,15 @@ _CASADI_MODULE = {
 }
 
 
-def _double(n: sp.Rational) -> float:
+def to_double(value: sp.Expr | float) -> float:
+    """``value`` as a double: +-inf where it overflows, nan where it is not a number
+    (the health checks then flag it; nothing raises on an extreme value)."""
     try:
-        return float(n)
+        return float(value)
     except OverflowError:
-        return math.inf if n > 0 else -math.inf
+        return math.inf if value > 0 else -math.inf
+    except TypeError:
+        return math.nan
 
 
 def to_casadi(exprs: sp.Matrix, symbols: list[sp.Symbol], values: list[ca.SX]) -> ca.SX:
@@ -56,7 +60,7 @@ def to_casadi(exprs: sp.Matrix, symbols: list[sp.Symbol], values: list[ca.SX]) -
     # take a Python integer of hundreds of digits; an overflow becomes inf, which the
     # certificate's health checks then report instead of the generator crashing).
     def as_double(e: sp.Expr) -> sp.Expr:
-        big = {n: sp.Float(_double(n)) for n in e.atoms(sp.Rational) if abs(n.p) > 2**53 or n.q > 2**53}
+        big = {n: sp.Float(to_double(n)) for n in e.atoms(sp.Rational) if abs(n.p) > 2**53 or n.q > 2**53}
         return e.xreplace(big) if big else e
 
     fn = sp.lambdify(symbols, [as_double(e) for e in exprs], modules=[_CASADI_MODULE, {"oo": ca.inf}])
