@@ -253,8 +253,7 @@ def cmd_compile(args: argparse.Namespace) -> int:
         except FileNotFoundError:
             raise BuildError("make", str(src), "make is not installed") from None
         if proc.returncode != 0:
-            errors = [line for line in proc.stderr.splitlines() if "error" in line] or proc.stderr.splitlines()
-            raise BuildError("make", str(src), errors[0].strip() if errors else f"exit status {proc.returncode}")
+            raise BuildError.from_output("make", str(src), proc.stderr, proc.returncode)
         published = publish(read_tree(Path(scratch)), out, stage="compile", force=args.force, prune=True,
                             about={"generator": f"{PROG} {__version__}", "source": str(src.resolve())})
     print(f"built {len(published.files)} files into {published.root}: {', '.join(published.files)}")

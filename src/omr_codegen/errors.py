@@ -66,6 +66,13 @@ class BuildError(OmrError):
         self.tool, self.what, self.message = tool, what, message
         super().__init__(tool, what, "a clean build")
 
+    @classmethod
+    def from_output(cls, tool: str, what: str, stderr: str, returncode: int) -> "BuildError":
+        """The error of a failed run: the tool's first line that says "error" (else its
+        first line, else the exit status)."""
+        lines = [line for line in stderr.splitlines() if "error" in line] or stderr.splitlines()
+        return cls(tool, what, lines[0].strip() if lines else f"exit status {returncode}")
+
     def line(self) -> str:
         return f"{self.tool} failed on {self.what}: {self.message}"
 

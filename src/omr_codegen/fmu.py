@@ -328,9 +328,7 @@ def compile_fmu(source_root: Path, work: Path) -> Path:
         raise BuildError(compiler, f"the sources of {identifier}",
                          f"a C compiler to run ({exc.strerror}; set OMR_CC to one)") from None
     if proc.returncode != 0:
-        errors = [line for line in proc.stderr.splitlines() if "error" in line] or proc.stderr.splitlines()
-        raise BuildError(compiler, f"the sources of {identifier}",
-                         errors[0].strip() if errors else f"exit status {proc.returncode}")
+        raise BuildError.from_output(compiler, f"the sources of {identifier}", proc.stderr, proc.returncode)
     return binary
 
 

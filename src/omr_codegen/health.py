@@ -79,6 +79,16 @@ def _constants(robot: RobotSpec, controller: ControllerSpec, model: RobotModel,
     return out
 
 
+def _constants_check(constants: dict[str, float]) -> Check:
+    """Every constant finite and normal in double precision; the first offenders named."""
+    bad = {k: v for k, v in constants.items() if not _finite_normal(v)}
+    if not bad:
+        return Check("constants finite", True,
+                     f"all {len(constants)} baked-in constants are finite and normal in double precision")
+    return Check("constants finite", False, "not finite (or subnormal) in double precision: " +
+                 ", ".join(f"{k} = {v:g}" for k, v in list(bad.items())[:4]) + (" ..." if len(bad) > 4 else ""))
+
+
 def _observer_check(obs: DiscreteObserver, omega: float, T_s: float) -> Check:
     n = len(obs.Phi)
     name = f"discrete observer stable ({obs.channel})"
@@ -150,19 +160,11 @@ def numerical_health(robot: RobotSpec, controller: ControllerSpec, model: RobotM
     # is pointless; the constants check fails on the gains alone.
     gains = {f"lambda_{i}[{ch}]": to_double(v) for j, ch in enumerate(("x", "y", "theta"))
              for i, v in enumerate(observer_gains(g.order, g.omega_o[j]))}
-    overflow = {k: v for k, v in gains.items() if not _finite_normal(v)}
-    if overflow:
-        return Certificate((Check("constants finite", False, "not finite (or subnormal) in double precision: " +
-                                  ", ".join(f"{k} = {v:g}" for k, v in list(overflow.items())[:4]) +
-                                  (" ..." if len(overflow) > 4 else "")),))
+    if not all(map(_finite_normal, gains.values())):
+        return Certificate((_constants_check(gains),))
     observers = discrete_observers(controller)
-    constants = _constants(robot, controller, model, observers)
-    bad = {k: v for k, v in constants.items() if not _finite_normal(v)}
-    checks = [Check("constants finite", not bad,
-                    f"all {len(constants)} baked-in constants are finite and normal in double precision" if not bad
-                    else "not finite (or subnormal) in double precision: " +
-                    ", ".join(f"{k} = {v:g}" for k, v in list(bad.items())[:4]) + (" ..." if len(bad) > 4 else ""))]
-    if bad:  # nothing below is meaningful with an infinite constant
+    checks = [_constants_check(_constants(robot, controller, model, observers))]
+    if not checks[0].holds:  # nothing below is meaningful with an infinite constant
         return Certificate(tuple(checks))
     T_s = controller.T_s
     for j, obs in enumerate(observers):

@@ -54,13 +54,7 @@ void omr_model_outputs(omr_instance *m) {
 }
 
 fmi2Status omr_model_check_step(omr_instance *m, double t, double h) {
-    double due = (t + h - omr_sample_time(m, m->data.sample)) / m->r[OMR_VR_T_s];
-    if (!(due <= (double)OMR_MAX_STEPS_PER_CALL)) {
-        omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g spans %.3g samples of T_s = %g s; "
-                "at most %ld are executed in one step", h, due, m->r[OMR_VR_T_s], OMR_MAX_STEPS_PER_CALL);
-        return fmi2Error;
-    }
-    return fmi2OK;
+    return omr_sampled_check_step(m, t, h);
 }
 
 fmi2Status omr_model_do_step(omr_instance *m, double t, double h) {

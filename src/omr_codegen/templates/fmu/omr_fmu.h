@@ -104,6 +104,17 @@ static inline int omr_at_sample(const omr_instance *m) {
 static inline int omr_sample_due(const omr_instance *m, double t_end) {
     return omr_time_cmp(m, omr_sample_time(m, m->data.sample), t_end) < 0;
 }
+
+/* May a step of h from t be taken? Not beyond OMR_MAX_STEPS_PER_CALL samples (logged). */
+static inline fmi2Status omr_sampled_check_step(omr_instance *m, double t, double h) {
+    double due = (t + h - omr_sample_time(m, m->data.sample)) / m->r[OMR_VR_T_s];
+    if (!(due <= (double)OMR_MAX_STEPS_PER_CALL)) {
+        omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g spans %.3g samples of T_s = %g s; "
+                "at most %ld are executed in one step", h, due, m->r[OMR_VR_T_s], OMR_MAX_STEPS_PER_CALL);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
 #endif
 
 /* Hooks implemented by model_<kind>.c. */
