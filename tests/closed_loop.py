@@ -2,8 +2,8 @@
 
 The co-simulation through FMPy runs the paper's 30 s and 90 s experiments; an hour of
 samples (360,000) needs the loop in one C program. This one compiles the generated
-``omr_pofc.c`` with the plant's RK4 kernel (:func:`omr_codegen.lower.plant_rk4`, the
-same kernel the plant FMU runs, 10 substeps of 1 ms per sample) and records, per
+``omr_pofc.c`` with the plant's RK4 kernels (:func:`omr_codegen.lower.plant_kernels`, the
+same kernels the plant FMU runs, 10 substeps of 1 ms per sample) and records, per
 sample, exactly what the controller saw and returned, so the ARM build can replay it.
 """
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from omr_codegen.emit import kernel_header
-from omr_codegen.lower import plant_parameters, plant_rk4, plant_start_values, plant_state_size
+from omr_codegen.lower import plant_kernels, plant_parameters, plant_rk4, plant_start_values, plant_state_size
 from omr_codegen.model import derive
 from omr_codegen.scenarios import Scenario
 from omr_codegen.spec import ControllerSpec, RobotSpec
@@ -27,6 +27,7 @@ PROGRAM = r"""
 #include <stdio.h>
 #include <stdlib.h>
 
+#include "omr_plant_constants.h"
 #include "omr_plant_kernel.h"
 #include "omr_pofc.h"
 
@@ -41,7 +42,8 @@ int main(int argc, char **argv) {
     int s, substeps, wrap_inputs;
     double p[%(np)d], x[%(nx)d], h, flag = 0.0;
     double *q_d;
-    omr_pofc c;
+    double c[omr_plant_constants_LEN_c];
+    omr_pofc ctl;
     if (!in || !out || !obs || fread(&n, sizeof n, 1, in) != 1 || fread(&stride, sizeof stride, 1, in) != 1 ||
         fread(&substeps, sizeof substeps, 1, in) != 1 || fread(&wrap_inputs, sizeof wrap_inputs, 1, in) != 1 ||
         fread(&h, sizeof h, 1, in) != 1 || fread(p, sizeof p, 1, in) != 1 || fread(x, sizeof x, 1, in) != 1) {
@@ -51,7 +53,15 @@ int main(int argc, char **argv) {
     if (!q_d || fread(q_d, sizeof(double), 3 * (size_t)n, in) != 3 * (size_t)n) {
         return 2;
     }
-    omr_pofc_init(&c);
+    {
+        const double *arg[omr_plant_constants_SZ_ARG];
+        double *res[omr_plant_constants_SZ_RES], w[omr_plant_constants_SZ_W + 1];
+        int iw[omr_plant_constants_SZ_IW + 1];
+        arg[0] = p; arg[1] = &flag; arg[2] = &h;
+        res[0] = c;
+        omr_plant_constants(arg, res, iw, w, 0);
+    }
+    omr_pofc_init(&ctl);
     for (k = 0; k < n; ++k) {
         omr_real q[3], qd[3], u[3];
         double ud[3], rec[15];
@@ -64,11 +74,11 @@ int main(int argc, char **argv) {
         if (k %% stride == 0) {
             double xh[OMR_POFC_NX];
             for (i = 0; i < OMR_POFC_NX; ++i) {
-                xh[i] = (double)c.xhat[i];
+                xh[i] = (double)ctl.xhat[i];
             }
             fwrite(xh, sizeof xh, 1, obs);
         }
-        status = omr_pofc_step(&c, q, qd, u);
+        status = omr_pofc_step(&ctl, q, qd, u);
         if (status != OMR_OK) {
             return 3;
         }
@@ -85,7 +95,7 @@ int main(int argc, char **argv) {
             const double *arg[omr_plant_kernel_SZ_ARG];
             double *res[omr_plant_kernel_SZ_RES], x_next[%(nx)d], w[omr_plant_kernel_SZ_W + 1];
             int iw[omr_plant_kernel_SZ_IW + 1];
-            arg[0] = x; arg[1] = ud; arg[2] = p; arg[3] = &flag; arg[4] = &h;
+            arg[0] = x; arg[1] = ud; arg[2] = c;
             res[0] = x_next;
             omr_plant_kernel(arg, res, iw, w, 0);
             for (i = 0; i < %(nx)d; ++i) {
@@ -129,7 +139,9 @@ def plant_vector(robot: RobotSpec, controller: ControllerSpec, scenario: Scenari
 def build(controller_dir: Path, work: Path) -> Path:
     """Compile the closed-loop program against the generated controller in ``controller_dir``."""
     work.mkdir(parents=True, exist_ok=True)
-    (work / "omr_plant_kernel.h").write_text(kernel_header(plant_rk4(derive()), "closed-loop test"))
+    kernels = plant_kernels(plant_rk4(derive()))
+    for kernel in (kernels.constants, kernels.step):
+        (work / f"{kernel.name()}.h").write_text(kernel_header(kernel, "closed-loop test"))
     (work / "closed_loop.c").write_text(PROGRAM % {"np": len(plant_parameters(3)), "nx": plant_state_size(3)})  # the paper robot
     exe = work / "closed_loop"
     cmd = ["gcc", "-std=c99", "-D_DEFAULT_SOURCE", "-O2", "-Wall", "-Wextra", "-Wno-unused-parameter", "-Werror", f"-I{work}",

@@ -76,3 +76,30 @@ def test_zoh_of_a_known_system():
     Phi, Gam = zoh(sp.Matrix([[-2]]), sp.Matrix([[1]]), 0.1)
     assert Phi[0][0] == pytest.approx(np.exp(-0.2), rel=1e-15)
     assert Gam[0][0] == pytest.approx((1 - np.exp(-0.2)) / 2, rel=1e-15)
+
+
+def test_the_split_plant_step_is_the_rk4_step(model):
+    """The plant FMU runs RK4 as a parameter-only part, once per FMU step, and the rest
+    per substep (lower.plant_kernels); together they must be the RK4 step, at states,
+    voltages (some beyond u_max and inside the dead band), parameters, payload flags
+    and substeps drawn at random."""
+    from omr_codegen.lower import plant_kernels, plant_parameters, plant_rk4, plant_start_values
+
+    rk4 = plant_rk4(model)
+    split = plant_kernels(rk4)
+    assert split.constants.n_in() == 3 and split.step.n_in() == 3  # (p, payload_on, h) and (x, u, c)
+    assert split.step.n_instructions() < rk4.n_instructions()  # something was hoisted out of the substep
+    rng = np.random.default_rng(7)
+    names = plant_parameters(3)
+    base = {**plant_start_values(load_robot()), "tau_coulomb": 0.004, "omega_coulomb": 1.0, "c_roll": 0.02,
+            "v_roll": 1e-3, "payload_mass": 2.0, "payload_inertia": 0.05, "u_max": 12.0, "u_deadband": 0.3}
+    worst = 0.0
+    for i in range(200):
+        p = np.array([base.get(n, 0.1) for n in names]) * rng.uniform(0.8, 1.2, len(names))
+        x = rng.normal(size=9) * [1, 1, 3, 1, 1, 2, 50, 50, 50]
+        u = rng.uniform(-15, 15, 3)
+        flag, h = float(i % 2), rng.uniform(1e-4, 2e-3)
+        want = rk4(x, u, p, flag, h).full()
+        got = split.step(x, u, split.constants(p, flag, h)).full()
+        worst = max(worst, float(np.max(np.abs(got - want) / (1 + np.abs(want)))))
+    assert worst < 1e-13

@@ -146,11 +146,13 @@ def c_comment(lines: list[str]) -> str:
 
 def kernel_header(fn: ca.Function, digest: str) -> str:
     """``<name>.h`` for ``fn``: its :func:`static_kernel` code in ``double``, with
-    ``<name>_SZ_ARG`` .. ``<name>_SZ_W``, provenance-headed (the plant FMU's kernel,
+    ``<name>_SZ_ARG`` .. ``<name>_SZ_W`` and each output's length
+    ``<name>_LEN_<output>``, provenance-headed (the plant FMU's kernels,
     included by its model C only, so it defines no symbol of its own)."""
     k = static_kernel(fn, real="double")
     guard = f"{k.name.upper()}_H"
     sizes = "".join(f"#define {k.name}_SZ_{s.upper()} {getattr(k, f'sz_{s}')}\n" for s in ("arg", "res", "iw", "w"))
+    sizes += "".join(f"#define {k.name}_LEN_{fn.name_out(i)} {fn.nnz_out(i)}\n" for i in range(fn.n_out()))
     return (c_comment(provenance(f"CasADi CodeGenerator ({k.name}, static)", digest))
             + f"#ifndef {guard}\n#define {guard}\n\n#include <math.h>\n\n/* {k.signature} */\n{sizes}\n"
             + k.code + f"\n#endif /* {guard} */\n")

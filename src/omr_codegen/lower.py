@@ -15,7 +15,9 @@ Three discrete-time kernels come out of here:
 - :func:`rac_step`: resolved acceleration control, the model-based baseline
   (docs/paper-decisions.md section 6), with every nominal parameter of the robot.
 - :func:`plant_rhs` and :func:`plant_rk4`: the plant of eq. 1 plus the effects it
-  leaves out (see :func:`plant_acceleration`), with the parameters as run-time inputs.
+  leaves out (see :func:`plant_acceleration`), with the parameters as run-time inputs;
+  :func:`plant_kernels` splits the RK4 step into its parameter-only part, evaluated once
+  per FMU step, and the rest, evaluated every substep.
 """
 
 from __future__ import annotations
@@ -498,6 +500,38 @@ def plant_rk4(model: RobotModel, name: str = "omr_plant_kernel") -> ca.Function:
     return ca.Function(name, [x, u, p, flag, h], [x_next], ["x", "u", "p", "payload_on", "h"], ["x_next"])
 
 
+@dataclass(frozen=True)
+class PlantKernels:
+    """The plant's RK4 step (:func:`plant_rk4`) in two parts, so a substep does not redo
+    what only the parameters decide (the mass matrix's factorisation, the wheel
+    geometry's trigonometry, the normal loads):
+
+    - ``constants(p[NP], payload_on, h) -> c[NC]``: every purely parametric
+      subexpression of the step, evaluated once per piece of the FMU step (where the
+      payload flag and the substep are constant);
+    - ``step(x[6+N], u[N], c[NC]) -> x_next[6+N]``: the rest, once per substep.
+
+    ``step(x, u, constants(p, on, h))`` is ``plant_rk4(x, u, p, on, h)`` to rounding
+    (the same operations on the same numbers, grouped by CasADi's
+    ``extract_parametric``).
+    """
+
+    constants: ca.Function
+    step: ca.Function
+
+
+def plant_kernels(rk4: ca.Function) -> PlantKernels:
+    """Split :func:`plant_rk4`'s step ``rk4`` into :class:`PlantKernels`."""
+    x, u, p, flag, h = (rk4.sx_in(i) for i in range(rk4.n_in()))
+    expr, extracted, parametric = ca.extract_parametric(rk4(x, u, p, flag, h), ca.vertcat(p, flag, h),
+                                                        {"extract_trivial": True, "prefix": "c_"})
+    c = ca.vertcat(*extracted)
+    constants = ca.Function("omr_plant_constants", [p, flag, h], [ca.vertcat(*parametric)],
+                            ["p", "payload_on", "h"], ["c"])
+    step = ca.Function("omr_plant_kernel", [x, u, c], [ca.cse(expr)], ["x", "u", "c"], ["x_next"])
+    return PlantKernels(constants, step)
+
+
 def plant_start_values(robot: RobotSpec) -> dict[str, float]:
     """The plant kernel's parameters at ``robot``'s values: the shared parameters and
     each wheel's geometry (the paper's layout from ``L_0``), in SI units and radians."""
@@ -548,8 +582,8 @@ class Lowered:
         return rac_step(self.model, self.robot, self.controller, alloc=self.allocation)
 
     @cached_property
-    def plant(self) -> ca.Function:
-        return plant_rk4(self.model)
+    def plant(self) -> PlantKernels:
+        return plant_kernels(plant_rk4(self.model))
 
     @property
     def wheel_count(self) -> int:

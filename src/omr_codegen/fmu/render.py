@@ -81,9 +81,10 @@ def render_fmu_sources(lowered: Lowered, out: Path, digest: str, only: tuple[str
         controller_dir = out / "_controller"
         render_controller(lowered, controller_dir, digest, example_input="")
     if any(spec.kind == "plant" for spec in specs):
-        write_text(out / "_plant" / "omr_plant_kernel.h", kernel_header(lowered.plant, digest))
+        for kernel in (lowered.plant.constants, lowered.plant.step):
+            write_text(out / "_plant" / f"{kernel.name()}.h", kernel_header(kernel, digest))
     copies = {
-        "plant": [out / "_plant" / "omr_plant_kernel.h"],
+        "plant": [out / "_plant" / "omr_plant_constants.h", out / "_plant" / "omr_plant_kernel.h"],
         "pofc": [controller_dir / f for f in ("omr_pofc.c", "omr_pofc.h", "omr_real.h", "omr_status.h")],
         "rac": [controller_dir / f for f in ("omr_rac.c", "omr_rac.h", "omr_real.h", "omr_status.h")],
     }

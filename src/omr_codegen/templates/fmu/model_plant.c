@@ -19,7 +19,8 @@
 #if defined(__clang__)
 #pragma clang diagnostic ignored "-Wfloat-conversion"
 #endif
-#include "omr_plant_kernel.h" /* static: defines no symbol of its own */
+#include "omr_plant_constants.h" /* static: these two define no symbol of their own */
+#include "omr_plant_kernel.h"
 #if defined(__GNUC__)
 #pragma GCC diagnostic pop
 #endif
@@ -116,24 +117,34 @@ fmi2Status omr_model_check_step(omr_instance *m, double t, double h) {
 }
 
 /* Integrate n substeps of d / n with the payload flag fixed; nonzero if the state
- * became non-finite. */
+ * became non-finite. The step's parameter-only part (omr_plant_constants) is evaluated
+ * once here, the rest (omr_plant_kernel) once per substep. */
 static int omr_plant_integrate(omr_instance *m, const double p[OMR_PLANT_NP], double d, double on, long n) {
-    const double *arg[omr_plant_kernel_SZ_ARG];
-    double *res[omr_plant_kernel_SZ_RES];
-    int iw[omr_plant_kernel_SZ_IW + 1];
-    double w[omr_plant_kernel_SZ_W + 1];
-    double u[OMR_NU], next[OMR_PLANT_NX] = {0.0}, h = d / (double)n;
+    const double *arg[omr_plant_constants_SZ_ARG > omr_plant_kernel_SZ_ARG ? omr_plant_constants_SZ_ARG
+                                                                           : omr_plant_kernel_SZ_ARG];
+    double *res[omr_plant_constants_SZ_RES > omr_plant_kernel_SZ_RES ? omr_plant_constants_SZ_RES
+                                                                     : omr_plant_kernel_SZ_RES];
+    int iw[(omr_plant_constants_SZ_IW > omr_plant_kernel_SZ_IW ? omr_plant_constants_SZ_IW
+                                                               : omr_plant_kernel_SZ_IW) + 1];
+    double w[(omr_plant_constants_SZ_W > omr_plant_kernel_SZ_W ? omr_plant_constants_SZ_W
+                                                               : omr_plant_kernel_SZ_W) + 1];
+    double c[omr_plant_constants_LEN_c], u[OMR_NU], next[OMR_PLANT_NX] = {0.0}, h = d / (double)n;
     long k;
     int i;
 
+    arg[0] = p;
+    arg[1] = &on;
+    arg[2] = &h;
+    res[0] = c;
+    if (omr_plant_constants(arg, res, iw, w, 0) != 0) {
+        return 1;
+    }
     for (i = 0; i < OMR_NU; ++i) {
         u[i] = m->r[omr_u_vr[i]];
     }
     arg[0] = m->data.x;
     arg[1] = u;
-    arg[2] = p;
-    arg[3] = &on;
-    arg[4] = &h;
+    arg[2] = c;
     res[0] = next;
     for (k = 0; k < n; ++k) {
         if (omr_plant_kernel(arg, res, iw, w, 0) != 0) {
