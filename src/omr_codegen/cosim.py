@@ -32,7 +32,8 @@ from fmpy.fmi2 import FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFre
 from fmpy.fmi1 import FMICallException, calloc, free
 
 from omr_codegen.errors import ConfigError, FmuError
-from omr_codegen.fmu.spec import DISTURBANCE, POFC_INPUTS, POSE, RAC_INPUTS, VELOCITY, is_motor, shaft_names
+from omr_codegen.fmu.spec import DISTURBANCE, POFC_INPUTS, POSE, RAC_INPUTS, REFERENCE, VELOCITY, is_motor, \
+    shaft_names
 from omr_codegen.scenarios import Reference, Scenario
 from omr_codegen.sensing import PoseSensor, Sensing, nominal_wheel_map
 
@@ -142,7 +143,7 @@ class Slave:
 
 
 class _Port:
-    """Preallocated value-reference and value arrays for the hot loop."""
+    """Preallocated value-reference and value arrays, for a few calls through FMPy."""
 
     def __init__(self, slave: Slave, names: list[str]):
         self.slave, self.n = slave, len(names)
@@ -156,6 +157,45 @@ class _Port:
     def get(self) -> list[float]:
         self.slave.fmu.fmi2GetReal(self.slave.fmu.component, self.vr, self.n, self.values)
         return list(self.values)
+
+
+_REALS = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
+_DO_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+
+
+class _Calls:
+    """A loaded FMU's ``fmi2GetReal``, ``fmi2SetReal`` and ``fmi2DoStep`` as bare C calls,
+    for the co-simulation's hot loop: the values are passed as addresses into NumPy
+    arrays, so a sample's signals go from one FMU to the other and into the record
+    without a Python float in between, and FMPy's two Python layers per call (its
+    logging and status check) are left out. The caller checks each status:
+    :meth:`failed` raises what FMPy would have (``FMICallException``) for one above
+    ``fmi2Warning``."""
+
+    def __init__(self, slave: Slave):
+        dll = slave.fmu.dll
+        address = lambda name: ctypes.cast(getattr(dll, name), ctypes.c_void_p).value  # noqa: E731
+        self.component = slave.fmu.component.value if hasattr(slave.fmu.component, "value") else slave.fmu.component
+        self.get = _REALS(address("fmi2GetReal"))
+        self.set = _REALS(address("fmi2SetReal"))
+        self.do_step = _DO_STEP(address("fmi2DoStep"))
+        self._keep: list[ctypes.Array] = []
+
+    def refs(self, slave: Slave, names: list[str]) -> tuple[int, int]:
+        """The address and count of a value-reference array for ``names`` (kept alive here)."""
+        vr = slave.vrs(names)
+        self._keep.append(vr)
+        return ctypes.addressof(vr), len(names)
+
+    @staticmethod
+    def failed(function: str, status: int) -> None:
+        raise FMICallException(function=function, status=status)
+
+
+def _rows(a: np.ndarray) -> tuple[int, int]:
+    """The address of a C-contiguous 2-D array's first row, and the stride between rows."""
+    assert a.flags.c_contiguous and a.dtype == np.float64
+    return a.ctypes.data, a.strides[0]
 
 
 #: The measured pose's columns of a run with sensing (what the controllers were given).
@@ -250,15 +290,13 @@ def closed_loop(plant_fmu: "str | Path | Slave", controller_fmu: "str | Path | S
         nu = len(motors)
         sensed = sensing is not None and sensing.enabled
         dtype = [(s, "f8") for s in signals(motors, sensed)]
-        rows: list[tuple[float, ...]] = []
         sensor, shafts = None, []
         if sensed:
             start = {v.name: float(v.start) for v in plant.md.modelVariables if v.causality == "parameter"}
             sensor = PoseSensor(sensing, nominal_wheel_map(start, nu), T_s, n, tuple(sensing_stream))
             if sensing.encoders is not None:
                 shafts = shaft_names(nu)
-        # the reference as Python floats, sample by sample (the loop below is hot)
-        q_d_all, dq_d_all, ddq_d_all = (a.T.tolist() for a in reference(np.arange(n + 1) * T_s))
+        q_d_all, dq_d_all, ddq_d_all = (a.T for a in reference(np.arange(n + 1) * T_s))
         with fmu_errors(plant, 0.0, "initialization"):
             unknown = sorted(set(params) - set(plant.vr))
             if unknown:
@@ -266,55 +304,89 @@ def closed_loop(plant_fmu: "str | Path | Slave", controller_fmu: "str | Path | S
             plant.initialize(params)
         with fmu_errors(ctrl, 0.0, "initialization"):
             ctrl.initialize()
-        plant_out = _Port(plant, POSE + VELOCITY + shafts)
-        plant_in = _Port(plant, motors)
-        if controller == "pofc":
-            ctrl_in = _Port(ctrl, POFC_INPUTS)
-            ctrl_out = _Port(ctrl, motors + DISTURBANCE)
-        else:
-            ctrl_in = _Port(ctrl, RAC_INPUTS)
-            ctrl_out = _Port(ctrl, motors)
-        do_plant, do_ctrl = plant.fmu.fmi2DoStep, ctrl.fmu.fmi2DoStep
-        cp, cc = plant.fmu.component, ctrl.fmu.component
+        # Every signal of the run in three arrays, a row per sample, filled by the FMUs
+        # themselves (see _Calls): the plant's outputs, the controller's inputs (the
+        # reference columns set here, the pose it is given written each sample) and the
+        # controller's outputs.
+        inputs = POFC_INPUTS if controller == "pofc" else RAC_INPUTS
+        outputs = motors + DISTURBANCE if controller == "pofc" else motors
+        y = np.zeros((n + 1, len(POSE + VELOCITY + shafts)))
+        c_in = np.zeros((n + 1, len(inputs)))
+        c_out = np.zeros((n + 1, len(outputs)))
+        ref_at = 3 if controller == "pofc" else 6
+        c_in[:, ref_at:ref_at + 3] = q_d_all
+        if controller == "rac":
+            c_in[:, 9:12], c_in[:, 12:15] = dq_d_all, ddq_d_all
+        pc, cc = _Calls(plant), _Calls(ctrl)
+        p_comp, c_comp = pc.component, cc.component
+        p_get, p_set, p_step, c_get, c_set, c_step = pc.get, pc.set, pc.do_step, cc.get, cc.set, cc.do_step
+        y_vr, y_n = pc.refs(plant, POSE + VELOCITY + shafts)
+        # the pose (and for RAC's exact velocity, the velocity) the controller is given,
+        # read from the plant straight into its inputs when it is the true one
+        direct = POSE + VELOCITY if controller == "rac" and not differenced else POSE
+        d_vr, d_n = pc.refs(plant, direct)
+        u_vr, u_n = pc.refs(plant, motors)
+        i_vr, i_n = cc.refs(ctrl, inputs)
+        o_vr, o_n = cc.refs(ctrl, outputs)
+        y_at, y_row = _rows(y)
+        i_at, i_row = _rows(c_in)
+        o_at, o_row = _rows(c_out)
         report_every = max(1, n // 20)
         t, who = 0.0, plant
-        q_prev = [0.0, 0.0, 0.0]
         try:
             for k in range(n + 1):
                 t, who = k * T_s, plant
-                y = plant_out.get()
-                q_d = q_d_all[k]
-                q_m = y[:3] if sensor is None else sensor.measure(k, y[:3], y[6:])
-                y = y[:6]
-                who = ctrl
-                if controller == "pofc":
-                    ctrl_in.set([*q_m, *q_d])
-                    u_w = ctrl_out.get()
-                else:
-                    v = y[3:]  # the record keeps the plant's true velocities
-                    if differenced:
-                        v = [0.0, 0.0, 0.0] if k == 0 else [(a - b) / T_s for a, b in zip(q_m, q_prev)]
-                        q_prev = q_m
-                    ctrl_in.set([*q_m, *v, *q_d, *dq_d_all[k], *ddq_d_all[k]])
-                    u_w = ctrl_out.get() + [0.0, 0.0, 0.0]  # RAC has no disturbance estimate
+                status = p_get(p_comp, y_vr, y_n, y_at + k * y_row)
+                if status > 1:
+                    pc.failed("fmi2GetReal", status)
                 if sensor is None:
-                    rows.append((t, *q_d, *y, y[0] - q_d[0], y[1] - q_d[1], y[2] - q_d[2], *u_w))
+                    status = p_get(p_comp, d_vr, d_n, i_at + k * i_row)
+                    if status > 1:
+                        pc.failed("fmi2GetReal", status)
                 else:
-                    rows.append((t, *q_d, *y, y[0] - q_d[0], y[1] - q_d[1], y[2] - q_d[2], *u_w, *q_m))
+                    c_in[k, :3] = sensor.measure(k, y[k, :3], y[k, 6:])
+                if differenced and k > 0:
+                    c_in[k, 3:6] = (c_in[k, :3] - c_in[k - 1, :3]) / T_s
+                who = ctrl
+                status = c_set(c_comp, i_vr, i_n, i_at + k * i_row)
+                if status > 1:
+                    cc.failed("fmi2SetReal", status)
+                status = c_get(c_comp, o_vr, o_n, o_at + k * o_row)
+                if status > 1:
+                    cc.failed("fmi2GetReal", status)
                 if k == n:
                     break
                 who = plant
-                plant_in.set(u_w[:nu])
-                do_plant(cp, t, T_s, 1)
+                status = p_set(p_comp, u_vr, u_n, o_at + k * o_row)
+                if status > 1:
+                    pc.failed("fmi2SetReal", status)
+                status = p_step(p_comp, t, T_s, 1)
+                if status > 1:
+                    pc.failed("fmi2DoStep", status)
                 who = ctrl
-                do_ctrl(cc, t, T_s, 1)
+                status = c_step(c_comp, t, T_s, 1)
+                if status > 1:
+                    cc.failed("fmi2DoStep", status)
                 if progress and k % report_every == 0:
                     progress(k / n)
         except FMICallException as exc:
             raise FmuError(who.path.name, t, exc.function, who.last_error()) from None
+        data = np.zeros(n + 1, dtype=dtype)
+        data["t"] = np.arange(n + 1) * T_s
+        for j, name in enumerate(REFERENCE):
+            data[name] = c_in[:, ref_at + j]
+        for j, name in enumerate(POSE + VELOCITY):
+            data[name] = y[:, j]
+        for j, name in enumerate(POSE):
+            data[f"e_{name}"] = y[:, j] - c_in[:, ref_at + j]
+        for j, name in enumerate(outputs):
+            data[name] = c_out[:, j]
+        if sensed:
+            for j, name in enumerate(MEASURED):
+                data[name] = c_in[:, j]
     if progress:
         progress(1.0)
-    return Run(controller, np.array(rows, dtype=dtype), params)
+    return Run(controller, data, params)
 
 
 CONTROLLERS = ("pofc", "rac")
