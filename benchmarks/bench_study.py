@@ -11,7 +11,6 @@ Targets (issue 11): at least 20 runs per second per core; at least 80 % efficien
 from __future__ import annotations
 
 import hashlib
-import logging
 import sys
 import tempfile
 import time
@@ -38,9 +37,7 @@ high = 0.04
 
 
 def main() -> None:
-    from distributed import Client, LocalCluster
-
-    from omr_codegen.study import Job, _execute, build_study_fmus, design, load_study
+    from omr_codegen.study import Job, _execute, build_study_fmus, design, load_study, local_cluster
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.toml"
@@ -67,8 +64,7 @@ def main() -> None:
 
         results["in-process"] = timed(0, None)
         for n in (1, 2):
-            with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                              silence_logs=logging.ERROR) as cluster:
+            with local_cluster(n) as cluster:  # the study's own
                 results[f"{n} worker{'s' if n > 1 else ''}"] = timed(None, cluster.scheduler_address)
     print(f"{SAMPLES} samples x {len(spec.runs)} controllers = {runs} runs of the 30-s circle")
     for name, wall in results.items():

@@ -149,7 +149,8 @@ def test_quantisation_quantises_within_one_count(name):
     phi = shaft_angles(robot, t, dq, pose)
     sensing = Sensing(encoders=Encoders(counts=C))
     sensor = PoseSensor(sensing, nominal_wheel_map(plant_start_values(robot), robot.wheel_count), T_s, n)
-    travel_err = (phi - sensor.counts(phi) * 2 * np.pi / C) * robot.r / robot.n
+    counts = np.array([sensor.counts(row) for row in phi])  # sample by sample, as the loop calls it
+    travel_err = (phi - counts * 2 * np.pi / C) * robot.r / robot.n
     assert np.all(travel_err >= 0) and np.all(travel_err < rim)
     assert np.max(travel_err) > 0.1 * rim
     got = run_sensor(sensing, robot, T_s, n, pose, phi)

@@ -219,9 +219,10 @@ class PoseSensor:
         enc_seq, vis_seq = np.random.SeedSequence([self.sensing.seed, *self.stream]).spawn(2)
         self._enc_rng, self._vis_rng = np.random.default_rng(enc_seq), np.random.default_rng(vis_seq)
         self._pinv = np.linalg.pinv(self.wheel_map)
+        self._pinv_rows = self._pinv.tolist()   # the odometry runs on Python floats: 3-vectors
         self._true = np.zeros((self.n + 1, 3))   # the true pose at every sample so far
-        self._odo = np.zeros((self.n + 1, 3))    # the odometry at every sample so far
-        self._count_prev: np.ndarray | None = None
+        self._odo: list[tuple[float, float, float]] = []  # the odometry at every sample so far
+        self._count_prev: list[float] = []
         self._frame_noise: list[np.ndarray] = []
         self._frame = -1
         self._held = np.zeros(3)
@@ -231,33 +232,36 @@ class PoseSensor:
         the plant's true ``pose`` and shaft angles ``phi`` (for encoders) at ``t_k``."""
         self._true[k] = pose
         if self.sensing.encoders is not None:
-            return self._odometry(k, np.asarray(phi, dtype=float))
+            return self._odometry(k, phi if phi is not None else ())
         return self._vision(k)
 
-    def counts(self, phi: np.ndarray) -> np.ndarray:
+    def counts(self, phi: Sequence[float]) -> list[float]:
         """The encoders' counts for true shaft angles ``phi`` (rad), noise drawn in order."""
         enc = self.sensing.encoders
         assert enc is not None
-        reading = phi * (enc.counts / (2 * math.pi))
+        per_rad = enc.counts / (2 * math.pi)
+        reading = [float(a) * per_rad for a in phi]
         if enc.noise > 0.0:
-            reading = reading + enc.noise * self._enc_rng.standard_normal(len(phi))
-        return np.floor(reading)
+            reading = [r + enc.noise * z for r, z in zip(reading, self._enc_rng.standard_normal(len(reading)).tolist())]
+        return [float(math.floor(r)) for r in reading]
 
-    def _odometry(self, k: int, phi: np.ndarray) -> list[float]:
+    def _odometry(self, k: int, phi: Sequence[float]) -> list[float]:
         enc = self.sensing.encoders
         assert enc is not None
         c = self.counts(phi)
         if k == 0:
-            self._odo[0] = self._true[0]  # the firmware starts from the known start pose
+            x, y, th = self._true[0].tolist()  # the firmware starts from the known start pose
+            self._odo.append((x, y, th))
         else:
-            dphi = (c - self._count_prev) * (2 * math.pi / enc.counts)
-            dx, dy, dth = self._pinv @ dphi
+            rad = 2 * math.pi / enc.counts
+            dphi = [(a - b) * rad for a, b in zip(c, self._count_prev)]
+            dx, dy, dth = (math.fsum(w * d for w, d in zip(row, dphi)) for row in self._pinv_rows)
             x, y, th = self._odo[k - 1]
             mid = th + dth / 2
-            self._odo[k] = (x + math.cos(mid) * dx - math.sin(mid) * dy,
-                            y + math.sin(mid) * dx + math.cos(mid) * dy, th + dth)
+            self._odo.append((x + math.cos(mid) * dx - math.sin(mid) * dy,
+                              y + math.sin(mid) * dx + math.cos(mid) * dy, th + dth))
         self._count_prev = c
-        return [float(v) for v in self._odo[max(k - enc.delay, 0)]]
+        return list(self._odo[max(k - enc.delay, 0)])
 
     def _vision(self, k: int) -> list[float]:
         vis = self.sensing.vision

@@ -887,21 +887,35 @@ def study_digest(spec: StudySpec, fmu_digests: Mapping[str, str]) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def _client(workers: int | None, scheduler: str | None):
-    """A Dask client: on ``scheduler`` (an address), else on a new ``LocalCluster`` of
-    ``workers`` processes (default: one per core), one thread each."""
+def local_cluster(workers: int | None = None):
+    """A Dask ``LocalCluster`` of ``workers`` processes (default: one per core), one
+    thread each, that hands every submitted sample out at once."""
     import logging
 
-    from distributed import Client, LocalCluster
+    import dask
+    from distributed import LocalCluster
+
+    n = workers or os.cpu_count() or 1
+    # A study submits all its samples at once, each of about the same cost: without
+    # queuing, the scheduler hands them all out, so a worker never waits a round trip
+    # for its next sample (with Dask's default, 1.1 tasks a thread, each worker idles
+    # for milliseconds between samples). A scheduler started by hand gets the same
+    # with DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=inf (see the README).
+    with dask.config.set({"distributed.scheduler.worker-saturation": math.inf}):
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                            silence_logs=logging.ERROR)
+
+
+def _client(workers: int | None, scheduler: str | None):
+    """A Dask client: on ``scheduler`` (an address), else on a new :func:`local_cluster`."""
+    from distributed import Client
 
     if scheduler is not None:
         try:
             return Client(scheduler, timeout="20s"), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise ConfigError("--scheduler", scheduler, f"the address of a running Dask scheduler ({exc})") from None
-    n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    cluster = local_cluster(workers)
     return Client(cluster), cluster
 
 
