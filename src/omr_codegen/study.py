@@ -4,6 +4,14 @@ A study file (TOML) names the scenario, the controllers (and optionally several 
 gain sets), the nominal robot the controllers are built from, the plant's true robot
 (a second robot file and per-parameter factors: the model mismatch), distributions
 over any parameter of the plant FMU, the number of samples, the sampler and its seed.
+Besides the plant's own parameters, ``[parameters.wheel<i>_distance]`` draws wheel i's
+contact-point distance from the centre (m), which moves ``wheel<i>_x`` and
+``wheel<i>_y`` together along the ray through the true robot's contact point (its polar
+angle kept); ``[parameters.wheel_distance]`` gives every wheel its own independent
+draw of one distribution. ``[parameters.NAME] same_as = "OTHER"`` ties NAME to
+OTHER's draw (the same drawn number: with ``relative = true`` on OTHER, the same factor
+on NAME's own base value, else the same value); a tie is recorded with the sample but
+is not a design dimension (nor a parameter of the sensitivity analysis).
 :func:`load_study` validates it (one :class:`ConfigError` naming the key);
 :func:`design` draws the samples (``scipy.stats.qmc``, Sobol or Latin hypercube,
 reproducible from the seed); :func:`run_study` builds each FMU once (cached by its
@@ -180,6 +188,49 @@ class Distribution:
 
 
 @dataclass(frozen=True)
+class Tie:
+    """A parameter that takes another's draw instead of its own (``same_as``): the
+    same drawn number as ``target``, so with a relative target the same factor on this
+    parameter's own ``base`` value, else the same value. Not a design dimension."""
+
+    name: str
+    target: str
+    base: float
+
+    def follow(self, target: Distribution) -> Distribution:
+        """``target``'s distribution, giving this parameter's values at the same
+        unit-cube coordinates."""
+        return dataclasses.replace(target, name=self.name, base=self.base)
+
+    def describe(self, target: Distribution) -> str:
+        how = f"the same factor on {self.base:g}" if target.relative else "the same value"
+        return f"{target.name}'s draw ({how})"
+
+
+#: A wheel's contact-point distance from the robot's centre (m): a parameter of the
+#: study, not of the plant FMU; it sets ``wheel<i>_x`` and ``wheel<i>_y`` together.
+_WHEEL_DISTANCE = re.compile(r"wheel(\d+)_distance")
+
+#: The shorthand that gives every wheel its own ``wheel<i>_distance`` draw.
+EVERY_WHEEL_DISTANCE = "wheel_distance"
+
+
+def wheel_of_distance(name: str) -> int | None:
+    """The wheel index of a ``wheel<i>_distance`` name, else None."""
+    m = _WHEEL_DISTANCE.fullmatch(name)
+    return int(m.group(1)) if m else None
+
+
+def contact_point(plant: Mapping[str, float], wheel: int, distance: float) -> tuple[float, float]:
+    """``(wheel<i>_x, wheel<i>_y)`` at ``distance`` from the centre, on the ray through
+    that wheel's contact point in ``plant`` (the plant's true robot): its polar angle
+    is kept, and at the true distance the point is the true one, bit for bit."""
+    x, y = plant[f"wheel{wheel}_x"], plant[f"wheel{wheel}_y"]
+    scale = distance / math.hypot(x, y)
+    return x * scale, y * scale
+
+
+@dataclass(frozen=True)
 class Accuracy:
     """The stated accuracy: ``index`` over ``window`` below ``below`` (SI units)."""
 
@@ -212,6 +263,13 @@ class StudySpec:
     plant_base: dict[str, float]
     distributions: tuple[Distribution, ...]
     accuracy: Accuracy
+    ties: tuple[Tie, ...] = ()
+
+    @property
+    def recorded(self) -> list[str]:
+        """The names of a sample's values (one column of :func:`design` each, recorded
+        as ``p.NAME``): the distributions (the design's dimensions), then the ties."""
+        return [d.name for d in self.distributions] + [t.name for t in self.ties]
 
     @property
     def runs(self) -> list[tuple[str, str, str]]:
@@ -246,6 +304,7 @@ class StudySpec:
             "robot": self.robot.as_dict(), "controller": self.controller.as_dict(),
             "gain_sets": [[n, c.as_dict()] for n, c in self.gain_sets], "plant_base": self.plant_base,
             "distributions": [dataclasses.asdict(d) for d in self.distributions],
+            **({"ties": [dataclasses.asdict(t) for t in self.ties]} if self.ties else {}),
             "accuracy": dataclasses.asdict(self.accuracy),
             "generator": __version__, "scipy": _scipy_version(),
         }
@@ -276,10 +335,14 @@ def _finite(table: Mapping[str, Any], key: str, where: str, prefix: str, *, mini
     return number(table, key, where, minimum=minimum, strict=strict, prefix=prefix, maximum=1e12)
 
 
-def _distribution(name: str, table: Any, base: float, rng: "ParameterRange", where: str) -> Distribution:
-    prefix = f"parameters.{name}."
+def _distribution(name: str, table: Any, base: float, rng: "ParameterRange", where: str, key: str = "",
+                  origin: str = "the plant FMU's range") -> Distribution:
+    """``table``'s distribution of ``name`` (base value ``base``, kept within ``rng``,
+    which is ``origin``); errors name ``parameters.KEY.*`` (``key``: ``name``)."""
+    key = key or name
+    prefix = f"parameters.{key}."
     if not isinstance(table, dict):
-        raise ConfigError(f"parameters.{name}", table, "a table with distribution = \"uniform\", \"normal\" or "
+        raise ConfigError(f"parameters.{key}", table, "a table with distribution = \"uniform\", \"normal\" or "
                           "\"lognormal\" and its arguments", where)
     kind = table.get("distribution", "<missing>")
     if kind not in DISTRIBUTIONS:
@@ -312,7 +375,7 @@ def _distribution(name: str, table: Any, base: float, rng: "ParameterRange", whe
                           "leaves it 0", where)
     dist = Distribution(name, kind, a, b, low, high, relative, base)
     lo, hi = dist.support()
-    why = f"a bound that keeps {name} {rng.text()} (the plant FMU's range" + \
+    why = f"a bound that keeps {name} {rng.text()} ({origin}" + \
         ("; the drawn number is a factor on {base:g})".format(base=base) if relative else ")")
     if not rng.holds(lo):
         raise ConfigError(prefix + "low", table.get("low", "<missing>"), why, where)
@@ -455,19 +518,104 @@ def load_study(path: str | Path) -> StudySpec:
             low, strict, high = SAMPLED_KEYS[name]
             ranges = {**ranges, name: ParameterRange(low, strict, high)}
             plant_base = {**plant_base, name: float(getattr(getattr(sensing, section), key))}
-    dists = []
-    for name, spec_table in raw.items():
-        if name not in ranges:
-            raise ConfigError(f"parameters.{name}", spec_table, "a parameter of the plant FMU "
-                              f"({', '.join(ranges)})", where)
-        dists.append(_distribution(name, spec_table, plant_base[name], ranges[name], where))
+    dists, ties = _sampled(raw, ranges, plant_base, robot.wheel_count, where)
 
     accuracy = _accuracy(table.get("accuracy"), scenario, where)
     return StudySpec(where=where, text=text, file_sha256=hashlib.sha256(text.encode()).hexdigest(),
                      samples=samples, seed=seed, sampler=sampler, scenario=scenario, payload=payload,
                      controllers=tuple(controllers), rac_velocity=rac_velocity, robot=robot, controller=controller,
                      gain_sets=tuple(gain_sets), plant_base=plant_base, distributions=tuple(dists),
-                     accuracy=accuracy)
+                     accuracy=accuracy, ties=tuple(ties))
+
+
+def _sampled(raw: Mapping[str, Any], ranges: Mapping[str, ParameterRange], plant_base: Mapping[str, float],
+             wheels: int, where: str) -> tuple[list[Distribution], list[Tie]]:
+    """The distributions (in the file's order) and the ties of the ``[parameters.*]``
+    tables ``raw`` (sensing keys flattened), for a plant of ``wheels`` wheels whose
+    parameters' ranges and base values are ``ranges`` and ``plant_base``.
+
+    Besides the plant's parameters, each wheel's ``wheel<i>_distance`` (m, > 0, base:
+    the true robot's distance) may be drawn, never beside the same wheel's
+    ``wheel<i>_x`` or ``wheel<i>_y``. A table ``same_as = "NAME"`` ties its parameter to
+    NAME, which must be drawn from a distribution of its own (ties do not chain)."""
+    entries = _every_wheel(raw, wheels, where)
+    ranges, bases = dict(ranges), dict(plant_base)
+    for i in range(1, wheels + 1):
+        ranges[f"wheel{i}_distance"] = ParameterRange(0.0, True, None)
+        bases[f"wheel{i}_distance"] = math.hypot(plant_base[f"wheel{i}_x"], plant_base[f"wheel{i}_y"])
+    dists: list[Distribution] = []
+    tied: dict[str, Any] = {}
+    for name, (key, table) in entries.items():
+        wheel = wheel_of_distance(name)
+        if name not in ranges:
+            if wheel is not None:
+                raise ConfigError(f"parameters.{key}", table, f"a wheel of the robot, which has {wheels} "
+                                  f"(wheel1_distance .. wheel{wheels}_distance)", where)
+            raise ConfigError(f"parameters.{key}", table, "a parameter of the plant FMU, a sensing option or a "
+                              f"wheel's distance ({', '.join(ranges)})", where)
+        if wheel is not None and bases[name] == 0.0:
+            raise ConfigError(f"parameters.{key}", table, f"a wheel off the robot's centre: wheel {wheel}'s contact "
+                              "point is at the centre, so no ray says where another distance puts it", where)
+        if isinstance(table, dict) and "same_as" in table:
+            tied[name] = table
+            continue
+        dists.append(_distribution(name, table, bases[name], ranges[name], where, key,
+                                   "a distance from the robot's centre" if wheel is not None else
+                                   "the plant FMU's range"))
+    names = [d.name for d in dists] + list(tied)
+    for name in names:
+        wheel = wheel_of_distance(name)
+        both = [f"wheel{wheel}_{c}" for c in "xy" if f"wheel{wheel}_{c}" in names] if wheel is not None else []
+        if both:
+            key, table = entries[name]
+            raise ConfigError(f"parameters.{key}", table, f"no [parameters.{both[0]}] beside it: {name} sets "
+                              f"wheel{wheel}_x and wheel{wheel}_y together, along the ray from the centre", where)
+    drawn = {d.name: d for d in dists}
+    ties = []
+    for name, table in tied.items():
+        prefix = f"parameters.{name}."
+        target = table["same_as"]
+        extra = next((k for k in table if k != "same_as"), None)
+        if extra is not None:
+            raise ConfigError(prefix + extra, table[extra], f"nothing beside same_as: {name} takes the draw of "
+                              f"{target!r} and has no distribution of its own", where)
+        if isinstance(target, str) and target in tied:
+            raise ConfigError(prefix + "same_as", target, f"a parameter drawn from a distribution of its own; {target} "
+                              f"is itself tied (same_as = {tied[target]['same_as']!r}), and ties do not chain", where)
+        if not isinstance(target, str) or target not in drawn:
+            raise ConfigError(prefix + "same_as", target, "a parameter this file draws from a distribution ("
+                              f"{', '.join(drawn) or 'none'})", where)
+        tie = Tie(name, target, bases[name])
+        follower = tie.follow(drawn[target])
+        lo, hi = follower.support()
+        if (follower.relative and tie.base == 0.0) or not (ranges[name].holds(lo) and ranges[name].holds(hi)):
+            raise ConfigError(prefix + "same_as", target, f"a parameter whose draw keeps {name} {ranges[name].text()}: "
+                              f"{tie.describe(drawn[target])} spans [{lo:g}, {hi:g}]", where)
+        ties.append(tie)
+    return dists, ties
+
+
+def _every_wheel(raw: Mapping[str, Any], wheels: int, where: str) -> dict[str, tuple[str, Any]]:
+    """Each ``[parameters.*]`` table by the parameter it draws, with its key:
+    ``[parameters.wheel_distance]`` stands for ``wheel1_distance .. wheelN_distance``,
+    each its own independent draw (its own design dimension) of that distribution."""
+    if EVERY_WHEEL_DISTANCE not in raw:
+        return {k: (k, v) for k, v in raw.items()}
+    table = raw[EVERY_WHEEL_DISTANCE]
+    if isinstance(table, dict) and "same_as" in table:
+        raise ConfigError(f"parameters.{EVERY_WHEEL_DISTANCE}.same_as", table["same_as"], "a distribution: "
+                          f"{EVERY_WHEEL_DISTANCE} gives every wheel its own draw (tie one wheel with "
+                          "[parameters.wheel<i>_distance] same_as)", where)
+    out: dict[str, tuple[str, Any]] = {}
+    for key, value in raw.items():
+        if wheel_of_distance(key) is not None:
+            raise ConfigError(f"parameters.{key}", value, f"no such table beside [parameters.{EVERY_WHEEL_DISTANCE}], "
+                              "which draws every wheel's distance", where)
+        if key == EVERY_WHEEL_DISTANCE:
+            out.update({f"wheel{i}_distance": (key, value) for i in range(1, wheels + 1)})
+        else:
+            out[key] = (key, value)
+    return out
 
 
 def _flatten_sensing(raw: Mapping[str, Any], where: str) -> dict[str, Any]:
@@ -566,19 +714,28 @@ def unit_design(dimensions: int, samples: int, sampler: str, seed: int) -> np.nd
 
 
 def design(spec: StudySpec) -> np.ndarray:
-    """The study's samples: one row per sample, one column per distribution (in the
-    order of the file), in the parameters' own units."""
+    """The study's samples: one row per sample, one column per name of
+    ``spec.recorded``, in the parameters' own units. The distributions are the design's
+    dimensions (in the order of the file); a tie's column is its target's draw, at the
+    same unit-cube coordinates."""
     u = unit_design(len(spec.distributions), spec.samples, spec.sampler, spec.seed)
-    if not spec.distributions:
-        return u
-    return np.column_stack([d.values(u[:, j]) for j, d in enumerate(spec.distributions)])
+    column = {d.name: j for j, d in enumerate(spec.distributions)}
+    values = [d.values(u[:, j]) for j, d in enumerate(spec.distributions)]
+    values += [t.follow(spec.distributions[column[t.target]]).values(u[:, column[t.target]]) for t in spec.ties]
+    return np.column_stack(values) if values else u
 
 
 def sample_parameters(spec: StudySpec, values: np.ndarray) -> dict[str, float]:
-    """The plant FMU's parameters for one row of :func:`design`."""
+    """The plant FMU's parameters (and the ``sensing.*`` values) for one row of
+    :func:`design`: a ``wheel<i>_distance`` sets ``wheel<i>_x`` and ``wheel<i>_y``
+    (:func:`contact_point`)."""
     params = dict(spec.plant_base)
-    for d, v in zip(spec.distributions, values):
-        params[d.name] = float(v)
+    for name, v in zip(spec.recorded, values):
+        wheel = wheel_of_distance(name)
+        if wheel is None:
+            params[name] = float(v)
+        else:
+            params[f"wheel{wheel}_x"], params[f"wheel{wheel}_y"] = contact_point(spec.plant_base, wheel, float(v))
     return params
 
 
@@ -928,7 +1085,7 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
     with scratch_directory("study") as scratch:
         paths, digests = fmus or build_study_fmus(spec, Path(scratch), allow_uncertified)
         digest = study_digest(spec, digests)
-        param_columns = [f"p.{d.name}" for d in spec.distributions]
+        param_columns = [f"p.{name}" for name in spec.recorded]
         store = ResultStore(root, digest, spec.index_columns(), param_columns, force)
         root.mkdir(parents=True, exist_ok=True)
         (root / PARTS).mkdir(exist_ok=True)

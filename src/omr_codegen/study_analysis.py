@@ -304,8 +304,18 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
         lines.append("The plant's base robot is the nominal robot.")
     lines.append("")
     if spec.distributions:
+        drawn = {d.name: d for d in spec.distributions}
         lines += ["| sampled parameter | distribution | base value |", "|---|---|---|"]
         lines += [f"| {d.name} | {d.describe()} | {d.base:g} |" for d in spec.distributions]
+        lines += [f"| {t.name} | {t.describe(drawn[t.target])} | {t.base:g} |" for t in spec.ties]
+        from omr_codegen.study import wheel_of_distance
+
+        wheels = [w for w in map(wheel_of_distance, spec.recorded) if w is not None]
+        if wheels:
+            lines += ["", "A wheel's distance d moves its contact point along the ray from the centre through the "
+                      "plant's (x0, y0): (x, y) = (x0, y0) d / hypot(x0, y0); " + "; ".join(
+                          f"wheel {w}: ({spec.plant_base[f'wheel{w}_x']:.6g}, {spec.plant_base[f'wheel{w}_y']:.6g}) m"
+                          for w in wheels) + "."]
     else:
         lines.append("No parameter is sampled: every sample is the same plant.")
     lines += ["", f"## {col}", "",
