@@ -177,6 +177,133 @@ def test_mismatch_sets_the_plant_base_and_the_controllers_keep_the_nominal_robot
     assert m.base == 40.0 and np.all(design(spec)[:, 0] >= 0.7 * 40.0)
 
 
+def test_a_wheel_distance_moves_its_contact_point_along_the_ray_of_the_true_robot(tmp_path):
+    """wheel2_distance puts wheel 2's contact point at the drawn distance on the ray
+    through the plant's true point (here moved off the nominal one by mismatch factors,
+    so the nominal angle would be wrong); x and y are recomputed from the recorded
+    distance independently (cos and sin of the polar angle); the other wheels stay."""
+    from omr_codegen.lower import plant_start_values
+    from omr_codegen.study import sample_parameters
+
+    spec = load_study(write_study(tmp_path, samples=16, extra="[parameters.wheel2_distance]\n"
+                                  'distribution = "uniform"\nlow = 0.95\nhigh = 1.05\nrelative = true\n'
+                                  "[mismatch]\nfactors = { wheel2_x = 1.2, wheel2_y = 0.9 }\n"))
+    nominal = plant_start_values(spec.robot)
+    x0, y0 = 1.2 * nominal["wheel2_x"], 0.9 * nominal["wheel2_y"]
+    angle, d0 = math.atan2(y0, x0), math.hypot(x0, y0)
+    assert spec.recorded == ["m", "c_roll", "tau_coulomb", "wheel2_distance"]
+    assert spec.distributions[3].base == pytest.approx(d0, rel=1e-15)
+    values = design(spec)
+    assert np.array_equal(values, design(spec))
+    d = values[:, 3]
+    assert np.all((d >= 0.95 * d0) & (d <= 1.05 * d0)) and len(set(d)) == 16
+    for row in values:
+        params = sample_parameters(spec, row)
+        assert "wheel2_distance" not in params  # not a parameter of the plant FMU
+        assert params["wheel2_x"] == pytest.approx(row[3] * math.cos(angle), rel=1e-14)
+        assert params["wheel2_y"] == pytest.approx(row[3] * math.sin(angle), rel=1e-14)
+        for name in ("wheel1_x", "wheel1_y", "wheel3_x", "wheel3_y", "wheel2_heading"):
+            assert params[name] == nominal[name]
+
+
+def test_wheel_distance_gives_every_wheel_its_own_dimension(tmp_path):
+    """[parameters.wheel_distance] stands for wheel1_distance .. wheel3_distance in its
+    place, three independent dimensions of the design: each is stratified on its own
+    (64 Sobol points, one in each 1/64 of the range), no two are alike, and an
+    absolute range is the same for every wheel."""
+    spec = load_study(write_study(tmp_path, samples=64, extra="[parameters.wheel_distance]\n"
+                                  'distribution = "uniform"\nlow = 0.182\nhigh = 0.202\n'))
+    names = ["m", "c_roll", "tau_coulomb", "wheel1_distance", "wheel2_distance", "wheel3_distance"]
+    assert [d.name for d in spec.distributions] == names and spec.recorded == names
+    values = design(spec)
+    assert np.array_equal(values, design(load_study(tmp_path / "study.toml")))
+    wheels = values[:, 3:]
+    for j in range(3):
+        u = (wheels[:, j] - 0.182) / 0.02
+        assert sorted(np.floor(np.clip(u, 0, 1 - 1e-12) * 64).astype(int)) == list(range(64))
+    assert not np.array_equal(wheels[:, 0], wheels[:, 1]) and not np.array_equal(wheels[:, 1], wheels[:, 2])
+    assert abs(np.corrcoef(wheels.T)[np.triu_indices(3, 1)]).max() < 0.3
+
+
+def test_a_tie_takes_its_targets_draw_and_is_no_dimension(tmp_path):
+    """k_b same_as k_t, with k_t relative: k_b is the same factor on its own base, on
+    every sample; wheel3_distance same_as wheel1_distance (absolute): the same value.
+    The ties are recorded but add no dimension: the other draws are those of the same
+    file without them, and the analysis's sensitivity has no entry for a tie."""
+    import pandas as pd
+
+    from omr_codegen.study import sample_parameters
+    from omr_codegen.study_analysis import analyse
+
+    drawn = ("[parameters.k_t]\ndistribution = \"uniform\"\nlow = 0.9\nhigh = 1.1\nrelative = true\n"
+             "[parameters.wheel1_distance]\ndistribution = \"uniform\"\nlow = 0.18\nhigh = 0.2\n")
+    untied = load_study(write_study(tmp_path / "untied", samples=16, extra=drawn))
+    spec = load_study(write_study(tmp_path / "tied", samples=16, extra="[parameters.k_b]\nsame_as = \"k_t\"\n"
+                                  + drawn + "[parameters.wheel3_distance]\nsame_as = \"wheel1_distance\"\n"))
+    assert [d.name for d in spec.distributions] == ["m", "c_roll", "tau_coulomb", "k_t", "wheel1_distance"]
+    assert spec.recorded == [d.name for d in spec.distributions] + ["k_b", "wheel3_distance"]
+    values = design(spec)
+    assert np.array_equal(values[:, :5], design(untied))
+    kt, kb = spec.robot.k_t, spec.robot.k_b
+    u = unit_design(5, 16, "sobol", 7)[:, 3]
+    factor = 0.9 + u * (1.1 - 0.9)
+    assert np.array_equal(values[:, 3], factor * kt) and np.array_equal(values[:, 5], factor * kb)
+    assert np.array_equal(values[:, 6], values[:, 4])
+    for row in values:
+        params = sample_parameters(spec, row)
+        assert params["k_b"] == row[5] and params["k_t"] == row[3]
+        assert math.hypot(params["wheel3_x"], params["wheel3_y"]) == pytest.approx(row[4], rel=1e-15)
+    rows = [{"sample": i, "message": "", "saturation": 0.0, "run": run, "controller": run,
+             "gain_set": "base" if run == "pofc" else "", "status": "ok",
+             **{f"p.{n}": v for n, v in zip(spec.recorded, values[i])},
+             **{c: float(i) for c in spec.index_columns()}, "MAE_xy@steady": float(values[i, 5])}
+            for i in range(16) for run in ("pofc", "rac")]
+    s = analyse(spec, pd.DataFrame(rows))
+    assert set(s.sensitivity["rac"]) == {"m", "c_roll", "tau_coulomb", "k_t", "wheel1_distance"}
+    assert s.sensitivity["rac"]["k_t"] == pytest.approx(1.0)
+
+
+def _table(name: str, body: str) -> str:
+    return f"[parameters.{name}]\n{body}\n"
+
+
+UNIFORM = 'distribution = "uniform"\nlow = 0.18\nhigh = 0.2'
+BAD_SAMPLED = [  # (tables, the key refused, what the line says)
+    (_table("wheel2_distance", UNIFORM) + _table("wheel2_y", UNIFORM), "parameters.wheel2_distance",
+     "no [parameters.wheel2_y] beside it"),
+    (_table("wheel1_x", UNIFORM) + _table("wheel_distance", UNIFORM), "parameters.wheel_distance",
+     "no [parameters.wheel1_x] beside it"),
+    (_table("wheel4_distance", UNIFORM), "parameters.wheel4_distance", "a wheel of the robot, which has 3"),
+    (_table("wheel_distance", UNIFORM) + _table("wheel3_distance", UNIFORM), "parameters.wheel3_distance",
+     "beside [parameters.wheel_distance]"),
+    (_table("wheel2_distance", 'distribution = "uniform"\nlow = 0.0\nhigh = 0.2'), "parameters.wheel2_distance.low",
+     "keeps wheel2_distance > 0"),
+    (_table("wheel2_distance", 'distribution = "normal"\nmean = 0.19\nstd = 0.01'),
+     "parameters.wheel2_distance.low", "keeps wheel2_distance > 0"),
+    (_table("wheel_distance", 'distribution = "uniform"\nlow = -0.5\nhigh = 1.05\nrelative = true'),
+     "parameters.wheel_distance.low", "keeps wheel1_distance > 0"),
+    (_table("wheel_distance", 'same_as = "m"'), "parameters.wheel_distance.same_as", "every wheel its own draw"),
+    (_table("k_b", 'same_as = "k_q"'), "parameters.k_b.same_as", "a parameter this file draws"),
+    (_table("k_b", 'same_as = "k_t"'), "parameters.k_b.same_as", "a parameter this file draws"),  # k_t not drawn
+    (_table("k_b", 'same_as = "k_b"'), "parameters.k_b.same_as", "do not chain"),
+    (_table("k_b", 'same_as = "I_v"') + _table("I_v", 'same_as = "k_b"'), "parameters.k_b.same_as", "do not chain"),
+    (_table("k_b", 'same_as = "m"') + _table("R_a", 'same_as = "k_b"'), "parameters.R_a.same_as", "do not chain"),
+    (_table("k_b", 'same_as = "m"\n' + UNIFORM), "parameters.k_b.distribution", "nothing beside same_as"),
+    (_table("b_0", 'same_as = "tau_coulomb"'), "parameters.b_0.same_as", "keeps b_0 > 0"),  # tau_coulomb reaches 0
+]
+
+
+@pytest.mark.parametrize("tables,key,why", BAD_SAMPLED, ids=[f"{k}-{w}" for _, k, w in BAD_SAMPLED])
+def test_bad_wheel_distances_and_ties_say_why(tmp_path, tables, key, why):
+    """Each refusal of a wheel distance or a tie names its key (the CLI's one line is
+    checked with the others below) and says what is wrong."""
+    from omr_codegen.errors import ConfigError
+
+    with pytest.raises(ConfigError) as info:
+        load_study(write_study(tmp_path, extra=tables))
+    assert info.value.field == key and why in info.value.expected, info.value.line()
+
+
 BAD = [
     ("samples = 6", "samples = 0", "samples"),
     ("seed = 7", "seed = -1", "seed"),
@@ -198,6 +325,7 @@ BAD = [
     (None, '[mismatch]\nrobot = "missing_robot.toml"', "mismatch.robot"),
     (None, '[pofc_gains.slow]\nomega_o = [8.0, 8.0]', "pofc_gains.slow.omega_o"),
     (None, '[pofc_gains.slow]\nLambda = [16.0, 16.0, -4.0]', "pofc_gains.slow.Lambda[2]"),
+    *((None, tables, key) for tables, key, _ in BAD_SAMPLED),
 ]
 
 
@@ -282,6 +410,29 @@ def test_results_are_identical_in_process_and_on_local_clusters_of_1_and_2_worke
     assert len(parts) == 3  # batches of 2 samples, each a complete Parquet file
     streamed = [r for p in parts for r in pq.read_table(p).to_pylist()]
     assert same(sorted(streamed, key=lambda r: (r["sample"], r["run"])), base)
+
+
+def test_wheel_distances_and_ties_are_recorded_and_the_same_on_a_local_cluster(tmp_path, fmus):
+    """A study drawing every wheel's distance and tying k_b to k_t records p.NAME for
+    each (the tie too), gives the same bytes in-process and on 2 workers, and its
+    summary says what the tie and the distances mean."""
+    spec = load_study(write_study(tmp_path, samples=4, extra=_table("wheel_distance", UNIFORM)
+                                  + _table("k_t", 'distribution = "uniform"\nlow = 0.9\nhigh = 1.1\nrelative = true')
+                                  + _table("k_b", 'same_as = "k_t"')))
+    outs = [tmp_path / f"w{w}" for w in (0, 2)]
+    for workers, out in zip((0, 2), outs):
+        run_study(spec, out, workers=workers, fmus=fmus, progress=open(os.devnull, "w"))
+    assert (outs[0] / "results.parquet").read_bytes() == (outs[1] / "results.parquet").read_bytes()
+    rows = rows_of(outs[0])
+    assert len(rows) == 8 and all(r["status"] == "ok" for r in rows)
+    values = design(spec)
+    for r in rows:
+        recorded = [r[f"p.{n}"] for n in ("wheel1_distance", "wheel2_distance", "wheel3_distance", "k_t", "k_b")]
+        assert recorded == list(values[r["sample"], 3:])
+        assert r["p.k_b"] / spec.robot.k_b == pytest.approx(r["p.k_t"] / spec.robot.k_t, rel=1e-15)
+    summary = (outs[0] / "summary.md").read_text()
+    assert f"| k_b | k_t's draw (the same factor on {spec.robot.k_b:g}) |" in summary
+    assert "along the ray from the centre" in summary
 
 
 def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_path, fmus):
