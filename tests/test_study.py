@@ -263,6 +263,15 @@ def test_a_tie_takes_its_targets_draw_and_is_no_dimension(tmp_path):
     assert s.sensitivity["rac"]["k_t"] == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize("name", ["paper_circle", "paper_lemniscate"])
+def test_the_paper_studies_tie_k_b_to_k_t_and_draw_each_wheels_contact_radius(name):
+    spec = load_study(name)
+    assert [(t.name, t.target) for t in spec.ties] == [("k_b", "k_t")]
+    wheels = [d for d in spec.distributions if d.name.endswith("_distance")]
+    assert [d.name for d in wheels] == ["wheel1_distance", "wheel2_distance", "wheel3_distance"]
+    assert all(d.support() == (0.182, 0.202) and d.base == pytest.approx(spec.robot.L_0) for d in wheels)
+
+
 def _table(name: str, body: str) -> str:
     return f"[parameters.{name}]\n{body}\n"
 
