@@ -74,7 +74,7 @@ from omr_codegen.sensing import PERFECT, SAMPLED_KEYS, Sensing
 from omr_codegen.spec import ControllerSpec, RobotSpec, load_controller, load_robot, number, read_toml, \
     refuse_unknown
 
-__all__ = ["Distribution", "StudySpec", "load_study", "design", "plant_parameter_ranges", "run_study",
+__all__ = ["Distribution", "Tie", "StudySpec", "load_study", "design", "plant_parameter_ranges", "run_study",
            "StudyResult", "RESULT_KEYS", "DEFAULT_STUDY_DIR"]
 
 #: Where `omr-codegen study` writes by default.
@@ -203,6 +203,7 @@ class Tie:
         return dataclasses.replace(target, name=self.name, base=self.base)
 
     def describe(self, target: Distribution) -> str:
+        """What the summary says of this tie to ``target``."""
         how = f"the same factor on {self.base:g}" if target.relative else "the same value"
         return f"{target.name}'s draw ({how})"
 
