@@ -1003,7 +1003,7 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
 
 #: The files a study publishes at its end besides its parts (figures only where they apply).
 FINAL_OUTPUTS = ("results.parquet", "summary.md", "summary.json", "study.toml", "ecdf.png", "paired.png",
-                 "sensitivity.png")
+                 "ecdf_meas.png", "paired_meas.png", "sensitivity.png")
 
 
 def _check_outputs(root: Path, force: bool) -> None:

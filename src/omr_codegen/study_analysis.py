@@ -180,9 +180,60 @@ def _pawn(spec: Any, X: np.ndarray, y: np.ndarray) -> dict[str, float]:
 # --------------------------------------------------------------------------- #
 
 
+def _ecdf(plt: Any, spec: Any, frame, column: str, below: float, pose: str, path: Path) -> None:
+    """The ECDF of ``column`` per run (failures never reach 1), with the accuracy line."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for k, (label, _, _) in enumerate(spec.runs):
+        v = np.sort(_values(frame[frame["run"] == label], column))
+        n = len(v)
+        finite = v[np.isfinite(v)]
+        if n:
+            ax.step(finite, np.arange(1, len(finite) + 1) / n, where="post", color=f"C{k}",
+                    label=f"{label} ({n - len(finite)} failed)" if n > len(finite) else label)
+    ax.axvline(below, color="k", ls=":", lw=1, label=f"accuracy: {column} < {below:g}")
+    positive = frame[column][(frame[column] > 0) & np.isfinite(frame[column])]
+    if len(positive):
+        ax.set_xscale("log")
+    ax.set(xlabel=column, ylabel="fraction of samples", ylim=(0, 1.02),
+           title=f"ECDF of {column}{pose} over {spec.samples} samples" + ("\n" if pose else " ")
+           + "(failures never reach 1)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+
+
+def _paired(plt: Any, spec: Any, frame, column: str, wins: Mapping[str, float], pofc: Sequence[str], pose: str,
+            path: Path) -> None:
+    """``column`` of each POFC run against RAC's on the same sample (finished pairs)."""
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    rac = _values(frame[frame["run"] == "rac"].sort_values("sample"), column)
+    lims = []
+    for k, label in enumerate(pofc):
+        p = _values(frame[frame["run"] == label].sort_values("sample"), column)
+        ok = np.isfinite(p) & np.isfinite(rac)
+        ax.scatter(rac[ok], p[ok], s=10, color=f"C{k}", label=f"{label}: beats RAC in "
+                   f"{100 * wins.get(label, math.nan):.0f} %")
+        lims += [*rac[ok], *p[ok]]
+    if lims:
+        lo, hi = min(lims), max(lims)
+        ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="equal")
+        if lo > 0:
+            ax.set(xscale="log", yscale="log")
+    title = f"Paired per sample{pose}\n(below the line: POFC better)" if pose else \
+        "Paired per sample (below the line: POFC better)"
+    ax.set(xlabel=f"RAC {column}", ylabel=f"POFC {column}", title=title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+
+
 def figures(spec: Any, frame, summary: Summary, out: Path) -> list[tuple[str, str]]:
     """Write the ECDF, the paired scatter and the sensitivity bars into ``out``;
-    returns ``(file, caption)`` pairs."""
+    returns ``(file, caption)`` pairs. With sensing (``summary.measured_column``) the
+    ECDF and the paired scatter are drawn for the measured-pose index too
+    (``ecdf_meas.png``, ``paired_meas.png``), beside the true-pose ones."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -190,50 +241,20 @@ def figures(spec: Any, frame, summary: Summary, out: Path) -> list[tuple[str, st
 
     meta = {"Software": None}
     col, below = summary.column, summary.below
+    mcol = summary.measured_column
     made = []
-
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for k, (label, _, _) in enumerate(spec.runs):
-        v = np.sort(_values(frame[frame["run"] == label], col))
-        n = len(v)
-        finite = v[np.isfinite(v)]
-        if n:
-            ax.step(finite, np.arange(1, len(finite) + 1) / n, where="post", color=f"C{k}",
-                    label=f"{label} ({n - len(finite)} failed)" if n > len(finite) else label)
-    ax.axvline(below, color="k", ls=":", lw=1, label=f"accuracy: {col} < {below:g}")
-    positive = frame[col][(frame[col] > 0) & np.isfinite(frame[col])]
-    if len(positive):
-        ax.set_xscale("log")
-    ax.set(xlabel=col, ylabel="fraction of samples", ylim=(0, 1.02),
-           title=f"ECDF of {col} over {spec.samples} samples (failures never reach 1)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "ecdf.png", dpi=110, metadata=meta)
-    plt.close(fig)
-    made.append(("ecdf.png", f"Empirical CDF of {col} per controller and gain set."))
+    poses = [(col, summary.paired, "", " (true pose)" if mcol else "")]
+    if mcol:
+        poses.append((mcol, summary.measured_paired, "_meas", " (measured pose)"))
+    for column, _, suffix, pose in poses:
+        _ecdf(plt, spec, frame, column, below, pose, out / f"ecdf{suffix}.png")
+        made.append((f"ecdf{suffix}.png", f"Empirical CDF of {column}{pose} per controller and gain set."))
 
     pofc = [label for label, ctl, _ in spec.runs if ctl == "pofc"]
     if "rac" in [r[0] for r in spec.runs] and pofc:
-        fig, ax = plt.subplots(figsize=(5.5, 5))
-        rac = _values(frame[frame["run"] == "rac"].sort_values("sample"), col)
-        lims = []
-        for k, label in enumerate(pofc):
-            p = _values(frame[frame["run"] == label].sort_values("sample"), col)
-            ok = np.isfinite(p) & np.isfinite(rac)
-            ax.scatter(rac[ok], p[ok], s=10, color=f"C{k}", label=f"{label}: beats RAC in "
-                       f"{100 * summary.paired.get(label, math.nan):.0f} %")
-            lims += [*rac[ok], *p[ok]]
-        if lims:
-            lo, hi = min(lims), max(lims)
-            ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="equal")
-            if lo > 0:
-                ax.set(xscale="log", yscale="log")
-        ax.set(xlabel=f"RAC {col}", ylabel=f"POFC {col}", title="Paired per sample (below the line: POFC better)")
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / "paired.png", dpi=110, metadata=meta)
-        plt.close(fig)
-        made.append(("paired.png", f"{col} of POFC against RAC on the same sample."))
+        for column, wins, suffix, pose in poses:
+            _paired(plt, spec, frame, column, wins, pofc, pose, out / f"paired{suffix}.png")
+            made.append((f"paired{suffix}.png", f"{column} of POFC against RAC on the same sample{pose}."))
 
     if summary.sensitivity:
         names = [d.name for d in spec.distributions]
