@@ -17,8 +17,10 @@ distributions, 10 slices). Sobol indices would need their own Saltelli design.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -27,10 +29,17 @@ import numpy as np
 
 from omr_codegen import __version__
 
-__all__ = ["Summary", "analyse", "publish_study", "markdown"]
+__all__ = ["Summary", "analyse", "publish_study", "markdown", "FinishedStudy", "read_study", "SUMMARY_FORMAT",
+           "SUMMARY_VERSION"]
 
 #: Fewest finished samples for which PAWN is computed.
 PAWN_MIN_SAMPLES = 20
+
+#: What ``summary.json`` says it is (its ``format`` and ``version``): :func:`read_study`
+#: reads this version only. Version 1 added the header (the study's name, samples,
+#: scenario, robot, controller and figures) to the statistics.
+SUMMARY_FORMAT = "omr-codegen study summary"
+SUMMARY_VERSION = 1
 
 
 @dataclass
@@ -81,6 +90,59 @@ class Summary:
         from dataclasses import asdict
 
         return clean(asdict(self))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Summary":
+        """The inverse of :meth:`as_dict` (``"inf"``, ``"-inf"``, ``"nan"`` back to
+        floats). Raises ``KeyError``, ``TypeError`` or ``ValueError`` for a record that
+        is not one."""
+        def pairs(v: Any) -> tuple[float, ...]:
+            if not isinstance(v, list):
+                raise TypeError(f"a list, not {v!r}")
+            return tuple(_real(x) for x in v)
+
+        runs = [RunStats(label=_text(r["label"]), samples=_whole(r["samples"]),
+                         failures={_text(k): _whole(v) for k, v in _mapping(r["failures"]).items()},
+                         median=_real(r["median"]), p95=_real(r["p95"]), worst=_real(r["worst"]),
+                         worst_sample=_whole(r["worst_sample"]),
+                         worst_parameters={_text(k): _real(v) for k, v in _mapping(r["worst_parameters"]).items()},
+                         worst_status=_text(r["worst_status"]), meeting=_real(r["meeting"]),
+                         indices={_text(k): pairs(v) for k, v in _mapping(r["indices"]).items()})  # type: ignore[misc]
+                for r in d["runs"]]
+        reals = lambda m: {_text(k): _real(v) for k, v in _mapping(m).items()}  # noqa: E731
+        return cls(column=_text(d["column"]), below=_real(d["below"]), runs=runs, paired=reals(d["paired"]),
+                   sensitivity={_text(k): reals(v) for k, v in _mapping(d["sensitivity"]).items()},
+                   pawn={_text(k): reals(v) for k, v in _mapping(d["pawn"]).items()},
+                   omitted={_text(k): _whole(v) for k, v in _mapping(d["omitted"]).items()},
+                   measured_column=_text(d["measured_column"]),
+                   measured={_text(k): pairs(v) for k, v in _mapping(d["measured"]).items()},  # type: ignore[misc]
+                   measured_paired=reals(d["measured_paired"]))
+
+
+def _real(v: Any) -> float:
+    if isinstance(v, str) and v in ("inf", "-inf", "nan"):
+        return float(v)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise TypeError(f"a number, not {v!r}")
+    return float(v)
+
+
+def _whole(v: Any) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise TypeError(f"an integer, not {v!r}")
+    return v
+
+
+def _text(v: Any) -> str:
+    if not isinstance(v, str):
+        raise TypeError(f"a string, not {v!r}")
+    return v
+
+
+def _mapping(v: Any) -> Mapping[str, Any]:
+    if not isinstance(v, dict):
+        raise TypeError(f"a table, not {v!r}")
+    return v
 
 
 def _values(frame, column: str) -> np.ndarray:
@@ -424,11 +486,135 @@ def publish_study(spec: Any, store: Any, rows: list[dict], root: Path, digest: s
         pq.write_table(table, buf)
         files: dict[str, Any] = {"results.parquet": buf.getvalue(), "study.toml": spec.text,
                                  "summary.md": markdown(spec, summary, figs, digest, fmu_digests),
-                                 "summary.json": json.dumps({"study_sha256": digest, "file_sha256": spec.file_sha256,
-                                                             **summary.as_dict()}, indent=2, sort_keys=True) + "\n"}
+                                 "summary.json": json.dumps(summary_record(spec, summary, figs, digest), indent=2,
+                                                            sort_keys=True) + "\n"}
         files.update({name: tmp / name for name, _ in figs})
         files.update({f"parts/{p.name}": p for p in mine})
         published = publish(files, root, stage="study", force=force, prune=True,
                             about={"generator": f"omr-codegen {__version__}", "study_sha256": digest,
                                    "file_sha256": spec.file_sha256, "complete": True})
     return published, summary
+
+
+def summary_record(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], digest: str) -> dict[str, Any]:
+    """``summary.json``: its format and version, what the study was (its name, samples,
+    scenario, RAC's velocity source, the nominal robot and the controller the FMUs were
+    built from, the figures with their captions), the study file's and the results'
+    digests, and :meth:`Summary.as_dict`."""
+    sc = spec.scenario
+    return {"format": SUMMARY_FORMAT, "version": SUMMARY_VERSION, "name": Path(spec.where).stem,
+            "samples": spec.samples, "study_sha256": digest, "file_sha256": spec.file_sha256,
+            "scenario": {"name": sc.name, "duration": sc.duration, "payload": bool(spec.payload and sc.payload),
+                         "sensing": sc.sensing.as_dict(), "windows": [list(w) for w in spec.windows]},
+            "rac_velocity": spec.rac_velocity, "robot": spec.robot.as_dict(), "robot_sha256": spec.robot.digest(),
+            "controller_sha256": spec.controller.digest(), "figures": [list(f) for f in figs],
+            **summary.as_dict()}
+
+
+# --------------------------------------------------------------------------- #
+# Reading a finished study (what `omr-codegen report --study DIR` embeds)
+# --------------------------------------------------------------------------- #
+
+
+@dataclass(frozen=True)
+class FinishedStudy:
+    """A finished study's output directory, as :func:`read_study` found it.
+
+    ``robot`` is the nominal robot the study's controllers were built from
+    (:meth:`RobotSpec.as_dict`) and ``robot_sha256`` its digest; ``controller_sha256``
+    the controller spec's digest; ``scenario`` the scenario's name, duration (s),
+    payload (on or off), sensing (``Sensing.as_dict``, empty when off) and windows
+    ``[name, t_start, t_end]``; ``figures`` ``(file, caption, bytes)``, each checked
+    against the directory's manifest.
+    """
+
+    root: Path
+    name: str
+    samples: int
+    study_sha256: str
+    file_sha256: str
+    scenario: dict[str, Any]
+    rac_velocity: str
+    robot: dict[str, Any]
+    robot_sha256: str
+    controller_sha256: str
+    summary: Summary
+    figures: tuple[tuple[str, str, bytes], ...]
+
+
+#: A figure's name as :func:`figures` makes them (no directories, nothing hidden).
+_FIGURE = re.compile(r"[a-z][a-z0-9_]*\.png")
+
+
+def read_study(directory: str | Path, option: str = "--study") -> FinishedStudy:
+    """Read the finished study in ``directory`` (the ``--out`` of ``omr-codegen study``)
+    from its ``summary.json``, never from ``summary.md``.
+
+    Refused with one :class:`ConfigError` naming ``option`` and the directory: not a
+    directory; no ``summary.json``; one that is not JSON, or of another format or
+    version (:data:`SUMMARY_FORMAT`, :data:`SUMMARY_VERSION`); one, or a figure it names,
+    that ``omr-codegen study`` did not write there or that was changed since (the
+    directory's manifest says); a study there that has not finished since (its parts
+    newer than the summary: interrupted, or running).
+    """
+    import hashlib
+
+    from omr_codegen.errors import ConfigError
+    from omr_codegen.fsutil import owned_files, stage_record
+
+    root = Path(directory)
+    finished = "a finished study directory (the --out of a completed `omr-codegen study`)"
+
+    def refuse(why: str) -> ConfigError:
+        return ConfigError(option, str(directory), f"{finished}; {why}")
+
+    if not root.is_dir():
+        raise refuse("it is a file" if root.exists() else "it does not exist")
+    path = root / "summary.json"
+    if not path.is_file():
+        raise refuse("it has no summary.json")
+    data = path.read_bytes()
+    try:
+        record = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise refuse("its summary.json is not UTF-8 text") from None
+    except ValueError as exc:
+        where = f" (line {exc.lineno}, column {exc.colno}: {exc.msg})" if isinstance(exc, json.JSONDecodeError) else ""
+        raise refuse(f"its summary.json is not valid JSON{where}") from None
+    got = (record.get("format"), record.get("version")) if isinstance(record, dict) else (None, None)
+    if got != (SUMMARY_FORMAT, SUMMARY_VERSION):
+        raise refuse(f"its summary.json is format {got[0]!r} version {got[1]!r}, not {SUMMARY_FORMAT!r} version "
+                     f"{SUMMARY_VERSION} (another omr-codegen wrote it: rerun the study with this one)")
+    owned = owned_files(root)
+
+    def ours(name: str, payload: bytes) -> bool:
+        entry = owned.get(name)
+        return entry is not None and entry.stage == "study" and entry.matches(hashlib.sha256(payload).hexdigest())
+
+    if not ours("summary.json", data):
+        raise refuse("its summary.json was not written there by `omr-codegen study`, or was edited since")
+    stage = stage_record(root, "study") or {}
+    if stage.get("complete") is not True or stage.get("study_sha256") != record.get("study_sha256"):
+        raise refuse("a study there has not finished since its summary.json was written (interrupted or still "
+                     "running: `omr-codegen study FILE --out DIR --resume` completes it)")
+    try:
+        figures = [(_text(name), _text(caption)) for name, caption in record["figures"]]
+        scenario = dict(_mapping(record["scenario"]))
+        study = FinishedStudy(
+            root=root.resolve(), name=_text(record["name"]), samples=_whole(record["samples"]),
+            study_sha256=_text(record["study_sha256"]), file_sha256=_text(record["file_sha256"]), scenario=scenario,
+            rac_velocity=_text(record["rac_velocity"]), robot=dict(_mapping(record["robot"])),
+            robot_sha256=_text(record["robot_sha256"]), controller_sha256=_text(record["controller_sha256"]),
+            summary=Summary.from_dict(record), figures=())
+        _text(scenario["name"]), _real(scenario["duration"]), _mapping(scenario["sensing"])
+        windows = [(_text(n), _real(a), _real(b)) for n, a, b in scenario["windows"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise refuse(f"its summary.json is damaged ({exc.__class__.__name__}: {exc})") from None
+    scenario["windows"] = windows
+    read = []
+    for name, caption in figures:
+        payload = (root / name).read_bytes() if _FIGURE.fullmatch(name) and (root / name).is_file() else b""
+        if not payload or not ours(name, payload):
+            raise refuse(f"its figure {name!r} is missing, or was changed since `omr-codegen study` wrote it")
+        read.append((name, caption, payload))
+    return dataclasses.replace(study, figures=tuple(read))
