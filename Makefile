@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: all setup test bench regenerate hardening fuzz clean
+.PHONY: all setup test bench studies regenerate hardening fuzz clean
 
 all: $(STAMP)
 	$(BIN)/omr-codegen all
@@ -29,6 +29,15 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_report.py
 	$(BIN)/python benchmarks/bench_arm.py
 	$(BIN)/python benchmarks/bench_study.py
+
+# The paper-question studies (1024 samples each: many minutes on 2 cores; not part of
+# `all` or `test`), then the report with both embedded. --resume runs a study afresh,
+# completes an interrupted one, and only republishes a finished one; a study there of
+# another study file or omr-codegen version is refused (remove it or pass --force).
+studies: $(STAMP)
+	$(BIN)/omr-codegen study paper_circle --out study/paper_circle --resume
+	$(BIN)/omr-codegen study paper_lemniscate --out study/paper_lemniscate --resume
+	$(BIN)/omr-codegen report --study study/paper_circle --study study/paper_lemniscate
 
 # Sanitizers, fuzzing, leak checks, static analysis, property tests, interruption
 # (also part of `make test`; this runs them alone and prints their figures).

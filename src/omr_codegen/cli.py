@@ -338,13 +338,14 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
     from omr_codegen.certificate import certify_pipeline
     from omr_codegen.emit import make_stamp, require_certificate
     from omr_codegen.fmu import compile_fmus
-    from omr_codegen.report import DEFAULT_REPORT_DIR, make_report
+    from omr_codegen.report import DEFAULT_REPORT_DIR, load_studies, make_report
 
     def progress(line: str) -> None:
         print(f"  {line}", file=sys.stderr, flush=True)
 
     inputs = inputs or _Inputs(args)
     out = output_dir(args.out, DEFAULT_REPORT_DIR)
+    studies = load_studies(getattr(args, "study", None) or [], inputs.robot)  # before anything is built
     with scratch_directory("report") as scratch:
         fmus = fmus or _fmus_for(inputs, args, scratch)
         kd0 = inputs.lowered_for(inputs.controller.with_pofc(K_d=(0.0, 0.0, 0.0)))
@@ -354,7 +355,7 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
                                Path(scratch) / "kd0",
                                only=("omr_pofc",))["omr_pofc"]
         result = make_report(inputs.model, inputs.robot, inputs.controller, fmus, kd0_fmu, out, force=args.force,
-                             progress=progress)
+                             progress=progress, studies=studies)
     print(f"wrote {result.root / 'report.md'} ({len(result.files)} files)")
     return 0
 
@@ -542,6 +543,8 @@ def build_parser() -> argparse.ArgumentParser:
     out_opt(p, "report/")
     fmus_opt(p)
     gate_opt(p)
+    p.add_argument("--study", action="append", metavar="DIR", help="embed the finished study in DIR (the --out of "
+                   "`omr-codegen study`, of this robot): its headline figures, parameters and plots; repeatable")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("study", help="a robustness study: many co-simulations over uncertain robots, on Dask")

@@ -5,10 +5,12 @@ figures in the paper's layout, and one Markdown page with the simulated Tables 2
 
 from __future__ import annotations
 
+import json
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -20,6 +22,7 @@ from omr_codegen.metrics import Indices, run_indices
 from omr_codegen.scenarios import Scenario, load_scenario
 from omr_codegen.model import Q, RobotModel
 from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
+from omr_codegen.study_analysis import INDEX_UNITS, FinishedStudy, read_study
 
 DEFAULT_REPORT_DIR = Path("report")
 
@@ -98,13 +101,16 @@ def is_paper_robot(robot: RobotSpec) -> bool:
 
 def make_report(model: RobotModel, robot: RobotSpec, controller: ControllerSpec, fmus: Mapping[str, Path],
                 kd0_pofc_fmu: Path, out_dir: str | Path = DEFAULT_REPORT_DIR, *, force: bool = False,
-                progress: Callable[[str], None] | None = None) -> ReportResult:
+                progress: Callable[[str], None] | None = None,
+                studies: Sequence[FinishedStudy] = ()) -> ReportResult:
     """Run the report's seven co-simulations and write CSV, PNG and ``report.md``.
 
     ``model`` is the model derived for ``robot`` (its numbers enter the prose); ``fmus`` are the built plant, POFC and RAC FMUs for ``robot`` and ``controller``
     (:func:`omr_codegen.fmu.build_fmus`); ``kd0_pofc_fmu`` is the POFC FMU with
-    ``K_d = 0``. Everything is written into a scratch directory and then published
-    into ``out_dir`` (only files the tool owns are replaced; ``force`` overwrites others).
+    ``K_d = 0``. ``studies`` (:func:`load_studies`) are embedded as the section
+    "Robustness studies", their figures copied under ``studies/NAME/``. Everything is
+    written into a scratch directory and then published into ``out_dir`` (only files
+    the tool owns are replaced; ``force`` overwrites others).
     """
 
     say = progress or (lambda _: None)
@@ -127,10 +133,17 @@ def make_report(model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
         start = time.perf_counter()
         figures = plot_figures(runs, scenarios, tmp)
         say(f"figures in {time.perf_counter() - start:.2f} s")
-        write_text(tmp / "report.md", markdown(result, scenarios, figures, model, robot, controller))
-        published = publish(read_tree(tmp), out_dir, stage="report", force=force, prune=True,
-                            about={"generator": f"omr_codegen {__version__}",
-                                   "inputs_sha256": inputs_digest(robot, controller)})
+        folders = study_folders(studies)
+        for study, folder in zip(studies, folders):
+            for name, _, data in study.figures:
+                (tmp / folder).mkdir(parents=True, exist_ok=True)
+                (tmp / folder / name).write_bytes(data)
+        write_text(tmp / "report.md", markdown(result, scenarios, figures, model, robot, controller, studies))
+        about: dict[str, Any] = {"generator": f"omr_codegen {__version__}",
+                                 "inputs_sha256": inputs_digest(robot, controller)}
+        if studies:
+            about["studies"] = {folder: study.study_sha256 for study, folder in zip(studies, folders)}
+        published = publish(read_tree(tmp), out_dir, stage="report", force=force, prune=True, about=about)
         result.root, result.files = published.root, list(published.files)
     return result
 
@@ -485,9 +498,11 @@ def _robot_line(robot: RobotSpec) -> str:
 
 
 def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list[tuple[str, str]],
-             model: RobotModel, robot: RobotSpec, controller: ControllerSpec) -> str:
+             model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
+             studies: Sequence[FinishedStudy] = ()) -> str:
     """The report page. For a robot other than the paper's (:func:`is_paper_robot`),
-    the paper's hardware rows and its hardware discussion are left out."""
+    the paper's hardware rows and its hardware discussion are left out; ``studies``
+    make the section "Robustness studies" (:func:`study_section`)."""
     ix = result.indices
     paper = is_paper_robot(robot)
     source = ("Hardware numbers are the paper's (Tables 2 and 3)." if paper else
@@ -548,10 +563,168 @@ def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list
         lines += [f"![{caption}]({fname})", "", caption, ""]
     # Wall-clock times are not in the page (same inputs, byte-identical report): the
     # CLI prints them as it goes, and benchmarks/bench_report.py measures them.
-    lines += [discussion(ix, scenarios, model, robot, controller) if paper else "", "## Runs", "",
+    lines += [discussion(ix, scenarios, model, robot, controller) if paper else ""]
+    if studies:
+        lines += study_section(studies, controller)
+    lines += ["## Runs", "",
               "| run | robot time (s) | CSV |",
               "|---|---|---|"]
     for spec in RUNS:
         rt = result.robot_time[spec.key]
         lines.append(f"| {spec.label} | {rt:g} | [{spec.key}.csv]({spec.key}.csv) |")
     return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- #
+# Robustness studies (`report --study DIR`)
+# --------------------------------------------------------------------------- #
+
+
+def load_studies(directories: Sequence[str | Path], robot: RobotSpec, option: str = "--study") -> list[FinishedStudy]:
+    """The finished studies in ``directories`` (:func:`read_study`), to embed in the
+    report of ``robot``, in the order given.
+
+    Raises :class:`ConfigError` naming ``option`` and the directory for one that is not
+    a finished study, one named twice, or a study whose controllers were built from
+    another robot than ``robot`` (the nominal robot every ``summary.json`` records: a
+    study of another robot answers another robot's question).
+    """
+    studies: list[FinishedStudy] = []
+    seen: dict[Path, str] = {}
+    own = json.loads(json.dumps(robot.as_dict()))  # as summary.json holds it
+    for directory in directories:
+        study = read_study(directory, option)
+        if study.root in seen:
+            raise ConfigError(option, str(directory), f"each study once (it is {seen[study.root]!r} again)")
+        seen[study.root] = str(directory)
+        if study.robot_sha256 != robot.digest():
+            differ = [k for k in sorted(set(own) | set(study.robot)) if own.get(k) != study.robot.get(k)]
+            shown = ", ".join(_robot_difference(k, study.robot.get(k), own.get(k)) for k in differ[:3])
+            more = f" and {len(differ) - 3} more" if len(differ) > 3 else ""
+            raise ConfigError(option, str(directory), "a study of this report's robot (--robot); its controllers were "
+                              f"built from another robot: {shown or 'the values differ'}{more}")
+        studies.append(study)
+    return studies
+
+
+def _robot_difference(key: str, study: Any, report: Any) -> str:
+    if study is None or report is None:
+        return f"{key} {'only in the study' if report is None else 'only in the report'}"
+    if isinstance(study, (int, float)) and isinstance(report, (int, float)):
+        return f"{key} = {study:g} in the study against {report:g}"
+    return f"{key} differs"
+
+
+def study_folders(studies: Sequence[FinishedStudy]) -> list[str]:
+    """Where each study's figures go in the report: ``studies/NAME`` (``NAME-2``, ...
+    when two studies have the same name), in the order of ``studies``."""
+    out: list[str] = []
+    for study in studies:
+        name = re.sub(r"[^A-Za-z0-9_-]", "_", study.name).strip("_") or "study"
+        folder, k = f"studies/{name}", 2
+        while folder in out:
+            folder, k = f"studies/{name}-{k}", k + 1
+        out.append(folder)
+    return out
+
+
+def _stat(value: float, unit: str) -> str:
+    if value == float("inf"):
+        return "failed"
+    if value != value:
+        return "n/a"
+    return f"{value:.4g} {unit}".rstrip()
+
+
+def _share(value: float) -> str:
+    return "n/a" if value != value else f"{100 * value:.1f} %"
+
+
+#: How many parameters the report names per target, most influential first.
+TOP_PARAMETERS = 3
+
+
+def _sensing_text(sensing: Mapping[str, Any]) -> str:
+    """``{}`` -> ``"none (the true pose)"``; else each source with its options."""
+    parts = [f"{source} (" + ", ".join(f"{k} {v:g}" for k, v in options.items()) + ")"
+             for source, options in sensing.items() if isinstance(options, dict)]
+    return ", ".join(parts) if parts else "none (the controllers see the true pose)"
+
+
+def _influential(study: FinishedStudy) -> list[str]:
+    """Per target, the parameters that move it most: by PAWN where the study computed it
+    (every run finished, enough samples), else by |Spearman rho|."""
+    s = study.summary
+    lines = []
+    for target, rho in s.sensitivity.items():
+        pawn = s.pawn.get(target, {})
+        ranked = sorted((n for n, r in rho.items() if r == r), key=lambda n: -(pawn[n] if n in pawn else abs(rho[n])))
+        if not ranked:
+            continue
+        cells = [f"{n} {rho[n]:+.2f}" + (f" (PAWN {pawn[n]:.2f})" if n in pawn else "") for n in ranked[:TOP_PARAMETERS]]
+        what = ", the paired log ratio: what decides whether POFC beats RAC" if target.startswith("log(") else ""
+        lines.append(f"- {target}{what}: " + ", ".join(cells))
+    return lines
+
+
+def study_section(studies: Sequence[FinishedStudy], controller: ControllerSpec) -> list[str]:
+    """The report's "Robustness studies" section: per study, what it was, the headline
+    statistics of the accuracy index (and, with sensing, of the same index on the
+    measured pose), every index at the accuracy window, the most influential
+    parameters and the figures (under :func:`study_folders`). Every number is the
+    study's ``summary.json``'s."""
+    lines = ["## Robustness studies", "",
+             "Each study was run with `omr-codegen study` and embedded with `omr-codegen report --study DIR`; "
+             "every number below is its summary.json's. Failed runs count as worse than any finished one (a "
+             "quantile on a failure reads \"failed\"); \"beats RAC\" is the fraction of the samples in which that "
+             "POFC run's index is below RAC's on the same sample (a tie, or both failed, is not a win).", ""]
+    for study, folder in zip(studies, study_folders(studies)):
+        s, sc = study.summary, study.scenario
+        index, _, window = s.column.partition("@")
+        unit = INDEX_UNITS.get(index, "")
+        span = next((f"{a:g}-{b:g} s" for n, a, b in sc["windows"] if n == window), "?")
+        gains = ("and controller gains" if study.controller_sha256 == controller.digest() else
+                 "but with other controller gains than this report's (its controller file differs)")
+        lines += [f"### {study.name}", "",
+                  f"- study file sha256 `{study.file_sha256}`; study digest `{study.study_sha256}` (the resolved "
+                  "study, the files it names and the FMU builds)",
+                  f"- {study.samples} samples; scenario {sc['name']} ({sc['duration']:g} s, payload "
+                  f"{'on' if sc['payload'] else 'off'}); windows: "
+                  + ", ".join(f"{n} {a:g}-{b:g} s" for n, a, b in sc["windows"]),
+                  f"- sensing: {_sensing_text(sc['sensing'])}; RAC's velocity: {study.rac_velocity}",
+                  f"- the controllers were built from this report's robot (sha256 `{study.robot_sha256[:12]}`) {gains}",
+                  f"- stated accuracy: {s.column} < {s.below:g} {unit} ({window}: {span})", ""]
+        rows = [(s.column, "true", {r.label: (r.median, r.p95, r.meeting) for r in s.runs}, s.paired)]
+        if s.measured_column:
+            rows.append((s.measured_column, "measured", s.measured, s.measured_paired))
+        lines += [f"| index | pose | run | samples | failed | median | 95th percentile | meets < {s.below:g} {unit} | "
+                  "beats RAC |", "|---|---|---|---|---|---|---|---|---|"]
+        for column, pose, stats, paired in rows:
+            for r in s.runs:
+                median, p95, meeting = stats.get(r.label, (float("nan"),) * 3)
+                failed = sum(r.failures.values())
+                detail = ", ".join(f"{k} {v}" for k, v in r.failures.items())
+                wins = _share(paired[r.label]) if r.label in paired else ""
+                lines.append(f"| {column} | {pose} | {r.label} | {r.samples} | {failed}"
+                             f"{f' ({detail})' if detail else ''} | {_stat(median, unit)} | {_stat(p95, unit)} | "
+                             f"{_share(meeting)} | {wins} |")
+        order = {name: k for k, name in enumerate(INDEX_UNITS)}
+        cols = sorted(s.runs[0].indices, key=lambda c: (order.get(c.split("@")[0], len(order)), c)) if s.runs else []
+        if cols:
+            lines += ["", f"Every index over {window} ({span}) on the true pose, median / 95th percentile:", "",
+                      "| run | " + " | ".join(f"{c} ({INDEX_UNITS.get(c.split('@')[0], '')})" for c in cols) + " |",
+                      "|---|" + "---|" * len(cols)]
+            lines += [f"| {r.label} | " + " | ".join(f"{_stat(r.indices[c][0], '')} / {_stat(r.indices[c][1], '')}"
+                                                     for c in cols) + " |" for r in s.runs]
+        influential = _influential(study)
+        lines += [""]
+        if influential:
+            lines += [f"The most influential parameters on {s.column}, from the samples themselves: Spearman's "
+                      "rank correlation (failures rank worst), ranked by PAWN's median KS distance where the study "
+                      "computed it, else by the correlation's size:", ""] + influential
+        else:
+            lines.append("No parameter's influence could be computed (none sampled, or too few samples).")
+        lines.append("")
+        for name, caption, _ in study.figures:
+            lines += [f"![{caption}]({folder}/{name})", "", caption, ""]
+    return lines

@@ -30,7 +30,7 @@ import numpy as np
 from omr_codegen import __version__
 
 __all__ = ["Summary", "analyse", "publish_study", "markdown", "FinishedStudy", "read_study", "SUMMARY_FORMAT",
-           "SUMMARY_VERSION"]
+           "SUMMARY_VERSION", "INDEX_UNITS"]
 
 #: Fewest finished samples for which PAWN is computed.
 PAWN_MIN_SAMPLES = 20
@@ -352,9 +352,14 @@ def _num(v: float, unit: str = "") -> str:
     return f"{v:.4g}{(' ' + unit) if unit else ''}"
 
 
+#: Each index's unit (SI), in the order of the indices.
+INDEX_UNITS = {"IAE_xy": "m s", "IAE_theta": "rad s", "MAE_xy": "m", "MAE_theta": "rad"}
+
+
 def _unit(column: str) -> str:
+    """The unit of ``INDEX@WINDOW`` or ``INDEX_meas@WINDOW``."""
     index = column.split("@")[0]
-    return {"IAE_xy": "m s", "IAE_theta": "rad s", "MAE_xy": "m", "MAE_theta": "rad"}[index]
+    return INDEX_UNITS[index.removesuffix("_meas")]
 
 
 def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], digest: str,
