@@ -662,7 +662,7 @@ def _influential(study: FinishedStudy) -> list[str]:
         if not ranked:
             continue
         cells = [f"{n} {rho[n]:+.2f}" + (f" (PAWN {pawn[n]:.2f})" if n in pawn else "") for n in ranked[:TOP_PARAMETERS]]
-        what = ", the paired log ratio: what decides whether POFC beats RAC" if target.startswith("log(") else ""
+        what = ", which decides whether POFC beats RAC" if target.startswith("log(") else ""
         lines.append(f"- {target}{what}: " + ", ".join(cells))
     return lines
 
@@ -720,7 +720,8 @@ def study_section(studies: Sequence[FinishedStudy], controller: ControllerSpec) 
         lines += [""]
         if influential:
             lines += [f"The most influential parameters on {s.column}, from the samples themselves: Spearman's "
-                      "rank correlation (failures rank worst), ranked by PAWN's median KS distance where the study "
+                      "rank correlation (failures rank worst; with the paired log ratio log(POFC/RAC), a positive "
+                      "one means larger values favour RAC), ranked by PAWN's median KS distance where the study "
                       "computed it, else by the correlation's size:", ""] + influential
         else:
             lines.append("No parameter's influence could be computed (none sampled, or too few samples).")

@@ -1,0 +1,270 @@
+"""`report --study DIR`: a finished study embedded in the report.
+
+A small real study (4 samples of a 2-s circle, odometry on, so it has the
+measured-pose index too) is run once and embedded; the page's numbers are checked
+against the study's summary.json read here with ``json`` (not through
+omr_codegen), its figures against the study directory's bytes and the report's
+manifest. Every refusal is one line naming ``--study`` and the directory, exit 2,
+and nothing is written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from omr_codegen.study import load_study, run_study
+from omr_codegen.study_analysis import Summary
+from test_study import write_study
+
+SENSING = """
+[sensing]
+seed = 0
+[sensing.encoders]
+counts = 1024
+"""
+
+
+def finished_study(directory: Path, extra: str = "", samples: int = 4, top: str = "") -> Path:
+    """Run a small study (``top`` before its first table, ``extra`` after its last) in
+    this process; returns its output directory."""
+    spec_path = write_study(directory, samples=samples, extra=extra)
+    spec_path.write_text(top + spec_path.read_text())
+    out = directory / "out"
+    with open(os.devnull, "w") as quiet:
+        run_study(load_study(spec_path), out, workers=0, progress=quiet)
+    return out
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory) -> Path:
+    return finished_study(tmp_path_factory.mktemp("study"), SENSING)
+
+
+@pytest.fixture(scope="module")
+def embedded(study, tmp_path_factory):
+    """The report with the study embedded: (report directory, page, summary.json)."""
+    from omr_codegen.cli import main
+
+    out = tmp_path_factory.mktemp("report") / "report"
+    assert main(["report", "--study", str(study), "--out", str(out)]) == 0
+    return out, (out / "report.md").read_text(), json.loads((study / "summary.json").read_text())
+
+
+def section(page: str) -> str:
+    """The "Robustness studies" section of the page."""
+    start = page.index("## Robustness studies\n")
+    return page[start:page.index("\n## ", start + 1)]
+
+
+def table_rows(text: str, header_start: str) -> list[list[str]]:
+    """The body rows of the Markdown table whose header row starts with ``header_start``."""
+    lines = text.splitlines()
+    i = next(k for k, line in enumerate(lines) if line.startswith(header_start))
+    rows = []
+    for line in lines[i + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip().strip("|").split("|")])
+    return rows
+
+
+def number(cell: str) -> float:
+    """``"0.03198 m"`` -> 0.03198, ``"75.0 %"`` -> 75.0, ``"failed"`` -> inf."""
+    return math.inf if cell == "failed" else float(cell.split()[0])
+
+
+def value(v) -> float:
+    return float(v)  # "inf" and "nan" included
+
+
+def printed(cell: str, v: float) -> bool:
+    """The cell is ``v`` at 4 significant digits (the page's precision)."""
+    x = value(v)
+    return number(cell) == x if math.isinf(x) else abs(number(cell) - x) <= 5e-4 * abs(x) + 1e-15
+
+
+def printed_share(cell: str, v: float) -> bool:
+    return abs(number(cell) - 100 * value(v)) <= 0.05 + 1e-9
+
+
+# --------------------------------------------------------------------------- #
+# Embedded
+# --------------------------------------------------------------------------- #
+
+
+def test_the_section_names_the_study_and_its_digests(embedded, study):
+    _, page, summary = embedded
+    text = section(page)
+    assert f"### {summary['name']}" in text and f"{summary['samples']} samples" in text
+    file_sha = hashlib.sha256((study / "study.toml").read_bytes()).hexdigest()
+    assert summary["file_sha256"] == file_sha and f"study file sha256 `{file_sha}`" in text
+    manifest = json.loads((study / ".omr-manifest.json").read_text())
+    assert f"study digest `{manifest['stages']['study']['study_sha256']}`" in text
+    assert "encoders (counts 1024" in text and "RAC's velocity: differenced" in text
+
+
+def test_the_headline_numbers_are_summary_json_s_on_the_true_and_the_measured_pose(embedded):
+    _, page, summary = embedded
+    rows = table_rows(section(page), "| index | pose | run |")
+    runs = {r["label"]: r for r in summary["runs"]}
+    assert summary["measured_column"] == "MAE_xy_meas@steady"
+    expected = {(summary["column"], "true"), (summary["measured_column"], "measured")}
+    assert {(r[0], r[1]) for r in rows} == expected and len(rows) == 2 * len(runs)
+    for column, pose, label, samples, failed, median, p95, meets, beats in rows:
+        run = runs[label]
+        assert int(samples) == run["samples"] == summary["samples"]
+        assert int(failed.split()[0]) == sum(run["failures"].values())
+        if pose == "true":
+            stats, paired = (run["median"], run["p95"], run["meeting"]), summary["paired"]
+        else:
+            stats, paired = summary["measured"][label], summary["measured_paired"]
+        assert printed(median, stats[0]) and printed(p95, stats[1]) and printed_share(meets, stats[2])
+        if label == "rac":
+            assert beats == ""
+        else:
+            assert printed_share(beats, paired[label])
+
+
+def test_every_index_at_the_window_is_summary_json_s(embedded):
+    _, page, summary = embedded
+    text = section(page)
+    header = next(line for line in text.splitlines() if line.startswith("| run | IAE_xy@"))
+    cols = [c.strip().split(" (")[0] for c in header.strip().strip("|").split("|")][1:]
+    assert cols == ["IAE_xy@steady", "IAE_theta@steady", "MAE_xy@steady", "MAE_theta@steady"]
+    runs = {r["label"]: r for r in summary["runs"]}
+    for row in table_rows(text, "| run | IAE_xy@"):
+        for col, cell in zip(cols, row[1:]):
+            median, p95 = cell.split(" / ")
+            assert printed(median, runs[row[0]]["indices"][col][0]) and printed(p95, runs[row[0]]["indices"][col][1])
+
+
+def test_the_most_influential_parameter_leads_each_target(embedded):
+    """Fewer than 20 samples: no PAWN, so each target's parameters are ranked by |rho|."""
+    _, page, summary = embedded
+    assert summary["pawn"] == {}
+    lines = [line for line in section(page).splitlines() if line.startswith("- ") and ": " in line
+             and line[2:].split(":")[0].split(",")[0] in summary["sensitivity"]]
+    assert len(lines) == len(summary["sensitivity"])
+    for line in lines:
+        target = line[2:].split(":")[0].split(",")[0]
+        rho = summary["sensitivity"][target]
+        first = line.split(": ")[-1].split(",")[0].split()
+        assert first[0] == max(rho, key=lambda n: abs(rho[n]))
+        assert float(first[1]) == pytest.approx(rho[first[0]], abs=0.005)
+
+
+def test_the_figures_are_copied_and_owned_by_the_report(embedded, study):
+    out, page, summary = embedded
+    names = [name for name, _ in summary["figures"]]
+    assert {"ecdf.png", "paired.png", "ecdf_meas.png", "paired_meas.png", "sensitivity.png"} <= set(names)
+    manifest = json.loads((out / ".omr-manifest.json").read_text())
+    for name, caption in summary["figures"]:
+        copy = out / "studies" / summary["name"] / name
+        assert copy.read_bytes() == (study / name).read_bytes()
+        entry = manifest["files"][f"studies/{summary['name']}/{name}"]
+        assert entry == {"sha256": hashlib.sha256(copy.read_bytes()).hexdigest(), "stage": "report"}
+        assert f"![{caption}](studies/{summary['name']}/{name})" in page
+    assert manifest["stages"]["report"]["studies"] == {f"studies/{summary['name']}": summary["study_sha256"]}
+
+
+def test_a_report_without_the_study_prunes_its_figures(embedded, tmp_path):
+    """The copies are the report's own outputs: a later report without --study removes them."""
+    from omr_codegen.cli import main
+
+    out, _, _ = embedded
+    again = tmp_path / "report"
+    shutil.copytree(out, again)
+    assert main(["report", "--out", str(again)]) == 0
+    assert not (again / "studies").exists() and "Robustness studies" not in (again / "report.md").read_text()
+    assert not any(name.startswith("studies/") for name in json.loads((again / ".omr-manifest.json").read_text())["files"])
+
+
+def test_summary_json_reads_back_as_the_summary_it_was(embedded, study):
+    from omr_codegen.study_analysis import read_study
+
+    _, _, summary = embedded
+    back = read_study(study).summary
+    assert back == Summary.from_dict(json.loads(json.dumps(back.as_dict())))
+    assert json.loads(json.dumps(back.as_dict(), sort_keys=True)) == {k: summary[k] for k in back.as_dict()}
+    odd = {**summary, "runs": [{**summary["runs"][0], "p95": "inf", "median": "nan"}]}
+    run = Summary.from_dict(odd).runs[0]
+    assert run.p95 == math.inf and math.isnan(run.median)
+
+
+# --------------------------------------------------------------------------- #
+# Refused: one line naming --study and the directory, exit 2, nothing written
+# --------------------------------------------------------------------------- #
+
+
+def edit_json(path: Path, change) -> None:
+    data = json.loads(path.read_text())
+    change(data)
+    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def _drop_format(d: dict) -> None:
+    del d["format"], d["version"]
+
+
+BROKEN = {
+    "missing": (lambda d: shutil.rmtree(d), "it does not exist"),
+    "a file": (lambda d: (shutil.rmtree(d), d.write_text("x\n")), "it is a file"),
+    "no summary.json": (lambda d: (d / "summary.json").unlink(), "it has no summary.json"),
+    "not JSON": (lambda d: (d / "summary.json").write_text('{"format": '), "its summary.json is not valid JSON"),
+    "not UTF-8": (lambda d: (d / "summary.json").write_bytes(b"\xff\xfe"), "its summary.json is not UTF-8"),
+    "not an object": (lambda d: (d / "summary.json").write_text("[1, 2]\n"), "format None version None"),
+    "older format": (lambda d: edit_json(d / "summary.json", _drop_format), "format None version None"),
+    "another version": (lambda d: edit_json(d / "summary.json", lambda s: s.update(version=2)),
+                        "format 'omr-codegen study summary' version 2, not"),
+    "edited": (lambda d: edit_json(d / "summary.json", lambda s: s["paired"].update(pofc=1.0)),
+               "was not written there by `omr-codegen study`, or was edited since"),
+    "not the tool's": (lambda d: (d / ".omr-manifest.json").unlink(),
+                       "was not written there by `omr-codegen study`, or was edited since"),
+    "unfinished": (lambda d: edit_json(d / ".omr-manifest.json",
+                                       lambda m: m["stages"]["study"].update(complete=False)),
+                   "a study there has not finished since its summary.json was written"),
+    "figure edited": (lambda d: (d / "ecdf_meas.png").write_bytes((d / "ecdf_meas.png").read_bytes() + b"\0"),
+                      "its figure 'ecdf_meas.png' is missing, or was changed since"),
+    "figure missing": (lambda d: (d / "paired.png").unlink(), "its figure 'paired.png' is missing"),
+}
+
+
+def refused(cli, tmp_path: Path, *dirs: str, reason: str, bad: str) -> None:
+    out = tmp_path / "report"
+    r = cli("report", *[a for d in dirs for a in ("--study", d)], "--out", str(out))
+    assert r.code == 2, r.err
+    assert r.out == "" and len(r.err.strip().splitlines()) == 1, r.err
+    assert r.err.startswith(f"omr-codegen: error: --study = {bad!r}: expected ") and reason in r.err, r.err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("case", list(BROKEN))
+def test_a_directory_that_is_not_a_finished_study_is_refused(cli, study, tmp_path, case):
+    broken = tmp_path / "study"
+    shutil.copytree(study, broken)
+    damage, reason = BROKEN[case]
+    damage(broken)
+    refused(cli, tmp_path, str(broken), reason=reason, bad=str(broken))
+
+
+def test_the_same_study_twice_is_refused(cli, study, tmp_path):
+    refused(cli, tmp_path, str(study), f"{study}/", reason=f"each study once (it is {str(study)!r} again)",
+            bad=f"{study}/")
+
+
+def test_a_study_of_another_robot_is_refused(cli, study, tmp_path):
+    """The study records its nominal robot: one whose controllers were built for a 30-kg
+    robot does not belong in the 35-kg robot's report (and is embedded in its own)."""
+    r = cli("robot")
+    (tmp_path / "light.toml").write_text(r.out.replace("m = 35.0 ", "m = 30.0 ", 1))
+    other = finished_study(tmp_path / "light", SENSING, samples=2, top='robot = "../light.toml"\n')
+    refused(cli, tmp_path, str(study), str(other), bad=str(other),
+            reason="a study of this report's robot (--robot); its controllers were built from another robot: "
+                   "m = 30 in the study against 35")
