@@ -254,6 +254,11 @@ def test_a_directory_that_is_not_a_finished_study_is_refused(cli, study, tmp_pat
     refused(cli, tmp_path, str(broken), reason=reason, bad=str(broken))
 
 
+def test_an_empty_name_is_refused_not_the_working_directory(cli, study, tmp_path, monkeypatch):
+    monkeypatch.chdir(study)  # a finished study: "" must not mean it
+    refused(cli, tmp_path, "", reason="the name is empty", bad="")
+
+
 def test_the_same_study_twice_is_refused(cli, study, tmp_path):
     refused(cli, tmp_path, str(study), f"{study}/", reason=f"each study once (it is {str(study)!r} again)",
             bad=f"{study}/")

@@ -573,6 +573,8 @@ def read_study(directory: str | Path, option: str = "--study") -> FinishedStudy:
     def refuse(why: str) -> ConfigError:
         return ConfigError(option, str(directory), f"{finished}; {why}")
 
+    if str(directory) == "":  # Path("") is the working directory: never meant
+        raise refuse("the name is empty")
     if not root.is_dir():
         raise refuse("it is a file" if root.exists() else "it does not exist")
     path = root / "summary.json"
