@@ -356,7 +356,8 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
                                only=("omr_pofc",))["omr_pofc"]
         result = make_report(inputs.model, inputs.robot, inputs.controller, fmus, kd0_fmu, out, force=args.force,
                              progress=progress, studies=studies)
-    print(f"wrote {result.root / 'report.md'} ({len(result.files)} files)")
+    embedded = f"; {len(studies)} stud{'y' if len(studies) == 1 else 'ies'} embedded" if studies else ""
+    print(f"wrote {result.root / 'report.md'} ({len(result.files)} files{embedded})")
     return 0
 
 

@@ -1,6 +1,8 @@
 """The report: the paper's experiments co-simulated through the FMUs, as CSV, PNG
 figures in the paper's layout, and one Markdown page with the simulated Tables 2 and
-3 beside the paper's hardware numbers and an honest discussion of the differences.
+3 beside the paper's hardware numbers and an honest discussion of the differences;
+with finished robustness studies (``report --study DIR``), their summaries and figures
+(:func:`load_studies`, :func:`study_section`).
 """
 
 from __future__ import annotations
