@@ -183,7 +183,8 @@ def test_a_report_without_the_study_prunes_its_figures(embedded, tmp_path):
     shutil.copytree(out, again)
     assert main(["report", "--out", str(again)]) == 0
     assert not (again / "studies").exists() and "Robustness studies" not in (again / "report.md").read_text()
-    assert not any(name.startswith("studies/") for name in json.loads((again / ".omr-manifest.json").read_text())["files"])
+    owned = json.loads((again / ".omr-manifest.json").read_text())["files"]
+    assert not any(name.startswith("studies/") for name in owned)
 
 
 def test_summary_json_reads_back_as_the_summary_it_was(embedded, study):

@@ -663,7 +663,8 @@ def _influential(study: FinishedStudy) -> list[str]:
         ranked = sorted((n for n, r in rho.items() if r == r), key=lambda n: -(pawn[n] if n in pawn else abs(rho[n])))
         if not ranked:
             continue
-        cells = [f"{n} {rho[n]:+.2f}" + (f" (PAWN {pawn[n]:.2f})" if n in pawn else "") for n in ranked[:TOP_PARAMETERS]]
+        cells = [f"{n} {rho[n]:+.2f}" + (f" (PAWN {pawn[n]:.2f})" if n in pawn else "")
+                 for n in ranked[:TOP_PARAMETERS]]
         what = ", which decides whether POFC beats RAC" if target.startswith("log(") else ""
         lines.append(f"- {target}{what}: " + ", ".join(cells))
     return lines
