@@ -627,3 +627,19 @@ def test_analysis_reports_the_measured_pose_index_beside_the_true_one(tmp_path):
     assert s.measured["pofc"][2] == pytest.approx(0.75) and s.measured["rac"][2] == 0.0
     page = markdown(spec, s, [], "0" * 64, {})
     assert "pofc beats RAC on MAE_xy_meas@steady in 75.0 % of the samples" in page
+
+
+@pytest.mark.parametrize("pending, threads", [(list(range(1024)), 2), (list(range(48)), 2), ([3, 5, 9], 16),
+                                              ([7, 1, 4, 2] * 1 + list(range(10, 90)), 1), ([], 2)])
+def test_chunks_cover_every_pending_sample_once_in_order(pending, threads):
+    """A Dask task runs a chunk of samples: every pending sample is in exactly one, in
+    order, none larger than MAX_CHUNK, and enough of them to keep every thread busy."""
+    from omr_codegen.study import MAX_CHUNK, chunks
+
+    got = chunks(pending, threads)
+    assert [i for c in got for i in c] == pending
+    assert all(0 < len(c) <= MAX_CHUNK for c in got)
+    if len(pending) >= 8 * threads:
+        assert len(got) >= 8 * threads
+    else:
+        assert all(len(c) == 1 for c in got)

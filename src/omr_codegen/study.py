@@ -1202,6 +1202,27 @@ def _check_outputs(root: Path, force: bool) -> None:
             raise OwnershipError(target, reason=f"was written by `omr-codegen {entry.stage}`, not study")
 
 
+#: Most samples in one Dask task (see :func:`chunks`).
+MAX_CHUNK = 8
+
+
+def chunks(pending: Sequence[int], threads: int) -> list[list[int]]:
+    """The ``pending`` samples in consecutive chunks, one Dask task each: about eight
+    chunks for each of the cluster's ``threads``, at most :data:`MAX_CHUNK` samples a
+    chunk. A task costs the scheduler and the client milliseconds of their own, which
+    a 25-ms run would otherwise pay once per sample; eight chunks a thread still
+    balance the load at the end, and a killed worker loses at most one chunk a thread
+    (rerun by Dask). A sample's results do not depend on its chunk."""
+    size = max(1, min(MAX_CHUNK, len(pending) // (8 * max(threads, 1))))
+    return [list(pending[i:i + size]) for i in range(0, len(pending), size)]
+
+
+def run_samples(job: Job, samples: Sequence[tuple[int, Mapping[str, float]]],
+                blobs: Mapping[str, bytes]) -> list[tuple[int, list[dict]]]:
+    """:func:`run_sample` for each ``(sample, parameters)`` of a chunk, in order."""
+    return [(i, run_sample(job, i, params, blobs)) for i, params in samples]
+
+
 def _execute(spec: StudySpec, job: Job, values: np.ndarray, pending: list[int], blobs: dict[str, bytes],
              record: Callable[[int, list[dict]], None], workers: int | None, scheduler: str | None,
              digest: str) -> None:
@@ -1215,10 +1236,13 @@ def _execute(spec: StudySpec, job: Job, values: np.ndarray, pending: list[int], 
     client, cluster = _client(workers, scheduler)
     try:
         fmus = client.submit(_fmu_blobs, blobs, key=f"omr-study-fmus-{digest[:16]}", pure=False)
-        futures = {client.submit(run_sample, job, i, sample_parameters(spec, values[i]), fmus,
-                                 key=f"omr-study-{digest[:16]}-{i}", pure=False): i for i in pending}
-        for future, rows in as_completed(futures, with_results=True):
-            record(futures[future], rows)
+        threads = sum(client.nthreads().values())
+        futures = [client.submit(run_samples, job, [(i, sample_parameters(spec, values[i])) for i in chunk], fmus,
+                                 key=f"omr-study-{digest[:16]}-{chunk[0]}", pure=False)
+                   for chunk in chunks(pending, threads)]
+        for future, done in as_completed(futures, with_results=True):
+            for i, rows in done:
+                record(i, rows)
             future.release()
     finally:
         client.close()
