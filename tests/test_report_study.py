@@ -274,3 +274,43 @@ def test_a_study_of_another_robot_is_refused(cli, study, tmp_path):
     refused(cli, tmp_path, str(study), str(other), bad=str(other),
             reason="a study of this report's robot (--robot); its controllers were built from another robot: "
                    "m = 30 in the study against 35")
+
+
+def test_a_sensed_study_ranks_the_parameters_on_the_measured_pose_too(study):
+    """With sensing, the sensitivity covers the measured-pose index and its paired log
+    ratio beside the true-pose ones, each the Spearman rho of results.parquet's own
+    columns (computed here with scipy on the raw rows)."""
+    import numpy as np
+    import pandas as pd
+    from scipy.stats import spearmanr
+
+    summary = json.loads((study / "summary.json").read_text())
+    rows = pd.read_parquet(study / "results.parquet")
+    col = summary["measured_column"]
+    assert col.startswith("MAE_xy_meas@")
+    by = {run: rows[rows["run"] == run].sort_values("sample") for run in ("pofc", "rac")}
+    targets = {"pofc (measured)": by["pofc"][col].to_numpy(), "rac (measured)": by["rac"][col].to_numpy(),
+               "log(pofc/rac) (measured)": np.log(by["pofc"][col].to_numpy()) - np.log(by["rac"][col].to_numpy())}
+    params = [c for c in rows.columns if c.startswith("p.")]
+    assert params
+    for target, y in targets.items():
+        assert target in summary["sensitivity"], target
+        for p in params:
+            want = spearmanr(by["pofc"][p].to_numpy(), y).statistic
+            got = summary["sensitivity"][target][p[2:]]
+            assert (math.isnan(want) and math.isnan(got)) or got == pytest.approx(want, abs=1e-12), (target, p)
+
+    # and from the measured column, not the true one: a measured index made a function
+    # of one parameter alone ranks that parameter +-1 and leaves the true-pose row as it was
+    from omr_codegen.study_analysis import analyse
+
+    spec = load_study(study.parent / "study.toml")  # the file the study ran (out/ has a copy)
+    frame = rows.copy()
+    first = params[0]
+    frame.loc[frame["run"] == "pofc", col] = frame.loc[frame["run"] == "pofc", first]
+    frame.loc[frame["run"] == "rac", col] = 1.0 / frame.loc[frame["run"] == "rac", first]
+    again = analyse(spec, frame)
+    assert again.sensitivity["pofc (measured)"][first[2:]] == pytest.approx(1.0)
+    assert again.sensitivity["rac (measured)"][first[2:]] == pytest.approx(-1.0)
+    assert again.sensitivity["log(pofc/rac) (measured)"][first[2:]] == pytest.approx(1.0)
+    assert again.sensitivity["pofc"] == pytest.approx(summary["sensitivity"]["pofc"], nan_ok=True)

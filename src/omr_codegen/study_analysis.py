@@ -192,6 +192,20 @@ def analyse(spec: Any, frame) -> Summary:
                 paired[label] = float(np.mean(targets[label] < rac)) if len(rac) else math.nan
                 with np.errstate(divide="ignore", invalid="ignore"):
                     targets[f"log({label}/rac)"] = np.log(targets[label]) - np.log(rac)
+    index, _, _ = col.partition("@")
+    meas_col = f"{index}_meas@{window}"
+    measured, measured_paired = {}, {}
+    if meas_col in frame.columns:
+        meas = {label: _values(by_label[label], meas_col) for label, _, _ in spec.runs}
+        for label, v in meas.items():
+            measured[label] = (_quantile(v, 0.5), _quantile(v, 0.95), float(np.mean(v < below)) if len(v) else math.nan)
+            targets[f"{label} (measured)"] = v
+        if "rac" in meas:
+            measured_paired = {label: float(np.mean(meas[label] < meas["rac"])) for label, ctl, _ in spec.runs
+                               if ctl == "pofc" and len(meas[label]) == len(meas["rac"]) and len(meas["rac"])}
+            for label in measured_paired:
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    targets[f"log({label}/rac) (measured)"] = np.log(meas[label]) - np.log(meas["rac"])
     sensitivity: dict[str, dict[str, float]] = {}
     pawn: dict[str, dict[str, float]] = {}
     omitted: dict[str, int] = {}
@@ -211,16 +225,6 @@ def analyse(spec: Any, frame) -> Summary:
             sensitivity[target] = rho
             if np.all(np.isfinite(y)) and len(y) >= PAWN_MIN_SAMPLES and not np.all(y == y[0]):
                 pawn[target] = _pawn(spec, X, y)
-    index, _, _ = col.partition("@")
-    meas_col = f"{index}_meas@{window}"
-    measured, measured_paired = {}, {}
-    if meas_col in frame.columns:
-        meas = {label: _values(by_label[label], meas_col) for label, _, _ in spec.runs}
-        for label, v in meas.items():
-            measured[label] = (_quantile(v, 0.5), _quantile(v, 0.95), float(np.mean(v < below)) if len(v) else math.nan)
-        if "rac" in meas:
-            measured_paired = {label: float(np.mean(meas[label] < meas["rac"])) for label, ctl, _ in spec.runs
-                               if ctl == "pofc" and len(meas[label]) == len(meas["rac"]) and len(meas["rac"])}
     return Summary(col, below, runs, paired, sensitivity, pawn, omitted,
                    meas_col if measured else "", measured, measured_paired)
 
@@ -443,7 +447,8 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
     if summary.sensitivity:
         names = [d.name for d in spec.distributions]
         lines += ["", "## Which parameters drive it", "",
-                  "Spearman rank correlation of each sampled parameter with the index, from the samples "
+                  "Spearman rank correlation of each sampled parameter with the index on the true pose "
+                  "(a target marked \"(measured)\": on the measured pose), from the samples "
                   "themselves (failures rank worst)"
                   + ("; PAWN median KS in parentheses where every run finished" if summary.pawn else "") + ".", "",
                   "| target | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
