@@ -182,7 +182,9 @@ def test_a_report_without_the_study_prunes_its_figures(embedded, tmp_path):
     again = tmp_path / "report"
     shutil.copytree(out, again)
     assert main(["report", "--out", str(again)]) == 0
-    assert not (again / "studies").exists() and "Robustness studies" not in (again / "report.md").read_text()
+    page = (again / "report.md").read_text()
+    assert not (again / "studies").exists() and "No study is embedded in this report" in page
+    assert "### " not in section(page) and "](studies/" not in section(page)
     owned = json.loads((again / ".omr-manifest.json").read_text())["files"]
     assert not any(name.startswith("studies/") for name in owned)
 

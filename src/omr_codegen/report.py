@@ -568,6 +568,12 @@ def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list
     lines += [discussion(ix, scenarios, model, robot, controller) if paper else ""]
     if studies:
         lines += study_section(studies, controller)
+    else:
+        lines += ["## Robustness studies", "",
+                  "No study is embedded in this report: the experiments above are one robot, the nominal one. "
+                  "`omr-codegen report --study DIR` embeds a finished study (`omr-codegen study`); "
+                  "`make studies` runs the paper-question studies (1024 robots each, with odometry) and embeds both. "
+                  "The summaries of their last run are in the repository's docs/studies/.", ""]
     lines += ["## Runs", "",
               "| run | robot time (s) | CSV |",
               "|---|---|---|"]
