@@ -218,20 +218,44 @@ def test_valgrind_figures_are_parsed_not_assumed():
 #: One finding per line on stderr, in a form this file parses (and nothing else matches).
 CPPCHECK_TEMPLATE = "omr-finding|{file}|{line}|{severity}|{id}|{message}"
 CPPCHECK_ARGS = ["--enable=warning,style,performance,portability", "--std=c99", "--inline-suppr", "--quiet",
-                 "--force",  # every #ifdef configuration (FMI2_FUNCTION_PREFIX set or not), none skipped
+                 "--force",  # every #ifdef configuration (FMI2_FUNCTION_PREFIX set or not; see impossible_configurations)
                  "--suppress=missingIncludeSystem", f"--template={CPPCHECK_TEMPLATE}"]
 
 
+#: The FMU model kinds; an FMU's config.h defines OMR_MODEL_<KIND> for its own kind only.
+MODEL_KINDS = ("plant", "pofc", "rac")
+
+
+def impossible_configurations(source: Path) -> list[str]:
+    """``-U`` flags for the configurations ``source`` is never built in: an FMU's
+    translation unit always has its own kind's OMR_MODEL_<KIND> (from its config.h), so
+    cppcheck's ``--force`` need not also analyse it as another kind's (for the plant,
+    three of seven configurations, each re-analysing its CasADi kernels)."""
+    kind = source.parent.parent.name.removeprefix("omr_") if source.parent.name == "sources" else None
+    if kind not in MODEL_KINDS:
+        return []
+    return [f"-UOMR_MODEL_{other.upper()}" for other in MODEL_KINDS if other != kind]
+
+
 def cppcheck_findings(sources: list[Path], include: list[Path]) -> list[dict[str, str]]:
-    """Run cppcheck on ``sources``; returns each finding parsed from its output."""
-    proc = subprocess.run(["cppcheck", *CPPCHECK_ARGS, *(f"-I{d}" for d in include), *map(str, sources)],
-                          capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, f"cppcheck itself failed:\n{proc.stdout}{proc.stderr}"
+    """Run cppcheck on each of ``sources`` (one process per file, as many at once as
+    there are cores); returns each finding parsed from its output."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def check(source: Path) -> subprocess.CompletedProcess:
+        return subprocess.run(["cppcheck", *CPPCHECK_ARGS, *impossible_configurations(source),
+                               *(f"-I{d}" for d in include), str(source)], capture_output=True, text=True,
+                              timeout=900)
+
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        procs = list(pool.map(check, sorted(sources, key=lambda f: -f.stat().st_size)))
     found = []
-    for line in (proc.stdout + proc.stderr).splitlines():
-        if line.startswith("omr-finding|"):
-            _, file, lineno, severity, ident, message = line.split("|", 5)
-            found.append({"file": file, "line": lineno, "severity": severity, "id": ident, "message": message})
+    for proc in procs:
+        assert proc.returncode == 0, f"cppcheck itself failed:\n{proc.stdout}{proc.stderr}"
+        for line in (proc.stdout + proc.stderr).splitlines():
+            if line.startswith("omr-finding|"):
+                _, file, lineno, severity, ident, message = line.split("|", 5)
+                found.append({"file": file, "line": lineno, "severity": severity, "id": ident, "message": message})
     return found
 
 
