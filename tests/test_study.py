@@ -643,3 +643,62 @@ def test_chunks_cover_every_pending_sample_once_in_order(pending, threads):
         assert len(got) >= 8 * threads
     else:
         assert all(len(c) == 1 for c in got)
+
+
+def test_a_normal_or_lognormal_without_bounds_is_untruncated_and_has_a_digest(tmp_path):
+    """low and high are optional for the normal and the log-normal (untruncated there):
+    such a study loads, draws, and has a digest (its infinite bounds are JSON too)."""
+    import json
+
+    from omr_codegen.study import study_digest
+
+    extra = """
+[parameters.theta0]
+distribution = "normal"
+mean = 0.0
+std = 0.1
+[parameters.v_roll]
+distribution = "lognormal"
+median = 0.001
+sigma = 0.2
+"""
+    spec = load_study(write_study(tmp_path, samples=64, extra=extra))
+    by_name = {d.name: d for d in spec.distributions}
+    assert by_name["theta0"].low == -math.inf and by_name["theta0"].high == math.inf
+    values = design(spec)
+    theta0 = values[:, spec.recorded.index("theta0")]
+    assert np.all(np.isfinite(theta0)) and theta0.min() < -0.15 and theta0.max() > 0.15  # beyond 1.5 sigma
+    digest = study_digest(spec, {"plant": "x"})
+    assert len(digest) == 64
+    json.dumps(spec.resolved(), allow_nan=False)
+    assert study_digest(spec, {"plant": "x"}) != study_digest(load_study(write_study(tmp_path / "b", samples=64)),
+                                                             {"plant": "x"})
+
+
+def test_a_drawn_whole_number_is_recorded_as_the_integer_the_run_uses(tmp_path):
+    """Encoder counts and delays are drawn as reals and rounded: the recorded sample
+    value is that integer, the one the sensing of the run gets."""
+    extra = """
+[sensing]
+seed = 0
+[sensing.encoders]
+counts = 1024
+[parameters."sensing.encoders.counts"]
+distribution = "uniform"
+low = 500.0
+high = 2000.0
+[parameters."sensing.encoders.delay"]
+distribution = "uniform"
+low = 0.0
+high = 3.0
+"""
+    spec = load_study(write_study(tmp_path, samples=16, extra=extra))
+    values = design(spec)
+    for name in ("sensing.encoders.counts", "sensing.encoders.delay"):
+        col = values[:, spec.recorded.index(name)]
+        assert np.array_equal(col, np.round(col)) and len(set(col)) > 2
+    for row in values:
+        params = dict(zip(spec.recorded, row))
+        sensing = spec.scenario.sensing.with_values({k: v for k, v in params.items() if k.startswith("sensing.")})
+        assert sensing.encoders.counts == params["sensing.encoders.counts"]
+        assert sensing.encoders.delay == params["sensing.encoders.delay"]

@@ -102,7 +102,7 @@ class Sensing:
         for name, value in values.items():
             _, section, key = name.split(".")
             part = getattr(out, section)
-            v = int(round(value)) if key in _INTEGER_KEYS else float(value)
+            v = int(round(value)) if is_integer_key(name) else float(value)
             out = replace(out, **{section: replace(part, **{key: v})})
         return out
 
@@ -111,6 +111,13 @@ class Sensing:
 PERFECT = Sensing()
 
 _INTEGER_KEYS = {"counts", "delay"}
+
+
+def is_integer_key(name: str) -> bool:
+    """Is the sampled sensing option ``name`` (``sensing.<section>.<key>``) a whole
+    number (encoder counts, a delay in samples), drawn as a real and rounded to the
+    nearest integer (half to even)?"""
+    return name.startswith("sensing.") and name.rpartition(".")[2] in _INTEGER_KEYS
 
 #: Every sensing option a study may sample, with its lower bound (strict?) and upper bound.
 SAMPLED_KEYS: dict[str, tuple[float, bool, float]] = {

@@ -70,7 +70,7 @@ from omr_codegen.errors import ConfigError, FmuError
 from omr_codegen.fmu.spec import is_motor
 from omr_codegen.lower import plant_start_values
 from omr_codegen.scenarios import Reference, Scenario, check_sampling, load_scenario
-from omr_codegen.sensing import PERFECT, SAMPLED_KEYS, Sensing
+from omr_codegen.sensing import PERFECT, SAMPLED_KEYS, Sensing, is_integer_key
 from omr_codegen.spec import ControllerSpec, RobotSpec, load_controller, load_robot, number, read_toml, \
     refuse_unknown
 
@@ -304,11 +304,17 @@ class StudySpec:
                          "plant": sc.plant_parameters(self.payload)},
             "robot": self.robot.as_dict(), "controller": self.controller.as_dict(),
             "gain_sets": [[n, c.as_dict()] for n, c in self.gain_sets], "plant_base": self.plant_base,
-            "distributions": [dataclasses.asdict(d) for d in self.distributions],
+            "distributions": [_json_bounds(dataclasses.asdict(d)) for d in self.distributions],
             **({"ties": [dataclasses.asdict(t) for t in self.ties]} if self.ties else {}),
             "accuracy": dataclasses.asdict(self.accuracy),
             "generator": __version__, "scipy": _scipy_version(),
         }
+
+
+def _json_bounds(d: dict[str, Any]) -> dict[str, Any]:
+    """A distribution's fields as JSON: an unbounded side (``low = -inf`` or ``high =
+    inf``, a normal or log-normal not truncated there) as the string "-inf" or "inf"."""
+    return {k: (("inf" if v > 0 else "-inf") if isinstance(v, float) and math.isinf(v) else v) for k, v in d.items()}
 
 
 def index_columns(windows: Sequence[tuple[str, float, float]], sensed: bool) -> list[str]:
@@ -723,6 +729,8 @@ def design(spec: StudySpec) -> np.ndarray:
     column = {d.name: j for j, d in enumerate(spec.distributions)}
     values = [d.values(u[:, j]) for j, d in enumerate(spec.distributions)]
     values += [t.follow(spec.distributions[column[t.target]]).values(u[:, column[t.target]]) for t in spec.ties]
+    # a whole-number sensing option is recorded as the integer the run uses
+    values = [np.rint(v) if is_integer_key(name) else v for name, v in zip(spec.recorded, values)]
     return np.column_stack(values) if values else u
 
 
