@@ -291,6 +291,8 @@ BAD_SAMPLED = [  # (tables, the key refused, what the line says)
      "parameters.wheel2_distance.low", "keeps wheel2_distance > 0"),
     (_table("wheel_distance", 'distribution = "uniform"\nlow = -0.5\nhigh = 1.05\nrelative = true'),
      "parameters.wheel_distance.low", "keeps wheel1_distance > 0"),
+    (_table("wheel1_distance", 'distribution = "uniform"\nlow = 1e11\nhigh = 1e12'),
+     "parameters.wheel1_distance.low", "keeps wheel1_distance > 0 and <= 1e+06"),
     (_table("wheel_distance", 'same_as = "m"'), "parameters.wheel_distance.same_as", "every wheel its own draw"),
     (_table("k_b", 'same_as = "k_q"'), "parameters.k_b.same_as", "a parameter this file draws"),
     (_table("k_b", 'same_as = "k_t"'), "parameters.k_b.same_as", "a parameter this file draws"),  # k_t not drawn

@@ -72,7 +72,7 @@ from omr_codegen.lower import plant_start_values
 from omr_codegen.scenarios import Reference, Scenario, check_sampling, load_scenario
 from omr_codegen.sensing import PERFECT, SAMPLED_KEYS, Sensing, is_integer_key
 from omr_codegen.spec import ControllerSpec, RobotSpec, load_controller, load_robot, number, read_toml, \
-    refuse_unknown
+    refuse_unknown, WHEEL_RANGE
 
 __all__ = ["Distribution", "Tie", "StudySpec", "load_study", "design", "plant_parameter_ranges", "run_study",
            "StudyResult", "RESULT_KEYS", "DEFAULT_STUDY_DIR"]
@@ -541,14 +541,15 @@ def _sampled(raw: Mapping[str, Any], ranges: Mapping[str, ParameterRange], plant
     tables ``raw`` (sensing keys flattened), for a plant of ``wheels`` wheels whose
     parameters' ranges and base values are ``ranges`` and ``plant_base``.
 
-    Besides the plant's parameters, each wheel's ``wheel<i>_distance`` (m, > 0, base:
-    the true robot's distance) may be drawn, never beside the same wheel's
+    Besides the plant's parameters, each wheel's ``wheel<i>_distance`` (m, > 0 and at
+    most the ``WHEEL_RANGE`` a robot file accepts for a wheel's coordinates; base: the
+    true robot's distance) may be drawn, never beside the same wheel's
     ``wheel<i>_x`` or ``wheel<i>_y``. A table ``same_as = "NAME"`` ties its parameter to
     NAME, which must be drawn from a distribution of its own (ties do not chain)."""
     entries = _every_wheel(raw, wheels, where)
     ranges, bases = dict(ranges), dict(plant_base)
     for i in range(1, wheels + 1):
-        ranges[f"wheel{i}_distance"] = ParameterRange(0.0, True, None)
+        ranges[f"wheel{i}_distance"] = ParameterRange(0.0, True, WHEEL_RANGE)
         bases[f"wheel{i}_distance"] = math.hypot(plant_base[f"wheel{i}_x"], plant_base[f"wheel{i}_y"])
     dists: list[Distribution] = []
     tied: dict[str, Any] = {}
