@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pyarrow.parquet as pq
 import pytest
 
@@ -507,21 +508,30 @@ def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_p
 
 
 def test_interrupted_study_is_refused_without_resume_and_completed_with_it(tmp_path, fmus):
-    """SIGTERM to a running `omr-codegen study` (exit 130) keeps the finished samples;
-    a rerun without --resume refuses, with --resume runs only the rest; the results
-    equal an uninterrupted run's, nothing lost, nothing twice."""
+    """A Ctrl-C (SIGINT to the process group, as a terminal sends it: the study and its
+    two local workers) ends `omr-codegen study` with exit 130 and one line, no worker's
+    traceback, and keeps the finished samples; a rerun without --resume refuses, with
+    --resume runs only the rest; the results equal an uninterrupted run's, nothing
+    lost, nothing twice."""
     spec_path = write_study(tmp_path, samples=48, duration=10.0)
     out = tmp_path / "out"
-    proc = subprocess.Popen([str(BIN / "omr-codegen"), "study", str(spec_path), "--out", str(out), "--workers", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([str(BIN / "omr-codegen"), "study", str(spec_path), "--out", str(out), "--workers", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         if (out / PARTS).is_dir() and list((out / PARTS).glob("*.parquet")):
             break
         time.sleep(0.01)
-    proc.send_signal(signal.SIGTERM)
+    workers = [c for c in psutil.Process(proc.pid).children(recursive=True) if "spawn_main" in " ".join(c.cmdline())]
+    ignored = [int(next(line.split()[1] for line in Path(f"/proc/{w.pid}/status").read_text().splitlines()
+                        if line.startswith("SigIgn:")), 16) >> (signal.SIGINT - 1) & 1 for w in workers]
+    os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
+    assert len(workers) == 2 and ignored == [1, 1], (workers, ignored)  # only the study acts on a Ctrl-C
     assert proc.returncode == 130, err
+    lines = [line for line in err.replace("\r", "\n").splitlines() if line and not line.startswith("study:")]
+    assert len(lines) == 1 and "interrupted" in lines[0], err
     kept = [r for p in (out / PARTS).glob("*.parquet") for r in pq.read_table(p).to_pylist()]
     assert 0 < len(kept) < 96 and not (out / "results.parquet").exists()
     again = subprocess.run([str(BIN / "omr-codegen"), "study", str(spec_path), "--out", str(out), "--workers", "0"],

@@ -47,6 +47,7 @@ only the samples missing; a part of another study there is refused unless ``--fo
 from __future__ import annotations
 
 import atexit
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -54,6 +55,7 @@ import math
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
 import threading
@@ -1056,21 +1058,41 @@ def study_digest(spec: StudySpec, fmu_digests: Mapping[str, str]) -> str:
 
 def local_cluster(workers: int | None = None):
     """A Dask ``LocalCluster`` of ``workers`` processes (default: one per core), one
-    thread each, that hands every submitted sample out at once."""
+    thread each, that hands every submitted chunk of samples out at once, its workers
+    deaf to a terminal's Ctrl-C (the study handles it)."""
     import logging
 
     import dask
     from distributed import LocalCluster
 
     n = workers or os.cpu_count() or 1
-    # A study submits all its samples at once, each of about the same cost: without
+    # A study submits all its chunks at once, each of about the same cost: without
     # queuing, the scheduler hands them all out, so a worker never waits a round trip
-    # for its next sample (with Dask's default, 1.1 tasks a thread, each worker idles
-    # for milliseconds between samples). A scheduler started by hand gets the same
+    # for its next chunk (with Dask's default, 1.1 tasks a thread, each worker idles
+    # for milliseconds between tasks). A scheduler started by hand gets the same
     # with DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=inf (see the README).
-    with dask.config.set({"distributed.scheduler.worker-saturation": math.inf}):
+    with dask.config.set({"distributed.scheduler.worker-saturation": math.inf}), _workers_ignore_sigint():
+        # silence_logs: the workers' own log lines (a heartbeat that fails while an
+        # interrupted study closes its cluster) are not the user's business; what a
+        # sample does wrong is in its row, what the study does wrong is the one line
         return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                            silence_logs=logging.ERROR)
+                            silence_logs=logging.CRITICAL)
+
+
+@contextlib.contextmanager
+def _workers_ignore_sigint():
+    """Start worker processes with SIGINT ignored (they inherit it, and Python then
+    installs no KeyboardInterrupt handler in them): a Ctrl-C in the terminal reaches
+    the whole process group, and only this process should act on it (keeping what
+    finished, closing the cluster), not every worker with a traceback of its own."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _client(workers: int | None, scheduler: str | None):
