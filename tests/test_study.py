@@ -643,3 +643,57 @@ def test_chunks_cover_every_pending_sample_once_in_order(pending, threads):
         assert len(got) >= 8 * threads
     else:
         assert all(len(c) == 1 for c in got)
+
+
+# --------------------------------------------------------------------------- #
+# Refusals: what they say, and what they leave behind
+# --------------------------------------------------------------------------- #
+
+
+def _quiet():
+    return open(os.devnull, "w")
+
+
+def _refusal(call) -> str:
+    """The one line of the ConfigError ``call()`` raises."""
+    from omr_codegen.errors import ConfigError
+
+    with pytest.raises(ConfigError) as info:
+        call()
+    return info.value.line()
+
+
+def _on_disk(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_damaged_or_unowned_parts_of_this_study_are_discarded_with_resume_and_force(tmp_path, fmus):
+    """A truncated part of this very study and a copy nobody claimed: every refusal
+    points to what helps (--resume --force), changes nothing, and --resume --force
+    deletes just those two and reruns their samples; the results equal a clean run's."""
+    import json
+    import shutil
+
+    spec = load_study(write_study(tmp_path, samples=4))
+    clean, out = tmp_path / "clean", tmp_path / "out"
+    run_study(spec, clean, workers=0, fmus=fmus, batch=2, progress=_quiet())
+    run_study(spec, out, workers=0, fmus=fmus, batch=2, progress=_quiet())
+    first, second = sorted((out / PARTS).iterdir())
+    first.write_bytes(first.read_bytes()[:100])                              # damaged
+    unowned = out / PARTS / (second.name[:17] + "000099.parquet")
+    shutil.copyfile(second, unowned)                                         # not in the manifest
+    before = _on_disk(out)
+    for resume, force in ((True, False), (False, False), (False, True)):
+        line = _refusal(lambda: run_study(spec, out, workers=0, fmus=fmus, resume=resume, force=force,
+                                          progress=_quiet()))
+        assert "--resume --force" in line and "pass --resume to complete it" not in line, line
+        assert _on_disk(out) == before
+    result = run_study(spec, out, workers=0, fmus=fmus, resume=True, force=True, batch=2, progress=_quiet())
+    assert result.resumed == 2 and result.ran == 2
+    assert not first.exists() and not unowned.exists()
+    assert same(rows_of(out), rows_of(clean))
+    manifest = json.loads((out / ".omr-manifest.json").read_text())
+    on_disk = {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.name != ".omr-manifest.json"}
+    assert set(manifest["files"]) == on_disk
+    streamed = sorted((r["sample"], r["run"]) for p in (out / PARTS).iterdir() for r in pq.read_table(p).to_pylist())
+    assert streamed == [(i, run) for i in range(4) for run in ("pofc", "rac")]  # nothing twice

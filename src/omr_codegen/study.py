@@ -41,7 +41,10 @@ run), ``summary.md``, ``summary.json``, the figures and a copy of the study file
 published together with the parts (stage ``study``, pruning what an earlier study
 there wrote). ``--resume`` reads the parts of this very study (its digest: the
 resolved study, the referenced files' contents and the FMUs' build digests) and runs
-only the samples missing; a part of another study there is refused unless ``--force``.
+only the samples missing; a part of another study there is refused unless ``--force``,
+and a part of this study that is not the tool's intact output (damaged, edited, not in
+the manifest) is refused unless ``--resume --force``, which deletes it (under the lock)
+and reruns its samples.
 """
 
 from __future__ import annotations
@@ -908,30 +911,56 @@ class ResultStore:
                     (mine if m.group(1) == self.prefix else others).append(p)
         return mine, others
 
-    def load(self, paths: Iterable[Path]):
-        """The rows of the parts ``paths`` (each checked to be owned, unedited, and of
-        this study) as one Arrow table."""
+    def survey(self, paths: Iterable[Path]) -> tuple[dict[Path, Any], list[tuple[Path, str]]]:
+        """This study's parts ``paths`` sorted into the intact ones (owned, unedited,
+        readable, of this study: their Arrow tables, by path) and the others, each with
+        what is wrong with it (damaged, edited, or not written by the ``study`` verb).
+        Raises :class:`ConfigError` for a directory that has a part's name."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 
         from omr_codegen.fsutil import _sha256, owned_files
 
         owned = owned_files(self.root)
-        tables = []
+        intact: dict[Path, Any] = {}
+        damaged: list[tuple[Path, str]] = []
         for p in paths:
-            entry = owned.get(f"{PARTS}/{p.name}")
-            if entry is None or entry.stage != "study" or not entry.matches(_sha256(p)):
-                raise ConfigError("--resume", str(p), "a part file `omr-codegen study` wrote there (this one is not "
-                                  "in the manifest, or was changed since)")
-            table = pq.read_table(p)
-            meta = table.schema.metadata or {}
-            if meta.get(b"omr_study_sha256", b"").decode() != self.digest:
-                raise ConfigError("--resume", str(p), f"a part of this study (sha256 {self.digest[:12]})")
-            tables.append(table.cast(self.schema()))
             self.seq = max(self.seq, int(_PART.match(p.name).group(2)) + 1)  # type: ignore[union-attr]
+            if p.is_dir() and not p.is_symlink():
+                raise ConfigError("--out", str(p), "a part file where a part's name is; it is a directory, which "
+                                  "the tool never deletes (move it away)")
+            entry = owned.get(f"{PARTS}/{p.name}")
+            if p.is_symlink() or not p.is_file():
+                damaged.append((p, "is a symbolic link or not a regular file"))
+            elif entry is None:
+                damaged.append((p, "is not in the manifest (omr-codegen did not write it)"))
+            elif entry.stage != "study":
+                damaged.append((p, f"was written by `omr-codegen {entry.stage or 'an unknown verb'}`, not study"))
+            elif not entry.matches(_sha256(p)):
+                damaged.append((p, "was changed since omr-codegen wrote it"))
+            else:
+                try:
+                    table = pq.read_table(p)
+                except (OSError, pa.ArrowException):
+                    damaged.append((p, "is not a readable Parquet file"))
+                    continue
+                meta = table.schema.metadata or {}
+                if meta.get(b"omr_study_sha256", b"").decode() != self.digest:
+                    damaged.append((p, f"is not a part of this study (sha256 {self.digest[:12]})"))
+                    continue
+                try:
+                    intact[p] = table.cast(self.schema())
+                except (pa.ArrowException, ValueError, TypeError):
+                    damaged.append((p, "does not have this study's columns"))
+        return intact, damaged
+
+    def load(self, tables: Mapping[Path, Any]):
+        """The rows of the intact parts' ``tables`` (see :meth:`survey`) as one Arrow table."""
+        import pyarrow as pa
+
         if not tables:
             return pa.Table.from_pylist([], schema=self.schema())
-        return pa.concat_tables(tables)
+        return pa.concat_tables(list(tables.values()))
 
     def write(self, rows: list[dict]) -> Path:
         """Publish ``rows`` as the next part file; returns its path."""
@@ -1087,7 +1116,9 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
     ``workers`` processes (default one per core), or the cluster at ``scheduler``.
     ``resume`` keeps the finished samples of this same study and runs the rest;
     without it, finished samples of this study there are refused (so none is run
-    twice by mistake). ``batch`` samples (default: about 1 % of the study, at least 8)
+    twice by mistake); ``resume`` with ``force`` also deletes the parts of this study
+    that are not the tool's intact output (damaged, edited, unowned) and reruns their
+    samples. ``batch`` samples (default: about 1 % of the study, at least 8)
     or ``flush_seconds`` make a part file. ``fmus`` are prebuilt FMUs
     (:func:`build_study_fmus`' result). Raises :class:`ConfigError` for a bad
     output directory or a refused resume.
@@ -1109,14 +1140,23 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
         with _Lock(root / PARTS, "--out"):
             _check_outputs(root, force)
             mine, others = store.existing()
+            intact, damaged = store.survey(mine)
+            if damaged and not (resume and force):  # first: --resume --force also covers the rest
+                raise ConfigError("--out", str(root), _damaged_parts(damaged))
             if others and not force:
                 raise ConfigError("--out", str(root), f"a directory without results of another study ({len(others)} "
                                   f"part files of another study or version are in {PARTS}/; use another --out, or "
                                   "--force to replace them)")
-            if mine and not resume:
+            if intact and not resume:
                 raise ConfigError("--out", str(root), f"a directory without finished samples of this study "
-                                  f"({len(mine)} part files are there; pass --resume to complete it)")
-            previous = store.load(mine)
+                                  f"({len(intact)} part files are there; pass --resume to complete it)")
+            for part, _ in damaged:  # not the tool's intact output: --resume --force discards them
+                try:
+                    part.unlink()
+                except OSError as exc:
+                    raise ConfigError("--out", str(part), f"a part file the tool can delete ({exc.strerror})") \
+                        from None
+            previous = store.load(intact)
             done_rows = previous.to_pylist()
             labels = [r[0] for r in spec.runs]
             have: dict[int, set[str]] = {}
@@ -1171,6 +1211,16 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
             published, summary = publish_study(spec, store, keep, root, digest, digests, force=force)
     return StudyResult(root.resolve(), digest, list(published.files), len(pending), len(complete),
                        time.perf_counter() - t0, summary)
+
+
+def _damaged_parts(damaged: Sequence[tuple[Path, str]]) -> str:
+    """What a refusal over this study's damaged or unowned parts expects, and the
+    options that discard them."""
+    (first, why), n = damaged[0], len(damaged)
+    more = f", and {n - 1} more {'is' if n == 2 else 'are'} damaged or not its own" if n > 1 else ""
+    return (f"a directory whose part files of this study are intact and omr-codegen's own ({PARTS}/{first.name} "
+            f"{why}{more}); pass --resume --force to delete {'it' if n == 1 else 'them'} and rerun "
+            f"{'its' if n == 1 else 'their'} samples")
 
 
 #: The files a study publishes at its end besides its parts (figures only where they apply).
