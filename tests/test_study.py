@@ -697,3 +697,52 @@ def test_damaged_or_unowned_parts_of_this_study_are_discarded_with_resume_and_fo
     assert set(manifest["files"]) == on_disk
     streamed = sorted((r["sample"], r["run"]) for p in (out / PARTS).iterdir() for r in pq.read_table(p).to_pylist())
     assert streamed == [(i, run) for i in range(4) for run in ("pofc", "rac")]  # nothing twice
+
+
+def test_a_refused_or_interrupted_study_leaves_no_directory_it_made_empty(tmp_path, fmus, monkeypatch):
+    """A bad --scheduler, a foreign summary.md and a Ctrl-C before the first sample
+    finishes: the directories run_study made (OUT's missing parents, OUT, parts/) are
+    gone again; a directory that was there before stays, with what was in it."""
+    import omr_codegen.study as study
+
+    spec = load_study(write_study(tmp_path, samples=4))
+    new = tmp_path / "new" / "out"
+    line = _refusal(lambda: run_study(spec, new, scheduler="not a url", fmus=fmus, progress=_quiet()))
+    assert line.startswith("--scheduler = 'not a url'") and not (tmp_path / "new").exists(), line
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "summary.md").write_text("my notes\n")
+    line = _refusal(lambda: run_study(spec, mine, workers=0, fmus=fmus, progress=_quiet()))
+    assert "summary.md" in line and _on_disk(mine) == {"summary.md": b"my notes\n"}
+    assert sorted(p.name for p in mine.iterdir()) == ["summary.md"]
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(study, "run_sample", interrupted)
+    (mine / "summary.md").unlink()
+    for out in (new, mine):
+        with pytest.raises(KeyboardInterrupt):
+            run_study(spec, out, workers=0, fmus=fmus, progress=_quiet())
+    assert not (tmp_path / "new").exists() and mine.is_dir() and not list(mine.iterdir())
+
+
+@pytest.mark.parametrize("where, said", [
+    ("/proc/omr-study-test", "/proc/omr-study-test"),
+    ("a_file/sub", "a_file is a file"),
+    ("up/parts", "up/parts"),  # a file of the user's named parts, in --out
+])
+def test_an_out_directory_that_cannot_be_made_is_refused_in_one_line(tmp_path, fmus, where, said):
+    """--out where no directory can be made, or with a user's file named ``parts`` in
+    it: one line naming --out and what was expected; nothing made, the file kept."""
+    spec = load_study(write_study(tmp_path, samples=4))
+    (tmp_path / "a_file").write_text("mine\n")
+    (tmp_path / "up").mkdir()
+    (tmp_path / "up" / "parts").write_text("mine too\n")
+    before = _on_disk(tmp_path)
+    target = where if where.startswith("/") else str(tmp_path / where.removesuffix("/parts"))
+    line = _refusal(lambda: run_study(spec, target, workers=0, fmus=fmus, progress=_quiet()))
+    assert line.startswith(("--out = ", f"--out = '{target}")) and ": expected a directory" in line, line
+    assert said in line, line
+    assert _on_disk(tmp_path) == before and not (tmp_path / "a_file").is_dir()
+    assert sorted(p.name for p in (tmp_path / "up").iterdir()) == ["parts"]

@@ -50,6 +50,7 @@ and reruns its samples.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -64,7 +65,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -1123,7 +1124,7 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
     (:func:`build_study_fmus`' result). Raises :class:`ConfigError` for a bad
     output directory or a refused resume.
     """
-    from omr_codegen.fsutil import _Lock, output_dir, scratch_directory
+    from omr_codegen.fsutil import output_dir, scratch_directory
     from omr_codegen.study_analysis import publish_study
 
     root = output_dir(out_dir, DEFAULT_STUDY_DIR)
@@ -1133,11 +1134,7 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
         digest = study_digest(spec, digests)
         param_columns = [f"p.{name}" for name in spec.recorded]
         store = ResultStore(root, digest, spec.index_columns(), param_columns, force)
-        root.mkdir(parents=True, exist_ok=True)
-        (root / PARTS).mkdir(exist_ok=True)
-        if (root / PARTS).is_symlink():
-            raise ConfigError("--out", str(root / PARTS), "a real directory; it is a symbolic link")
-        with _Lock(root / PARTS, "--out"):
+        with _study_directory(root):
             _check_outputs(root, force)
             mine, others = store.existing()
             intact, damaged = store.survey(mine)
@@ -1211,6 +1208,69 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
             published, summary = publish_study(spec, store, keep, root, digest, digests, force=force)
     return StudyResult(root.resolve(), digest, list(published.files), len(pending), len(complete),
                        time.perf_counter() - t0, summary)
+
+
+@contextlib.contextmanager
+def _study_directory(root: Path) -> Iterator[None]:
+    """Make ``root`` and ``root/parts/`` where missing and hold ``parts/``' lock while
+    in the ``with``. On an exception (a refusal, a failure, Ctrl-C), every directory
+    made here that is still empty is removed again, under the lock; nothing that was
+    there before is. Raises :class:`ConfigError` (nothing made) for an ``--out``
+    where no directory can be made, or whose ``parts`` is a file or a link."""
+    from omr_codegen.fsutil import _Lock
+
+    made = _make_directories(root)
+    with _Lock(root / PARTS, "--out"):
+        try:
+            yield
+        except BaseException:
+            _remove_empty(made)
+            raise
+
+
+def _make_directories(root: Path) -> list[Path]:
+    """Make ``root`` (and its missing parents) and ``root/parts/``; returns what was
+    made, outermost first. Raises :class:`ConfigError` naming ``--out``, with nothing
+    made, where that is not possible."""
+    parts = root / PARTS
+    missing = []
+    here = root
+    try:
+        while not (here.exists() or here.is_symlink()) and here.parent != here:
+            missing.append(here)
+            here = here.parent
+        if missing and not here.is_dir():
+            kind = "a symbolic link to nothing" if here.is_symlink() and not here.exists() else "a file"
+            raise ConfigError("--out", str(root), f"a directory the tool can make; {here} is {kind}, not a directory")
+        if parts.is_symlink():
+            raise ConfigError("--out", str(parts), "a real directory for the study's part files; it is a symbolic "
+                              "link")
+        if parts.exists() and not parts.is_dir():
+            raise ConfigError("--out", str(parts), "a directory for the study's part files; a file of that name is "
+                              "there, which the tool does not replace (move it away, or use another --out)")
+        if not parts.exists():
+            missing.insert(0, parts)
+    except OSError as exc:  # a parent the tool may not look into
+        raise ConfigError("--out", str(root), f"a directory the tool can make ({exc.strerror})") from None
+    made: list[Path] = []
+    for directory in reversed(missing):
+        try:
+            directory.mkdir()
+        except OSError as exc:
+            _remove_empty(made)
+            raise ConfigError("--out", str(root), f"a directory the tool can make (making {directory}: "
+                              f"{exc.strerror})") from None
+        made.append(directory)
+    return made
+
+
+def _remove_empty(made: Sequence[Path]) -> None:
+    """Remove the directories ``made`` (outermost first) that are empty, innermost first."""
+    for directory in reversed(made):
+        try:
+            directory.rmdir()
+        except OSError:  # not empty (kept), or gone
+            pass
 
 
 def _damaged_parts(damaged: Sequence[tuple[Path, str]]) -> str:
