@@ -746,3 +746,42 @@ def test_an_out_directory_that_cannot_be_made_is_refused_in_one_line(tmp_path, f
     assert said in line, line
     assert _on_disk(tmp_path) == before and not (tmp_path / "a_file").is_dir()
     assert sorted(p.name for p in (tmp_path / "up").iterdir()) == ["parts"]
+
+
+SENSING = "[sensing.encoders]\ncounts = 1024\n"
+BAD_LINES = [  # (argv after the study file, what the study file gets, what the one line must say, must not say)
+    (["--workers", "-1"], "", "--workers = '-1': expected an integer from 0 ", "from 1 to"),
+    ([], "[mismatch]\nrobot = 5\n", "study.toml: mismatch.robot = 5: expected a file name", "= 5: study.toml"),
+    ([], "", "study.toml: robot = 5: expected a file name", "= 5: study.toml"),
+    ([], SENSING + _table("sensing.seed", UNIFORM), "parameters.sensing.seed = {", "seed.distribution"),
+    ([], SENSING + _table("sensing.encoders", UNIFORM), "parameters.sensing.encoders = {", "distribution ="),
+    ([], SENSING + _table("sensing.encoders.counts", 'distribution = "uniform"\nlow = 0.0\nhigh = 2048.0'),
+     "parameters.sensing.encoders.counts.low = 0.0: expected a bound that keeps sensing.encoders.counts >= 1",
+     "plant FMU"),
+]
+
+
+@pytest.mark.parametrize("argv, extra, says, not_says", BAD_LINES, ids=[b[2][:40] for b in BAD_LINES])
+def test_bad_study_options_and_keys_read_as_one_plain_line(tmp_path, cli, monkeypatch, argv, extra, says, not_says):
+    """The line names the field once, its value, and what is expected (the real rule)."""
+    path = write_study(tmp_path, extra=extra)
+    if says.startswith("study.toml: robot"):
+        path.write_text(path.read_text().replace("seed = 7", "seed = 7\nrobot = 5"))
+    monkeypatch.chdir(tmp_path)
+    r = cli("study", "study.toml", "--out", "out", "--workers", "0", *argv)
+    lines = r.err.strip().splitlines()
+    assert r.code == 2 and len(lines) == 1 and says in lines[0] and not_says not in lines[0], r.err
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_empty_study_name_is_shown_as_given(tmp_path, cli):
+    r = cli("study", "", "--out", str(tmp_path / "out"))
+    assert r.code == 2 and "study = ''" in r.err and "'.'" not in r.err, r.err
+
+
+def test_the_refusal_to_overwrite_says_what_force_does(tmp_path, fmus):
+    spec = load_study(write_study(tmp_path, samples=4))
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "summary.md").write_text("my notes\n")
+    line = _refusal(lambda: run_study(spec, tmp_path / "out", workers=0, fmus=fmus, progress=_quiet()))
+    assert line.endswith("(pass --force to overwrite it anyway)"), line

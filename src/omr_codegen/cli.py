@@ -48,14 +48,16 @@ def _positive_float(name: str, text: str) -> float:
     return value
 
 
-def _bounded_int(name: str, text: str, maximum: int) -> int:
+def _bounded_int(name: str, text: str, maximum: int, minimum: int = 1, note: str = "") -> int:
+    """A CLI option as an integer from ``minimum`` to ``maximum`` (``note``: what the
+    error line adds, e.g. what 0 means)."""
+    shown = text if len(text) <= 40 else text[:40] + "..."
     try:
         value = int(text)
     except ValueError:
-        raise ConfigError(name, text[:40] + ("..." if len(text) > 40 else ""), f"an integer from 1 to {maximum}") \
-            from None
-    if not 1 <= value <= maximum:
-        raise ConfigError(name, text if len(text) <= 40 else text[:40] + "...", f"an integer from 1 to {maximum}")
+        raise ConfigError(name, shown, f"an integer from {minimum} to {maximum}{note}") from None
+    if not minimum <= value <= maximum:
+        raise ConfigError(name, shown, f"an integer from {minimum} to {maximum}{note}")
     return value
 
 
@@ -369,7 +371,8 @@ def cmd_study(args: argparse.Namespace) -> int:
         raise ConfigError("--workers", args.workers, "no --workers with --scheduler (the cluster has its own)")
     workers = None
     if args.workers is not None:
-        workers = 0 if args.workers.strip() == "0" else _bounded_int("--workers", args.workers, 1024)
+        workers = _bounded_int("--workers", args.workers, 1024, minimum=0,
+                               note=" (0: in this process, without Dask)")
     if args.scheduler is not None and not args.scheduler.strip():
         raise ConfigError("--scheduler", args.scheduler, "a scheduler address such as tcp://HOST:8786")
     spec = load_study(args.file)

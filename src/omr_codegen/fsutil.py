@@ -75,7 +75,8 @@ class OwnershipError(ConfigError):
         super().__init__(str(path), "<not written by omr-codegen>", f"a path the tool owns; pass {flag} to overwrite it")
 
     def line(self) -> str:
-        return f"{self.path}: this file {self.reason}; refusing to overwrite it (pass {self.flag} to)"
+        return (f"{self.path}: this file {self.reason}; refusing to overwrite it (pass {self.flag} to overwrite it "
+                "anyway)")
 
 
 class BusyError(ConfigError):

@@ -407,6 +407,9 @@ def load_study(path: str | Path) -> StudySpec:
     """
     from omr_codegen.cosim import CONTROLLERS, VELOCITY_SOURCES, sample_count
 
+    if str(path) == "":  # Path("") is ".", which the user did not write
+        raise ConfigError("study", "", f"a study file (TOML) or a shipped study's name "
+                          f"({', '.join(shipped_studies())})")
     p = Path(path)
     if str(path) in shipped_studies() and not p.exists():
         p = _STUDIES / f"{path}.toml"
@@ -437,15 +440,16 @@ def load_study(path: str | Path) -> StudySpec:
     def sub(name: str, loader: Callable[[Any], Any], default: Any) -> Any:
         if name not in table:
             return loader(default)
-        return _named(name, lambda: loader(_relative(base, table[name], name, where)), where, table[name])
+        path = _relative(base, table[name], name, where)  # the study file's own error: not a file's
+        return _named(name, lambda: loader(path), where, table[name])
 
     scen = table.get("scenario", "<missing>")
     if not isinstance(scen, str) or not scen:
         raise ConfigError("scenario", scen, "a shipped scenario (circle, lemniscate) or a TOML file", where)
     from omr_codegen.scenarios import SHIPPED
 
-    scenario = _named("scenario", lambda: load_scenario(scen if scen in SHIPPED else
-                                                        _relative(base, scen, "scenario", where)), where, scen)
+    scenario_file = scen if scen in SHIPPED else _relative(base, scen, "scenario", where)
+    scenario = _named("scenario", lambda: load_scenario(scenario_file), where, scen)
     if "sensing" in table:  # the study's own [sensing] replaces the scenario's
         from omr_codegen.sensing import load_sensing
 
@@ -485,9 +489,8 @@ def load_study(path: str | Path) -> StudySpec:
         raise ConfigError("mismatch", mismatch, "a table (robot = FILE, factors = {NAME = factor})", where)
     refuse_unknown(mismatch, {"robot", "factors"}, where, "mismatch.")
     if "robot" in mismatch:
-        true_robot = _named("mismatch.robot",
-                            lambda: load_robot(_relative(base, mismatch["robot"], "mismatch.robot", where)), where,
-                            mismatch["robot"])
+        true_path = _relative(base, mismatch["robot"], "mismatch.robot", where)
+        true_robot = _named("mismatch.robot", lambda: load_robot(true_path), where, mismatch["robot"])
     if true_robot.wheel_count != robot.wheel_count:
         raise ConfigError("mismatch.robot", mismatch.get("robot"), f"a robot of {robot.wheel_count} wheels, as the "
                           "nominal one (the plant has one input per motor)", where)
@@ -564,9 +567,9 @@ def _sampled(raw: Mapping[str, Any], ranges: Mapping[str, ParameterRange], plant
         if isinstance(table, dict) and "same_as" in table:
             tied[name] = table
             continue
-        dists.append(_distribution(name, table, bases[name], ranges[name], where, key,
-                                   "a distance from the robot's centre" if wheel is not None else
-                                   "the plant FMU's range"))
+        origin = ("a distance from the robot's centre" if wheel is not None else
+                  "the sensing option's range" if name in SAMPLED_KEYS else "the plant FMU's range")
+        dists.append(_distribution(name, table, bases[name], ranges[name], where, key, origin))
     names = [d.name for d in dists] + list(tied)
     for name in names:
         wheel = wheel_of_distance(name)
@@ -633,7 +636,16 @@ def _flatten_sensing(raw: Mapping[str, Any], where: str) -> dict[str, Any]:
         if not isinstance(nested, dict):
             raise ConfigError("parameters.sensing", nested, f"tables [parameters.KEY] for KEY in {', '.join(known)}",
                               where)
+        sections = sorted({k.split(".")[1] for k in SAMPLED_KEYS})
         for section, keys in nested.items():
+            if section == "seed":
+                raise ConfigError("parameters.sensing.seed", keys, f"one of {', '.join(known)}: sensing.seed cannot "
+                                  "be drawn (it seeds the noise, and every sample already has a noise stream of "
+                                  "its own, from the seed and the sample's number)", where)
+            if section in sections and isinstance(keys, dict) and {"distribution", "same_as"} & keys.keys():
+                raise ConfigError(f"parameters.sensing.{section}", keys, f"one of {', '.join(known)}: sensing."
+                                  f"{section} is a section of options, each drawn from a table of its own such as "
+                                  f"[parameters.{next(k for k in known if k.split('.')[1] == section)}]", where)
             if not isinstance(keys, dict):
                 raise ConfigError(f"parameters.sensing.{section}", keys, f"one of {', '.join(known)}", where)
             for key, spec_table in keys.items():
