@@ -785,3 +785,31 @@ def test_the_refusal_to_overwrite_says_what_force_does(tmp_path, fmus):
     (tmp_path / "out" / "summary.md").write_text("my notes\n")
     line = _refusal(lambda: run_study(spec, tmp_path / "out", workers=0, fmus=fmus, progress=_quiet()))
     assert line.endswith("(pass --force to overwrite it anyway)"), line
+
+
+def test_the_console_summary_says_failed_where_summary_md_does(tmp_path, cli, monkeypatch):
+    """A quantile that lands on a failed run reads "failed" on the console, as in
+    summary.md (the statistic is +inf inside), never "inf"."""
+    import pandas as pd
+
+    import omr_codegen.study as study
+    from omr_codegen.study_analysis import analyse, markdown
+
+    path = write_study(tmp_path, samples=4)
+    spec = load_study(path)
+    rows = []
+    for i in range(4):
+        base = {"sample": i, "message": "", "saturation": 0.0, "p.m": 30.0 + i, "p.c_roll": 0.02,
+                "p.tau_coulomb": 0.003, **{c: 0.001 for c in spec.index_columns()}}
+        rows.append({**base, "run": "rac", "controller": "rac", "gain_set": "", "status": "ok"})
+        rows.append({**base, "run": "pofc", "controller": "pofc", "gain_set": "base",
+                     "status": "fmu_error" if i >= 2 else "ok"})
+    summary = analyse(spec, pd.DataFrame(rows))
+    assert next(r for r in summary.runs if r.label == "pofc").p95 == math.inf
+    monkeypatch.setattr(study, "run_study", lambda *a, **k: study.StudyResult(tmp_path, "0" * 64, [], 4, 0, 1.0,
+                                                                                summary))
+    r = cli("study", str(path), "--out", str(tmp_path / "out"), "--workers", "0")
+    assert r.code == 0, r.err
+    pofc = next(line for line in r.out.splitlines() if line.strip().startswith("pofc "))
+    assert "p95 failed, worst failed" in pofc and "inf" not in r.out, r.out
+    assert "| failed | failed (#" in markdown(spec, summary, [], "0" * 64, {})  # the same word

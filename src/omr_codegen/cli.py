@@ -366,6 +366,7 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
 def cmd_study(args: argparse.Namespace) -> int:
     """Run a study file's co-simulations (Dask), stream them to Parquet, publish the analysis."""
     from omr_codegen.study import DEFAULT_STUDY_DIR, load_study, run_study
+    from omr_codegen.study_analysis import console_lines
 
     if args.workers is not None and args.scheduler is not None:
         raise ConfigError("--workers", args.workers, "no --workers with --scheduler (the cluster has its own)")
@@ -381,15 +382,10 @@ def cmd_study(args: argparse.Namespace) -> int:
     out = output_dir(args.out, DEFAULT_STUDY_DIR)
     result = run_study(spec, out, workers=workers, scheduler=args.scheduler, resume=args.resume,
                        force=args.force, allow_uncertified=args.allow_uncertified)
-    s = result.summary
     print(f"study {result.digest[:12]}: {spec.samples} samples ({result.ran} run now, {result.resumed} kept from "
           f"before) in {result.wall_time:.1f} s")
-    for r in s.runs:
-        failed = sum(r.failures.values())
-        print(f"  {r.label:<14} {s.column}: median {r.median:.4g}, p95 {r.p95:.4g}, worst {r.worst:.4g}; "
-              f"{100 * r.meeting:.1f} % < {s.below:g}; {failed} failed")
-    for label, v in s.paired.items():
-        print(f"  {label} beats RAC in {100 * v:.1f} % of the samples")
+    for line in console_lines(result.summary):
+        print(line)
     print(f"wrote {result.root / 'summary.md'} ({len(result.files)} files)")
     return 0
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from omr_codegen import __version__
 
-__all__ = ["Summary", "analyse", "publish_study", "markdown", "FinishedStudy", "read_study", "SUMMARY_FORMAT",
+__all__ = ["Summary", "analyse", "publish_study", "markdown", "console_lines", "FinishedStudy", "read_study", "SUMMARY_FORMAT",
            "SUMMARY_VERSION", "INDEX_UNITS"]
 
 #: Fewest finished samples for which PAWN is computed.
@@ -466,6 +466,20 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
         lines += ["", "## Figures", ""]
         lines += [f"![{cap}]({name})\n\n{cap}\n" for name, cap in figs]
     return "\n".join(lines).rstrip() + "\n"
+
+
+def console_lines(summary: Summary) -> list[str]:
+    """What ``omr-codegen study`` prints of ``summary`` when it ends: per run the
+    headline index's median, 95th percentile and worst (a failure reads "failed", as
+    in :func:`markdown`), the fraction meeting the accuracy and the failures; then the
+    paired fractions."""
+    lines = []
+    for r in summary.runs:
+        failed = sum(r.failures.values())
+        lines.append(f"  {r.label:<14} {summary.column}: median {_num(r.median)}, p95 {_num(r.p95)}, "
+                     f"worst {_num(r.worst)}; {100 * r.meeting:.1f} % < {summary.below:g}; {failed} failed")
+    lines += [f"  {label} beats RAC in {100 * v:.1f} % of the samples" for label, v in summary.paired.items()]
+    return lines
 
 
 # --------------------------------------------------------------------------- #
