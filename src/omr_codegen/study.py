@@ -23,12 +23,14 @@ Nothing is recompiled per sample: the robot's physical parameters, the unmodeled
 effects and the payload are run-time parameters of the plant FMU. The controllers
 are built from the nominal robot only (POFC uses only its wheel geometry).
 
-Execution. One task per sample; each task runs that sample's controllers in turn.
-Workers keep one instance of each FMU per thread (the FMU bytes are a task result
-every worker fetches once; instances are never pickled) and reset it (``fmi2Reset``)
-between runs. A sample's results depend only on the sample, never on the worker,
-the number of workers or the order: they are identical in-process, on a
-``LocalCluster`` and on any scheduler. A killed worker's tasks are rerun by Dask.
+Execution. The samples go to Dask in chunks (:func:`chunks`: about eight a thread, at
+most :data:`MAX_CHUNK` samples each), one task per chunk; a task runs its samples in
+turn, and each sample's controllers in turn. Workers keep one instance of each FMU per
+thread (the FMU bytes are a task result every worker fetches once; instances are never
+pickled) and reset it (``fmi2Reset``) between runs. A sample's results depend only on
+the sample, never on the worker, its chunk, the number of workers or the order: they
+are identical in-process (no Dask: one sample after another), on a ``LocalCluster``
+and on any scheduler. A killed worker's chunks are rerun by Dask.
 
 Output, and how it coexists with the manifest. The output directory is shared by the
 rules of :mod:`omr_codegen.fsutil`. Finished samples are streamed as Parquet part
@@ -1348,7 +1350,9 @@ def run_samples(job: Job, samples: Sequence[tuple[int, Mapping[str, float]]],
 def _execute(spec: StudySpec, job: Job, values: np.ndarray, pending: list[int], blobs: dict[str, bytes],
              record: Callable[[int, list[dict]], None], workers: int | None, scheduler: str | None,
              digest: str) -> None:
-    """Run the ``pending`` samples, calling ``record(sample, rows)`` as each finishes."""
+    """Run the ``pending`` samples, calling ``record(sample, rows)`` for each: as it
+    finishes in this process (``workers = 0``), else for a chunk's samples in turn as
+    that chunk's task finishes (:func:`chunks`)."""
     if workers == 0 and scheduler is None:
         for i in pending:
             record(i, run_sample(job, i, sample_parameters(spec, values[i]), blobs))
