@@ -29,8 +29,8 @@ import numpy as np
 
 from omr_codegen import __version__
 
-__all__ = ["Summary", "analyse", "publish_study", "markdown", "console_lines", "FinishedStudy", "read_study", "SUMMARY_FORMAT",
-           "SUMMARY_VERSION", "INDEX_UNITS"]
+__all__ = ["Summary", "analyse", "publish_study", "markdown", "console_lines", "FinishedStudy", "read_study",
+           "SUMMARY_FORMAT", "SUMMARY_VERSION", "INDEX_UNITS"]
 
 #: Fewest finished samples for which PAWN is computed.
 PAWN_MIN_SAMPLES = 20
