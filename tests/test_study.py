@@ -714,3 +714,173 @@ high = 3.0
         sensing = spec.scenario.sensing.with_values({k: v for k, v in params.items() if k.startswith("sensing.")})
         assert sensing.encoders.counts == params["sensing.encoders.counts"]
         assert sensing.encoders.delay == params["sensing.encoders.delay"]
+
+
+# --------------------------------------------------------------------------- #
+# Refusals: what they say, and what they leave behind
+# --------------------------------------------------------------------------- #
+
+
+def _quiet():
+    return open(os.devnull, "w")
+
+
+def _refusal(call) -> str:
+    """The one line of the ConfigError ``call()`` raises."""
+    from omr_codegen.errors import ConfigError
+
+    with pytest.raises(ConfigError) as info:
+        call()
+    return info.value.line()
+
+
+def _on_disk(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_damaged_or_unowned_parts_of_this_study_are_discarded_with_resume_and_force(tmp_path, fmus):
+    """A truncated part of this very study and a copy nobody claimed: every refusal
+    points to what helps (--resume --force), changes nothing, and --resume --force
+    deletes just those two and reruns their samples; the results equal a clean run's."""
+    import json
+    import shutil
+
+    spec = load_study(write_study(tmp_path, samples=4))
+    clean, out = tmp_path / "clean", tmp_path / "out"
+    run_study(spec, clean, workers=0, fmus=fmus, batch=2, progress=_quiet())
+    run_study(spec, out, workers=0, fmus=fmus, batch=2, progress=_quiet())
+    first, second = sorted((out / PARTS).iterdir())
+    first.write_bytes(first.read_bytes()[:100])                              # damaged
+    unowned = out / PARTS / (second.name[:17] + "000099.parquet")
+    shutil.copyfile(second, unowned)                                         # not in the manifest
+    before = _on_disk(out)
+    for resume, force in ((True, False), (False, False), (False, True)):
+        line = _refusal(lambda: run_study(spec, out, workers=0, fmus=fmus, resume=resume, force=force,
+                                          progress=_quiet()))
+        assert "--resume --force" in line and "pass --resume to complete it" not in line, line
+        assert _on_disk(out) == before
+    result = run_study(spec, out, workers=0, fmus=fmus, resume=True, force=True, batch=2, progress=_quiet())
+    assert result.resumed == 2 and result.ran == 2
+    assert not first.exists() and not unowned.exists()
+    assert same(rows_of(out), rows_of(clean))
+    manifest = json.loads((out / ".omr-manifest.json").read_text())
+    on_disk = {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.name != ".omr-manifest.json"}
+    assert set(manifest["files"]) == on_disk
+    streamed = sorted((r["sample"], r["run"]) for p in (out / PARTS).iterdir() for r in pq.read_table(p).to_pylist())
+    assert streamed == [(i, run) for i in range(4) for run in ("pofc", "rac")]  # nothing twice
+
+
+def test_a_refused_or_interrupted_study_leaves_no_directory_it_made_empty(tmp_path, fmus, monkeypatch):
+    """A bad --scheduler, a foreign summary.md and a Ctrl-C before the first sample
+    finishes: the directories run_study made (OUT's missing parents, OUT, parts/) are
+    gone again; a directory that was there before stays, with what was in it."""
+    import omr_codegen.study as study
+
+    spec = load_study(write_study(tmp_path, samples=4))
+    new = tmp_path / "new" / "out"
+    line = _refusal(lambda: run_study(spec, new, scheduler="not a url", fmus=fmus, progress=_quiet()))
+    assert line.startswith("--scheduler = 'not a url'") and not (tmp_path / "new").exists(), line
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "summary.md").write_text("my notes\n")
+    line = _refusal(lambda: run_study(spec, mine, workers=0, fmus=fmus, progress=_quiet()))
+    assert "summary.md" in line and _on_disk(mine) == {"summary.md": b"my notes\n"}
+    assert sorted(p.name for p in mine.iterdir()) == ["summary.md"]
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(study, "run_sample", interrupted)
+    (mine / "summary.md").unlink()
+    for out in (new, mine):
+        with pytest.raises(KeyboardInterrupt):
+            run_study(spec, out, workers=0, fmus=fmus, progress=_quiet())
+    assert not (tmp_path / "new").exists() and mine.is_dir() and not list(mine.iterdir())
+
+
+@pytest.mark.parametrize("where, said", [
+    ("/proc/omr-study-test", "/proc/omr-study-test"),
+    ("a_file/sub", "a_file is a file"),
+    ("up/parts", "up/parts"),  # a file of the user's named parts, in --out
+])
+def test_an_out_directory_that_cannot_be_made_is_refused_in_one_line(tmp_path, fmus, where, said):
+    """--out where no directory can be made, or with a user's file named ``parts`` in
+    it: one line naming --out and what was expected; nothing made, the file kept."""
+    spec = load_study(write_study(tmp_path, samples=4))
+    (tmp_path / "a_file").write_text("mine\n")
+    (tmp_path / "up").mkdir()
+    (tmp_path / "up" / "parts").write_text("mine too\n")
+    before = _on_disk(tmp_path)
+    target = where if where.startswith("/") else str(tmp_path / where.removesuffix("/parts"))
+    line = _refusal(lambda: run_study(spec, target, workers=0, fmus=fmus, progress=_quiet()))
+    assert line.startswith(("--out = ", f"--out = '{target}")) and ": expected a directory" in line, line
+    assert said in line, line
+    assert _on_disk(tmp_path) == before and not (tmp_path / "a_file").is_dir()
+    assert sorted(p.name for p in (tmp_path / "up").iterdir()) == ["parts"]
+
+
+SENSING = "[sensing.encoders]\ncounts = 1024\n"
+BAD_LINES = [  # (argv after the study file, what the study file gets, what the one line must say, must not say)
+    (["--workers", "-1"], "", "--workers = '-1': expected an integer from 0 ", "from 1 to"),
+    ([], "[mismatch]\nrobot = 5\n", "study.toml: mismatch.robot = 5: expected a file name", "= 5: study.toml"),
+    ([], "", "study.toml: robot = 5: expected a file name", "= 5: study.toml"),
+    ([], SENSING + _table("sensing.seed", UNIFORM), "parameters.sensing.seed = {", "seed.distribution"),
+    ([], SENSING + _table("sensing.encoders", UNIFORM), "parameters.sensing.encoders = {", "distribution ="),
+    ([], SENSING + _table("sensing.encoders.counts", 'distribution = "uniform"\nlow = 0.0\nhigh = 2048.0'),
+     "parameters.sensing.encoders.counts.low = 0.0: expected a bound that keeps sensing.encoders.counts >= 1",
+     "plant FMU"),
+]
+
+
+@pytest.mark.parametrize("argv, extra, says, not_says", BAD_LINES, ids=[b[2][:40] for b in BAD_LINES])
+def test_bad_study_options_and_keys_read_as_one_plain_line(tmp_path, cli, monkeypatch, argv, extra, says, not_says):
+    """The line names the field once, its value, and what is expected (the real rule)."""
+    path = write_study(tmp_path, extra=extra)
+    if says.startswith("study.toml: robot"):
+        path.write_text(path.read_text().replace("seed = 7", "seed = 7\nrobot = 5"))
+    monkeypatch.chdir(tmp_path)
+    r = cli("study", "study.toml", "--out", "out", "--workers", "0", *argv)
+    lines = r.err.strip().splitlines()
+    assert r.code == 2 and len(lines) == 1 and says in lines[0] and not_says not in lines[0], r.err
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_empty_study_name_is_shown_as_given(tmp_path, cli):
+    r = cli("study", "", "--out", str(tmp_path / "out"))
+    assert r.code == 2 and "study = ''" in r.err and "'.'" not in r.err, r.err
+
+
+def test_the_refusal_to_overwrite_says_what_force_does(tmp_path, fmus):
+    spec = load_study(write_study(tmp_path, samples=4))
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "summary.md").write_text("my notes\n")
+    line = _refusal(lambda: run_study(spec, tmp_path / "out", workers=0, fmus=fmus, progress=_quiet()))
+    assert line.endswith("(pass --force to overwrite it anyway)"), line
+
+
+def test_the_console_summary_says_failed_where_summary_md_does(tmp_path, cli, monkeypatch):
+    """A quantile that lands on a failed run reads "failed" on the console, as in
+    summary.md (the statistic is +inf inside), never "inf"."""
+    import pandas as pd
+
+    import omr_codegen.study as study
+    from omr_codegen.study_analysis import analyse, markdown
+
+    path = write_study(tmp_path, samples=4)
+    spec = load_study(path)
+    rows = []
+    for i in range(4):
+        base = {"sample": i, "message": "", "saturation": 0.0, "p.m": 30.0 + i, "p.c_roll": 0.02,
+                "p.tau_coulomb": 0.003, **{c: 0.001 for c in spec.index_columns()}}
+        rows.append({**base, "run": "rac", "controller": "rac", "gain_set": "", "status": "ok"})
+        rows.append({**base, "run": "pofc", "controller": "pofc", "gain_set": "base",
+                     "status": "fmu_error" if i >= 2 else "ok"})
+    summary = analyse(spec, pd.DataFrame(rows))
+    assert next(r for r in summary.runs if r.label == "pofc").p95 == math.inf
+    monkeypatch.setattr(study, "run_study", lambda *a, **k: study.StudyResult(tmp_path, "0" * 64, [], 4, 0, 1.0,
+                                                                                summary))
+    r = cli("study", str(path), "--out", str(tmp_path / "out"), "--workers", "0")
+    assert r.code == 0, r.err
+    pofc = next(line for line in r.out.splitlines() if line.strip().startswith("pofc "))
+    assert "p95 failed, worst failed" in pofc and "inf" not in r.out, r.out
+    assert "| failed | failed (#" in markdown(spec, summary, [], "0" * 64, {})  # the same word

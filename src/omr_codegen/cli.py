@@ -48,14 +48,16 @@ def _positive_float(name: str, text: str) -> float:
     return value
 
 
-def _bounded_int(name: str, text: str, maximum: int) -> int:
+def _bounded_int(name: str, text: str, maximum: int, minimum: int = 1, note: str = "") -> int:
+    """A CLI option as an integer from ``minimum`` to ``maximum`` (``note``: what the
+    error line adds, e.g. what 0 means)."""
+    shown = text if len(text) <= 40 else text[:40] + "..."
     try:
         value = int(text)
     except ValueError:
-        raise ConfigError(name, text[:40] + ("..." if len(text) > 40 else ""), f"an integer from 1 to {maximum}") \
-            from None
-    if not 1 <= value <= maximum:
-        raise ConfigError(name, text if len(text) <= 40 else text[:40] + "...", f"an integer from 1 to {maximum}")
+        raise ConfigError(name, shown, f"an integer from {minimum} to {maximum}{note}") from None
+    if not minimum <= value <= maximum:
+        raise ConfigError(name, shown, f"an integer from {minimum} to {maximum}{note}")
     return value
 
 
@@ -364,12 +366,14 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
 def cmd_study(args: argparse.Namespace) -> int:
     """Run a study file's co-simulations (Dask), stream them to Parquet, publish the analysis."""
     from omr_codegen.study import DEFAULT_STUDY_DIR, load_study, run_study
+    from omr_codegen.study_analysis import console_lines
 
     if args.workers is not None and args.scheduler is not None:
         raise ConfigError("--workers", args.workers, "no --workers with --scheduler (the cluster has its own)")
     workers = None
     if args.workers is not None:
-        workers = 0 if args.workers.strip() == "0" else _bounded_int("--workers", args.workers, 1024)
+        workers = _bounded_int("--workers", args.workers, 1024, minimum=0,
+                               note=" (0: in this process, without Dask)")
     if args.scheduler is not None and not args.scheduler.strip():
         raise ConfigError("--scheduler", args.scheduler, "a scheduler address such as tcp://HOST:8786")
     spec = load_study(args.file)
@@ -378,15 +382,10 @@ def cmd_study(args: argparse.Namespace) -> int:
     out = output_dir(args.out, DEFAULT_STUDY_DIR)
     result = run_study(spec, out, workers=workers, scheduler=args.scheduler, resume=args.resume,
                        force=args.force, allow_uncertified=args.allow_uncertified)
-    s = result.summary
     print(f"study {result.digest[:12]}: {spec.samples} samples ({result.ran} run now, {result.resumed} kept from "
           f"before) in {result.wall_time:.1f} s")
-    for r in s.runs:
-        failed = sum(r.failures.values())
-        print(f"  {r.label:<14} {s.column}: median {r.median:.4g}, p95 {r.p95:.4g}, worst {r.worst:.4g}; "
-              f"{100 * r.meeting:.1f} % < {s.below:g}; {failed} failed")
-    for label, v in s.paired.items():
-        print(f"  {label} beats RAC in {100 * v:.1f} % of the samples")
+    for line in console_lines(result.summary):
+        print(line)
     print(f"wrote {result.root / 'summary.md'} ({len(result.files)} files)")
     return 0
 

@@ -23,12 +23,14 @@ Nothing is recompiled per sample: the robot's physical parameters, the unmodeled
 effects and the payload are run-time parameters of the plant FMU. The controllers
 are built from the nominal robot only (POFC uses only its wheel geometry).
 
-Execution. One task per sample; each task runs that sample's controllers in turn.
-Workers keep one instance of each FMU per thread (the FMU bytes are a task result
-every worker fetches once; instances are never pickled) and reset it (``fmi2Reset``)
-between runs. A sample's results depend only on the sample, never on the worker,
-the number of workers or the order: they are identical in-process, on a
-``LocalCluster`` and on any scheduler. A killed worker's tasks are rerun by Dask.
+Execution. The samples go to Dask in chunks (:func:`chunks`: about eight a thread, at
+most :data:`MAX_CHUNK` samples each), one task per chunk; a task runs its samples in
+turn, and each sample's controllers in turn. Workers keep one instance of each FMU per
+thread (the FMU bytes are a task result every worker fetches once; instances are never
+pickled) and reset it (``fmi2Reset``) between runs. A sample's results depend only on
+the sample, never on the worker, its chunk, the number of workers or the order: they
+are identical in-process (no Dask: one sample after another), on a ``LocalCluster``
+and on any scheduler. A killed worker's chunks are rerun by Dask.
 
 Output, and how it coexists with the manifest. The output directory is shared by the
 rules of :mod:`omr_codegen.fsutil`. Finished samples are streamed as Parquet part
@@ -41,7 +43,10 @@ run), ``summary.md``, ``summary.json``, the figures and a copy of the study file
 published together with the parts (stage ``study``, pruning what an earlier study
 there wrote). ``--resume`` reads the parts of this very study (its digest: the
 resolved study, the referenced files' contents and the FMUs' build digests) and runs
-only the samples missing; a part of another study there is refused unless ``--force``.
+only the samples missing; a part of another study there is refused unless ``--force``,
+and a part of this study that is not the tool's intact output (damaged, edited, not in
+the manifest) is refused unless ``--resume --force``, which deletes it (under the lock)
+and reruns its samples.
 """
 
 from __future__ import annotations
@@ -63,7 +68,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -411,6 +416,9 @@ def load_study(path: str | Path) -> StudySpec:
     """
     from omr_codegen.cosim import CONTROLLERS, VELOCITY_SOURCES, sample_count
 
+    if str(path) == "":  # Path("") is ".", which the user did not write
+        raise ConfigError("study", "", f"a study file (TOML) or a shipped study's name "
+                          f"({', '.join(shipped_studies())})")
     p = Path(path)
     if str(path) in shipped_studies() and not p.exists():
         p = _STUDIES / f"{path}.toml"
@@ -441,15 +449,16 @@ def load_study(path: str | Path) -> StudySpec:
     def sub(name: str, loader: Callable[[Any], Any], default: Any) -> Any:
         if name not in table:
             return loader(default)
-        return _named(name, lambda: loader(_relative(base, table[name], name, where)), where, table[name])
+        path = _relative(base, table[name], name, where)  # the study file's own error: not a file's
+        return _named(name, lambda: loader(path), where, table[name])
 
     scen = table.get("scenario", "<missing>")
     if not isinstance(scen, str) or not scen:
         raise ConfigError("scenario", scen, "a shipped scenario (circle, lemniscate) or a TOML file", where)
     from omr_codegen.scenarios import SHIPPED
 
-    scenario = _named("scenario", lambda: load_scenario(scen if scen in SHIPPED else
-                                                        _relative(base, scen, "scenario", where)), where, scen)
+    scenario_file = scen if scen in SHIPPED else _relative(base, scen, "scenario", where)
+    scenario = _named("scenario", lambda: load_scenario(scenario_file), where, scen)
     if "sensing" in table:  # the study's own [sensing] replaces the scenario's
         from omr_codegen.sensing import load_sensing
 
@@ -489,9 +498,8 @@ def load_study(path: str | Path) -> StudySpec:
         raise ConfigError("mismatch", mismatch, "a table (robot = FILE, factors = {NAME = factor})", where)
     refuse_unknown(mismatch, {"robot", "factors"}, where, "mismatch.")
     if "robot" in mismatch:
-        true_robot = _named("mismatch.robot",
-                            lambda: load_robot(_relative(base, mismatch["robot"], "mismatch.robot", where)), where,
-                            mismatch["robot"])
+        true_path = _relative(base, mismatch["robot"], "mismatch.robot", where)
+        true_robot = _named("mismatch.robot", lambda: load_robot(true_path), where, mismatch["robot"])
     if true_robot.wheel_count != robot.wheel_count:
         raise ConfigError("mismatch.robot", mismatch.get("robot"), f"a robot of {robot.wheel_count} wheels, as the "
                           "nominal one (the plant has one input per motor)", where)
@@ -569,9 +577,9 @@ def _sampled(raw: Mapping[str, Any], ranges: Mapping[str, ParameterRange], plant
         if isinstance(table, dict) and "same_as" in table:
             tied[name] = table
             continue
-        dists.append(_distribution(name, table, bases[name], ranges[name], where, key,
-                                   "a distance from the robot's centre" if wheel is not None else
-                                   "the plant FMU's range"))
+        origin = ("a distance from the robot's centre" if wheel is not None else
+                  "the sensing option's range" if name in SAMPLED_KEYS else "the plant FMU's range")
+        dists.append(_distribution(name, table, bases[name], ranges[name], where, key, origin))
     names = [d.name for d in dists] + list(tied)
     for name in names:
         wheel = wheel_of_distance(name)
@@ -638,7 +646,16 @@ def _flatten_sensing(raw: Mapping[str, Any], where: str) -> dict[str, Any]:
         if not isinstance(nested, dict):
             raise ConfigError("parameters.sensing", nested, f"tables [parameters.KEY] for KEY in {', '.join(known)}",
                               where)
+        sections = sorted({k.split(".")[1] for k in SAMPLED_KEYS})
         for section, keys in nested.items():
+            if section == "seed":
+                raise ConfigError("parameters.sensing.seed", keys, f"one of {', '.join(known)}: sensing.seed cannot "
+                                  "be drawn (it seeds the noise, and every sample already has a noise stream of "
+                                  "its own, from the seed and the sample's number)", where)
+            if section in sections and isinstance(keys, dict) and {"distribution", "same_as"} & keys.keys():
+                raise ConfigError(f"parameters.sensing.{section}", keys, f"one of {', '.join(known)}: sensing."
+                                  f"{section} is a section of options, each drawn from a table of its own such as "
+                                  f"[parameters.{next(k for k in known if k.split('.')[1] == section)}]", where)
             if not isinstance(keys, dict):
                 raise ConfigError(f"parameters.sensing.{section}", keys, f"one of {', '.join(known)}", where)
             for key, spec_table in keys.items():
@@ -919,30 +936,56 @@ class ResultStore:
                     (mine if m.group(1) == self.prefix else others).append(p)
         return mine, others
 
-    def load(self, paths: Iterable[Path]):
-        """The rows of the parts ``paths`` (each checked to be owned, unedited, and of
-        this study) as one Arrow table."""
+    def survey(self, paths: Iterable[Path]) -> tuple[dict[Path, Any], list[tuple[Path, str]]]:
+        """This study's parts ``paths`` sorted into the intact ones (owned, unedited,
+        readable, of this study: their Arrow tables, by path) and the others, each with
+        what is wrong with it (damaged, edited, or not written by the ``study`` verb).
+        Raises :class:`ConfigError` for a directory that has a part's name."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 
         from omr_codegen.fsutil import _sha256, owned_files
 
         owned = owned_files(self.root)
-        tables = []
+        intact: dict[Path, Any] = {}
+        damaged: list[tuple[Path, str]] = []
         for p in paths:
-            entry = owned.get(f"{PARTS}/{p.name}")
-            if entry is None or entry.stage != "study" or not entry.matches(_sha256(p)):
-                raise ConfigError("--resume", str(p), "a part file `omr-codegen study` wrote there (this one is not "
-                                  "in the manifest, or was changed since)")
-            table = pq.read_table(p)
-            meta = table.schema.metadata or {}
-            if meta.get(b"omr_study_sha256", b"").decode() != self.digest:
-                raise ConfigError("--resume", str(p), f"a part of this study (sha256 {self.digest[:12]})")
-            tables.append(table.cast(self.schema()))
             self.seq = max(self.seq, int(_PART.match(p.name).group(2)) + 1)  # type: ignore[union-attr]
+            if p.is_dir() and not p.is_symlink():
+                raise ConfigError("--out", str(p), "a part file where a part's name is; it is a directory, which "
+                                  "the tool never deletes (move it away)")
+            entry = owned.get(f"{PARTS}/{p.name}")
+            if p.is_symlink() or not p.is_file():
+                damaged.append((p, "is a symbolic link or not a regular file"))
+            elif entry is None:
+                damaged.append((p, "is not in the manifest (omr-codegen did not write it)"))
+            elif entry.stage != "study":
+                damaged.append((p, f"was written by `omr-codegen {entry.stage or 'an unknown verb'}`, not study"))
+            elif not entry.matches(_sha256(p)):
+                damaged.append((p, "was changed since omr-codegen wrote it"))
+            else:
+                try:
+                    table = pq.read_table(p)
+                except (OSError, pa.ArrowException):
+                    damaged.append((p, "is not a readable Parquet file"))
+                    continue
+                meta = table.schema.metadata or {}
+                if meta.get(b"omr_study_sha256", b"").decode() != self.digest:
+                    damaged.append((p, f"is not a part of this study (sha256 {self.digest[:12]})"))
+                    continue
+                try:
+                    intact[p] = table.cast(self.schema())
+                except (pa.ArrowException, ValueError, TypeError):
+                    damaged.append((p, "does not have this study's columns"))
+        return intact, damaged
+
+    def load(self, tables: Mapping[Path, Any]):
+        """The rows of the intact parts' ``tables`` (see :meth:`survey`) as one Arrow table."""
+        import pyarrow as pa
+
         if not tables:
             return pa.Table.from_pylist([], schema=self.schema())
-        return pa.concat_tables(tables)
+        return pa.concat_tables(list(tables.values()))
 
     def write(self, rows: list[dict]) -> Path:
         """Publish ``rows`` as the next part file; returns its path."""
@@ -1118,12 +1161,14 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
     ``workers`` processes (default one per core), or the cluster at ``scheduler``.
     ``resume`` keeps the finished samples of this same study and runs the rest;
     without it, finished samples of this study there are refused (so none is run
-    twice by mistake). ``batch`` samples (default: about 1 % of the study, at least 8)
+    twice by mistake); ``resume`` with ``force`` also deletes the parts of this study
+    that are not the tool's intact output (damaged, edited, unowned) and reruns their
+    samples. ``batch`` samples (default: about 1 % of the study, at least 8)
     or ``flush_seconds`` make a part file. ``fmus`` are prebuilt FMUs
     (:func:`build_study_fmus`' result). Raises :class:`ConfigError` for a bad
     output directory or a refused resume.
     """
-    from omr_codegen.fsutil import _Lock, output_dir, scratch_directory
+    from omr_codegen.fsutil import output_dir, scratch_directory
     from omr_codegen.study_analysis import publish_study
 
     root = output_dir(out_dir, DEFAULT_STUDY_DIR)
@@ -1133,21 +1178,26 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
         digest = study_digest(spec, digests)
         param_columns = [f"p.{name}" for name in spec.recorded]
         store = ResultStore(root, digest, spec.index_columns(), param_columns, force)
-        root.mkdir(parents=True, exist_ok=True)
-        (root / PARTS).mkdir(exist_ok=True)
-        if (root / PARTS).is_symlink():
-            raise ConfigError("--out", str(root / PARTS), "a real directory; it is a symbolic link")
-        with _Lock(root / PARTS, "--out"):
+        with _study_directory(root):
             _check_outputs(root, force)
             mine, others = store.existing()
+            intact, damaged = store.survey(mine)
+            if damaged and not (resume and force):  # first: --resume --force also covers the rest
+                raise ConfigError("--out", str(root), _damaged_parts(damaged))
             if others and not force:
                 raise ConfigError("--out", str(root), f"a directory without results of another study ({len(others)} "
                                   f"part files of another study or version are in {PARTS}/; use another --out, or "
                                   "--force to replace them)")
-            if mine and not resume:
+            if intact and not resume:
                 raise ConfigError("--out", str(root), f"a directory without finished samples of this study "
-                                  f"({len(mine)} part files are there; pass --resume to complete it)")
-            previous = store.load(mine)
+                                  f"({len(intact)} part files are there; pass --resume to complete it)")
+            for part, _ in damaged:  # not the tool's intact output: --resume --force discards them
+                try:
+                    part.unlink()
+                except OSError as exc:
+                    raise ConfigError("--out", str(part), f"a part file the tool can delete ({exc.strerror})") \
+                        from None
+            previous = store.load(intact)
             done_rows = previous.to_pylist()
             labels = [r[0] for r in spec.runs]
             have: dict[int, set[str]] = {}
@@ -1204,6 +1254,79 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
                        time.perf_counter() - t0, summary)
 
 
+@contextlib.contextmanager
+def _study_directory(root: Path) -> Iterator[None]:
+    """Make ``root`` and ``root/parts/`` where missing and hold ``parts/``' lock while
+    in the ``with``. On an exception (a refusal, a failure, Ctrl-C), every directory
+    made here that is still empty is removed again, under the lock; nothing that was
+    there before is. Raises :class:`ConfigError` (nothing made) for an ``--out``
+    where no directory can be made, or whose ``parts`` is a file or a link."""
+    from omr_codegen.fsutil import _Lock
+
+    made = _make_directories(root)
+    with _Lock(root / PARTS, "--out"):
+        try:
+            yield
+        except BaseException:
+            _remove_empty(made)
+            raise
+
+
+def _make_directories(root: Path) -> list[Path]:
+    """Make ``root`` (and its missing parents) and ``root/parts/``; returns what was
+    made, outermost first. Raises :class:`ConfigError` naming ``--out``, with nothing
+    made, where that is not possible."""
+    parts = root / PARTS
+    missing = []
+    here = root
+    try:
+        while not (here.exists() or here.is_symlink()) and here.parent != here:
+            missing.append(here)
+            here = here.parent
+        if missing and not here.is_dir():
+            kind = "a symbolic link to nothing" if here.is_symlink() and not here.exists() else "a file"
+            raise ConfigError("--out", str(root), f"a directory the tool can make; {here} is {kind}, not a directory")
+        if parts.is_symlink():
+            raise ConfigError("--out", str(parts), "a real directory for the study's part files; it is a symbolic "
+                              "link")
+        if parts.exists() and not parts.is_dir():
+            raise ConfigError("--out", str(parts), "a directory for the study's part files; a file of that name is "
+                              "there, which the tool does not replace (move it away, or use another --out)")
+        if not parts.exists():
+            missing.insert(0, parts)
+    except OSError as exc:  # a parent the tool may not look into
+        raise ConfigError("--out", str(root), f"a directory the tool can make ({exc.strerror})") from None
+    made: list[Path] = []
+    for directory in reversed(missing):
+        try:
+            directory.mkdir()
+        except OSError as exc:
+            _remove_empty(made)
+            raise ConfigError("--out", str(root), f"a directory the tool can make (making {directory}: "
+                              f"{exc.strerror})") from None
+        made.append(directory)
+    return made
+
+
+def _remove_empty(made: Sequence[Path]) -> None:
+    """Remove the directories ``made`` (outermost first) that are empty, innermost first."""
+    for directory in reversed(made):
+        try:
+            directory.rmdir()
+        except OSError:  # not empty (kept), or gone
+            pass
+
+
+def _damaged_parts(damaged: Sequence[tuple[Path, str]]) -> str:
+    """What a refusal over this study's damaged or unowned parts expects, and the
+    options that discard them."""
+    (first, why), n = damaged[0], len(damaged)
+    more = f", and {n - 1} more {'is' if n == 2 else 'are'} damaged or not its own" if n > 1 else ""
+    return (f"a directory whose part files of this study are intact and omr-codegen's own ({PARTS}/{first.name} "
+            f"{why}{more}); pass --resume --force to delete {'it' if n == 1 else 'them'} and rerun "
+            f"{'its' if n == 1 else 'their'} samples")
+
+
 #: The files a study publishes at its end besides its parts (figures only where they apply).
 FINAL_OUTPUTS = ("results.parquet", "summary.md", "summary.json", "study.toml", "ecdf.png", "paired.png",
                  "ecdf_meas.png", "paired_meas.png", "sensitivity.png")
@@ -1257,7 +1380,9 @@ def run_samples(job: Job, samples: Sequence[tuple[int, Mapping[str, float]]],
 def _execute(spec: StudySpec, job: Job, values: np.ndarray, pending: list[int], blobs: dict[str, bytes],
              record: Callable[[int, list[dict]], None], workers: int | None, scheduler: str | None,
              digest: str) -> None:
-    """Run the ``pending`` samples, calling ``record(sample, rows)`` as each finishes."""
+    """Run the ``pending`` samples, calling ``record(sample, rows)`` for each: as it
+    finishes in this process (``workers = 0``), else for a chunk's samples in turn as
+    that chunk's task finishes (:func:`chunks`)."""
     if workers == 0 and scheduler is None:
         for i in pending:
             record(i, run_sample(job, i, sample_parameters(spec, values[i]), blobs))
