@@ -47,6 +47,25 @@ def study(tmp_path_factory) -> Path:
     return finished_study(tmp_path_factory.mktemp("study"), SENSING)
 
 
+#: One gain set, from a table: it replaces the controller file's POFC gains (omega_o
+#: [16, 16, 4]), and wheel 2's contact radius is drawn.
+FAST = """
+[pofc_gains.fast]
+omega_o = [20.0, 20.0, 20.0]
+[parameters.wheel2_distance]
+distribution = "uniform"
+low = 0.18
+high = 0.2
+"""
+
+
+@pytest.fixture(scope="module")
+def fast(tmp_path_factory) -> Path:
+    """A study of 2 samples whose only POFC gain set is ``[pofc_gains.fast]``; its study
+    file has the same name as ``study``'s (``study.toml``)."""
+    return finished_study(tmp_path_factory.mktemp("fast"), FAST, samples=2)
+
+
 @pytest.fixture(scope="module")
 def embedded(study, tmp_path_factory):
     """The report with the study embedded: (report directory, page, summary.json)."""
@@ -174,6 +193,20 @@ def test_the_figures_are_copied_and_owned_by_the_report(embedded, study):
     assert manifest["stages"]["report"]["studies"] == {f"studies/{summary['name']}": summary["study_sha256"]}
 
 
+def test_two_studies_of_one_name_get_distinct_headings(study, fast, tmp_path):
+    """Both study files are study.toml: the headings add each one's short study digest
+    (the figures go to studies/study and studies/study-2)."""
+    from omr_codegen.cli import main
+
+    out = tmp_path / "report"
+    assert main(["report", "--study", str(study), "--study", str(fast), "--out", str(out)]) == 0
+    text = section((out / "report.md").read_text())
+    digests = [json.loads((d / "summary.json").read_text())["study_sha256"] for d in (study, fast)]
+    headings = [line for line in text.splitlines() if line.startswith("### ")]
+    assert headings == [f"### study (study digest `{d[:12]}`)" for d in digests]
+    assert "](studies/study/ecdf.png)" in text and "](studies/study-2/ecdf.png)" in text
+
+
 def test_a_report_without_the_study_prunes_its_figures(embedded, tmp_path):
     """The copies are the report's own outputs: a later report without --study removes them."""
     from omr_codegen.cli import main
@@ -265,6 +298,16 @@ def test_an_empty_name_is_refused_not_the_working_directory(cli, study, tmp_path
 def test_the_same_study_twice_is_refused(cli, study, tmp_path):
     refused(cli, tmp_path, str(study), f"{study}/", reason=f"each study once (it is {str(study)!r} again)",
             bad=f"{study}/")
+
+
+def test_a_copy_of_the_same_study_is_refused_by_its_study_digest(cli, study, tmp_path):
+    """A copy elsewhere is the same study (the same study digest): embedding it again
+    would repeat its section and its figures under studies/NAME-2."""
+    copy = tmp_path / "copy"
+    shutil.copytree(study, copy)
+    digest = json.loads((study / "summary.json").read_text())["study_sha256"]
+    refused(cli, tmp_path, str(study), str(copy), bad=str(copy),
+            reason=f"each study once (it is {str(study)!r} again: the same study digest {digest[:12]})")
 
 
 def test_a_study_of_another_robot_is_refused(cli, study, tmp_path):

@@ -593,18 +593,21 @@ def load_studies(directories: Sequence[str | Path], robot: RobotSpec, option: st
     report of ``robot``, in the order given.
 
     Raises :class:`ConfigError` naming ``option`` and the directory for one that is not
-    a finished study, one named twice, or a study whose controllers were built from
-    another robot than ``robot`` (the nominal robot every ``summary.json`` records: a
-    study of another robot answers another robot's question).
+    a finished study, one named twice or a copy of one named before (the same study
+    digest: the same results), or a study whose controllers were built from another
+    robot than ``robot`` (the nominal robot every ``summary.json`` records: a study of
+    another robot answers another robot's question).
     """
     studies: list[FinishedStudy] = []
-    seen: dict[Path, str] = {}
+    seen: dict[str, tuple[Path, str]] = {}  # study digest -> (its directory, as named)
     own = json.loads(json.dumps(robot.as_dict()))  # as summary.json holds it
     for directory in directories:
         study = read_study(directory, option)
-        if study.root in seen:
-            raise ConfigError(option, str(directory), f"each study once (it is {seen[study.root]!r} again)")
-        seen[study.root] = str(directory)
+        if study.study_sha256 in seen:
+            root, named = seen[study.study_sha256]
+            how = "" if root == study.root else f": the same study digest {study.study_sha256[:12]}"
+            raise ConfigError(option, str(directory), f"each study once (it is {named!r} again{how})")
+        seen[study.study_sha256] = (study.root, str(directory))
         if study.robot_sha256 != robot.digest():
             differ = [k for k in sorted(set(own) | set(study.robot)) if own.get(k) != study.robot.get(k)]
             shown = ", ".join(_robot_difference(k, study.robot.get(k), own.get(k)) for k in differ[:3])
@@ -681,20 +684,24 @@ def study_section(studies: Sequence[FinishedStudy], controller: ControllerSpec) 
     statistics of the accuracy index (and, with sensing, of the same index on the
     measured pose), every index at the accuracy window, the most influential
     parameters and the figures (under :func:`study_folders`). Every number is the
-    study's ``summary.json``'s."""
+    study's ``summary.json``'s. Each heading is the study's name, with its short study
+    digest when two studies have the same name."""
     lines = ["## Robustness studies", "",
              "Each study was run with `omr-codegen study` and embedded with `omr-codegen report --study DIR`; "
              "every number below is its summary.json's. Failed runs count as worse than any finished one (a "
              "quantile on a failure reads \"failed\"); \"beats RAC\" is the fraction of the samples in which that "
              "POFC run's index is below RAC's on the same sample (a tie, or both failed, is not a win).", ""]
+    names = [study.name for study in studies]
     for study, folder in zip(studies, study_folders(studies)):
         s, sc = study.summary, study.scenario
+        # two study files of one name: each heading says which (their digests differ, see load_studies)
+        heading = study.name + (f" (study digest `{study.study_sha256[:12]}`)" if names.count(study.name) > 1 else "")
         index, _, window = s.column.partition("@")
         unit = INDEX_UNITS.get(index, "")
         span = next((f"{a:g}-{b:g} s" for n, a, b in sc["windows"] if n == window), "?")
         gains = ("and controller gains" if study.controller_sha256 == controller.digest() else
                  "but with other controller gains than this report's (its controller file differs)")
-        lines += [f"### {study.name}", "",
+        lines += [f"### {heading}", "",
                   f"- study file sha256 `{study.file_sha256}`; study digest `{study.study_sha256}` (the resolved "
                   "study, the files it names and the FMU builds)",
                   f"- {study.samples} samples; scenario {sc['name']} ({sc['duration']:g} s, payload "
