@@ -351,6 +351,18 @@ def test_bad_study_files_are_refused_by_key(tmp_path, cli, old, new, key):
     assert not (tmp_path / "out").exists()
 
 
+def test_pofc_gains_without_pofc_are_refused(tmp_path, cli):
+    """A [pofc_gains] table in a study that runs no POFC would be ignored in silence."""
+    path = write_study(tmp_path, extra="[pofc_gains.fast]\nomega_o = [20.0, 20.0, 20.0]\n")
+    path.write_text(path.read_text().replace('controllers = ["pofc", "rac"]', 'controllers = ["rac"]', 1))
+    r = cli("study", str(path), "--out", str(tmp_path / "out"), "--workers", "0")
+    assert r.code == 2, r.err
+    lines = r.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("omr-codegen: error: ") and "pofc_gains = " in lines[0], r.err
+    assert "no [pofc_gains] table when controllers has no \"pofc\"" in lines[0], r.err
+    assert not (tmp_path / "out").exists()
+
+
 def test_bad_options_are_refused(tmp_path, cli):
     path = write_study(tmp_path)
     r = cli("study", str(path), "--workers", "2", "--scheduler", "tcp://127.0.0.1:1")

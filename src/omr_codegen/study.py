@@ -454,6 +454,9 @@ def load_study(path: str | Path) -> StudySpec:
     gain_sets = [("base", controller)]
     raw_gains = table.get("pofc_gains")
     if raw_gains is not None:
+        if "pofc" not in controllers:
+            raise ConfigError("pofc_gains", raw_gains, f'no [pofc_gains] table when controllers has no "pofc" (it is '
+                              f"{controllers}: the tables would be ignored)", where)
         if not isinstance(raw_gains, dict) or not raw_gains:
             raise ConfigError("pofc_gains", raw_gains, "tables [pofc_gains.NAME] of POFC gains to replace", where)
         gain_sets = []
