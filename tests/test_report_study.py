@@ -129,6 +129,60 @@ def test_the_section_names_the_study_and_its_digests(embedded, study):
     assert "encoders (counts 1024" in text and "RAC's velocity: differenced" in text
 
 
+#: The controller file's (the paper's) POFC gains, as summary.json records them.
+PAPER_POFC = {"order": 2, "Lambda": [16.0, 16.0, 4.0], "K_d": [1.0, 1.0, 1.0], "omega_o": [16.0, 16.0, 4.0]}
+
+
+def test_each_pofc_run_s_gain_set_is_recorded_and_stated(embedded, study, fast, tmp_path):
+    """summary.json records the controller file and each POFC run's gain set (its name
+    and gains); the section names each run's gain set and how its gains differ from
+    this report's controller. A single [pofc_gains.fast] table replaces the controller
+    file's POFC gains while the run is still labelled plain `pofc`: the section says so."""
+    from omr_codegen.cli import main
+
+    _, page, summary = embedded
+    assert summary["version"] == 2
+    assert summary["controller"]["pofc"] == PAPER_POFC and summary["controller"]["T_s"] == 0.01
+    assert summary["gain_sets"] == [{"run": "pofc", "name": "base", "pofc": PAPER_POFC}]
+    text = section(page)
+    assert ("- run `pofc`: POFC with its controller file's gains (gain set `base`): order 2, Lambda [16, 16, 4], "
+            "K_d [1, 1, 1], omega_o [16, 16, 4]; this report's POFC gains") in text
+    assert "- run `rac`: RAC with its controller file's gains: K_p [16, 16, 16], K_d [40, 40, 40]" in text
+    assert "and this report's controller file (sha256" in text and "replaced" not in text
+
+    record = json.loads((fast / "summary.json").read_text())
+    assert [r["label"] for r in record["runs"]] == ["pofc", "rac"]
+    assert record["controller"]["pofc"] == PAPER_POFC
+    assert record["gain_sets"] == [{"run": "pofc", "name": "fast", "pofc": {**PAPER_POFC, "omega_o": [20.0] * 3}}]
+    # this report's RAC is another than the study's: both its lines say how
+    import omr_codegen
+
+    paper = (Path(omr_codegen.__file__).parent / "data" / "controller.toml").read_text()
+    assert "K_p = [16.0, 16.0, 16.0]" in paper
+    (tmp_path / "controller.toml").write_text(paper.replace("K_p = [16.0, 16.0, 16.0]", "K_p = [12.0, 16.0, 16.0]"))
+    out = tmp_path / "report"
+    assert main(["report", "--controller-config", str(tmp_path / "controller.toml"), "--study", str(fast),
+                 "--out", str(out)]) == 0
+    text = section((out / "report.md").read_text())
+    assert (f"and another controller file than this report's (sha256 `{record['controller_sha256'][:12]}`: rac.K_p "
+            "[16, 16, 16] against the report's [12, 16, 16])") in text
+    assert ("- run `rac`: RAC with its controller file's gains: K_p [16, 16, 16], K_d [40, 40, 40]; not this "
+            "report's RAC gains: K_p [16, 16, 16] against the report's [12, 16, 16]") in text
+    assert ("- run `pofc`: POFC with gain set `fast` (its [pofc_gains.fast] table): order 2, Lambda [16, 16, 4], "
+            "K_d [1, 1, 1], omega_o [20, 20, 20]; not this report's POFC gains: omega_o [20, 20, 20] against the "
+            "report's [16, 16, 4]") in text
+    assert ("- its [pofc_gains] table replaced the controller file's POFC gains (order 2, Lambda [16, 16, 4], "
+            "K_d [1, 1, 1], omega_o [16, 16, 4]): no run used them") in text
+    assert "and controller gains" not in text
+
+    # and the study's own summary.md says the same against its controller file
+    assert ("- run `pofc`: POFC with the controller file's gains (gain set `base`): order 2, Lambda [16, 16, 4], "
+            "K_d [1, 1, 1], omega_o [16, 16, 4]; the controller file's POFC gains") in (study / "summary.md").read_text()
+    assert ("- run `pofc`: POFC with gain set `fast` (its [pofc_gains.fast] table): order 2, Lambda [16, 16, 4], "
+            "K_d [1, 1, 1], omega_o [20, 20, 20]; not the controller file's POFC gains: omega_o [20, 20, 20] against "
+            "the file's [16, 16, 4]") in (fast / "summary.md").read_text()
+
+
 def test_the_headline_numbers_are_summary_json_s_on_the_true_and_the_measured_pose(embedded):
     _, page, summary = embedded
     rows = table_rows(section(page), "| index | pose | run |")
@@ -257,8 +311,11 @@ BROKEN = {
     "not UTF-8": (lambda d: (d / "summary.json").write_bytes(b"\xff\xfe"), "its summary.json is not UTF-8"),
     "not an object": (lambda d: (d / "summary.json").write_text("[1, 2]\n"), "format None version None"),
     "older format": (lambda d: edit_json(d / "summary.json", _drop_format), "format None version None"),
-    "another version": (lambda d: edit_json(d / "summary.json", lambda s: s.update(version=2)),
-                        "format 'omr-codegen study summary' version 2, not"),
+    "another version": (lambda d: edit_json(d / "summary.json", lambda s: s.update(version=3)),
+                        "format 'omr-codegen study summary' version 3, not"),
+    "version 1": (lambda d: edit_json(d / "summary.json", lambda s: s.update(version=1)),  # no gain sets
+                  "version 1, not 'omr-codegen study summary' version 2 (another omr-codegen wrote it: rerun the "
+                  "study with this one)"),
     "edited": (lambda d: edit_json(d / "summary.json", lambda s: s["paired"].update(pofc=1.0)),
                "was not written there by `omr-codegen study`, or was edited since"),
     "not the tool's": (lambda d: (d / ".omr-manifest.json").unlink(),

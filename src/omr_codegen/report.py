@@ -24,7 +24,7 @@ from omr_codegen.metrics import Indices, run_indices
 from omr_codegen.scenarios import Scenario, load_scenario
 from omr_codegen.model import Q, RobotModel
 from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
-from omr_codegen.study_analysis import INDEX_UNITS, FinishedStudy, read_study
+from omr_codegen.study_analysis import INDEX_UNITS, FinishedStudy, gains_by_name, gains_text, read_study, value_text
 
 DEFAULT_REPORT_DIR = Path("report")
 
@@ -679,6 +679,50 @@ def _influential(study: FinishedStudy) -> list[str]:
     return lines
 
 
+def _against(study: Mapping[str, Any], report: Mapping[str, Any]) -> str:
+    """Each value of ``study`` that is not ``report``'s, and the report's."""
+    return ", ".join(f"{k} {value_text(v)} against the report's {value_text(report[k])}"
+                     for k, v in study.items() if v != report[k])
+
+
+def _controller_file_text(study: FinishedStudy, controller: ControllerSpec) -> str:
+    """Whether the study's controller file (sample time, voltage limit, RAC's gains and
+    the POFC gains no ``[pofc_gains]`` table replaced) is this report's, and if not, how
+    it differs."""
+    if study.controller_sha256 == controller.digest():
+        return f"this report's controller file (sha256 `{study.controller_sha256[:12]}`)"
+
+    def flat(c: ControllerSpec) -> dict[str, Any]:
+        return {"T_s": c.T_s, "u_max": c.u_max, **{f"pofc.{k}": v for k, v in gains_by_name(c.pofc).items()},
+                **{f"rac.{k}": v for k, v in gains_by_name(c.rac).items()}}
+
+    return (f"another controller file than this report's (sha256 `{study.controller_sha256[:12]}`: "
+            f"{_against(flat(study.controller), flat(controller))})")
+
+
+def _gain_set_lines(study: FinishedStudy, controller: ControllerSpec) -> list[str]:
+    """Per POFC run, its gain set (the controller file's, or a ``[pofc_gains.NAME]``
+    table's), the gains and how they differ from this report's; that the tables
+    replaced the controller file's POFC gains when no run used those; RAC's gains."""
+    own = study.controller
+    lines = []
+    for run, name, c in study.gain_sets:
+        origin = (f"its controller file's gains (gain set `{name}`)" if name == "base" and c.pofc == own.pofc else
+                  f"gain set `{name}` (its [pofc_gains.{name}] table)")
+        versus = ("this report's POFC gains" if c.pofc == controller.pofc else
+                  f"not this report's POFC gains: {_against(gains_by_name(c.pofc), gains_by_name(controller.pofc))}")
+        lines.append(f"- run `{run}`: POFC with {origin}: {gains_text(c.pofc)}; {versus}")
+    if study.gain_sets and all(c.pofc != own.pofc for _, _, c in study.gain_sets):
+        tables = "table" if len(study.gain_sets) == 1 else "tables"
+        lines.append(f"- its [pofc_gains] {tables} replaced the controller file's POFC gains ({gains_text(own.pofc)}): "
+                     "no run used them")
+    if any(r.label == "rac" for r in study.summary.runs):
+        versus = ("this report's RAC gains" if own.rac == controller.rac else
+                  f"not this report's RAC gains: {_against(gains_by_name(own.rac), gains_by_name(controller.rac))}")
+        lines.append(f"- run `rac`: RAC with its controller file's gains: {gains_text(own.rac)}; {versus}")
+    return lines
+
+
 def study_section(studies: Sequence[FinishedStudy], controller: ControllerSpec) -> list[str]:
     """The report's "Robustness studies" section: per study, what it was, the headline
     statistics of the accuracy index (and, with sensing, of the same index on the
@@ -699,8 +743,6 @@ def study_section(studies: Sequence[FinishedStudy], controller: ControllerSpec) 
         index, _, window = s.column.partition("@")
         unit = INDEX_UNITS.get(index, "")
         span = next((f"{a:g}-{b:g} s" for n, a, b in sc["windows"] if n == window), "?")
-        gains = ("and controller gains" if study.controller_sha256 == controller.digest() else
-                 "but with other controller gains than this report's (its controller file differs)")
         lines += [f"### {heading}", "",
                   f"- study file sha256 `{study.file_sha256}`; study digest `{study.study_sha256}` (the resolved "
                   "study, the files it names and the FMU builds)",
@@ -708,7 +750,9 @@ def study_section(studies: Sequence[FinishedStudy], controller: ControllerSpec) 
                   f"{'on' if sc['payload'] else 'off'}); windows: "
                   + ", ".join(f"{n} {a:g}-{b:g} s" for n, a, b in sc["windows"]),
                   f"- sensing: {_sensing_text(sc['sensing'])}; RAC's velocity: {study.rac_velocity}",
-                  f"- the controllers were built from this report's robot (sha256 `{study.robot_sha256[:12]}`) {gains}",
+                  f"- the controllers were built from this report's robot (sha256 `{study.robot_sha256[:12]}`) and "
+                  f"{_controller_file_text(study, controller)}",
+                  *_gain_set_lines(study, controller),
                   f"- stated accuracy: {s.column} < {s.below:g} {unit} ({window}: {span})", ""]
         rows = [(s.column, "true", {r.label: (r.median, r.p95, r.meeting) for r in s.runs}, s.paired)]
         if s.measured_column:

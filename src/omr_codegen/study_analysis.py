@@ -28,18 +28,22 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from omr_codegen import __version__
+from omr_codegen.spec import ControllerSpec
 
 __all__ = ["Summary", "analyse", "publish_study", "markdown", "FinishedStudy", "read_study", "SUMMARY_FORMAT",
-           "SUMMARY_VERSION", "INDEX_UNITS"]
+           "SUMMARY_VERSION", "INDEX_UNITS", "value_text", "gains_by_name", "gains_text"]
 
 #: Fewest finished samples for which PAWN is computed.
 PAWN_MIN_SAMPLES = 20
 
 #: What ``summary.json`` says it is (its ``format`` and ``version``): :func:`read_study`
 #: reads this version only. Version 1 added the header (the study's name, samples,
-#: scenario, robot, controller and figures) to the statistics.
+#: scenario, robot, controller and figures) to the statistics; version 2 the controller
+#: file itself (``controller``) and each POFC run's gain set (``gain_sets``: the run's
+#: label, the set's name, its POFC gains), without which a run labelled ``pofc`` cannot
+#: say whether it used the controller file's gains or a ``[pofc_gains.NAME]`` table's.
 SUMMARY_FORMAT = "omr-codegen study summary"
-SUMMARY_VERSION = 1
+SUMMARY_VERSION = 2
 
 
 @dataclass
@@ -366,6 +370,34 @@ def _unit(column: str) -> str:
     return INDEX_UNITS[index.removesuffix("_meas")]
 
 
+def value_text(v: Any) -> str:
+    """A gain as the page prints it: ``[20.0, 20.0, 20.0]`` -> ``"[20, 20, 20]"``,
+    ``0.01`` -> ``"0.01"``."""
+    return "[" + ", ".join(f"{x:g}" for x in v) + "]" if isinstance(v, (list, tuple)) else f"{v:g}"
+
+
+def gains_by_name(gains: Any) -> dict[str, Any]:
+    """A controller's gains (``PofcGains``, ``RacGains``) by name, in their order."""
+    return {f.name: getattr(gains, f.name) for f in dataclasses.fields(gains)}
+
+
+def gains_text(gains: Any) -> str:
+    """``"order 2, Lambda [16, 16, 4], K_d [1, 1, 1], omega_o [16, 16, 4]"``."""
+    return ", ".join(f"{k} {value_text(v)}" for k, v in gains_by_name(gains).items())
+
+
+def _gain_set_text(spec: Any, label: str, name: str) -> str:
+    """The summary page's line on a POFC run's gain set: its gains, and how they differ
+    from the controller file's (a ``[pofc_gains]`` table replaces those)."""
+    own, c = spec.controller.pofc, dict(spec.gain_sets)[name].pofc
+    origin = (f"the controller file's gains (gain set `{name}`)" if name == "base" and c == own else
+              f"gain set `{name}` (its [pofc_gains.{name}] table)")
+    versus = "the controller file's POFC gains" if c == own else "not the controller file's POFC gains: " + ", ".join(
+        f"{k} {value_text(v)} against the file's {value_text(getattr(own, k))}"
+        for k, v in gains_by_name(c).items() if v != getattr(own, k))
+    return f"- run `{label}`: POFC with {origin}: {gains_text(c)}; {versus}"
+
+
 def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], digest: str,
              fmu_digests: Mapping[str, str]) -> str:
     """The study's summary page (deterministic: no dates, no timings)."""
@@ -381,6 +413,7 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
              f"{'on' if spec.payload and spec.scenario.payload else 'off'}); windows: "
              + "; ".join(f"{n} {a:g}-{b:g} s" for n, a, b in spec.windows),
              f"- controllers: {', '.join(r[0] for r in spec.runs)}; RAC velocity: {spec.rac_velocity}",
+             *(_gain_set_text(spec, label, name) for label, ctl, name in spec.runs if ctl == "pofc"),
              f"- stated accuracy: {col} < {summary.below:g} {unit}", ""]
     from omr_codegen.lower import plant_start_values
 
@@ -518,17 +551,20 @@ def publish_study(spec: Any, store: Any, rows: list[dict], root: Path, digest: s
 
 def summary_record(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], digest: str) -> dict[str, Any]:
     """``summary.json``: its format and version, what the study was (its name, samples,
-    scenario, RAC's velocity source, the nominal robot and the controller the FMUs were
-    built from, the figures with their captions), the study file's and the results'
-    digests, and :meth:`Summary.as_dict`."""
+    scenario, RAC's velocity source, the nominal robot and the controller file the FMUs
+    were built from, each POFC run's gain set, the figures with their captions), the
+    study file's and the results' digests, and :meth:`Summary.as_dict`."""
     sc = spec.scenario
+    gains = dict(spec.gain_sets)
     return {"format": SUMMARY_FORMAT, "version": SUMMARY_VERSION, "name": Path(spec.where).stem,
             "samples": spec.samples, "study_sha256": digest, "file_sha256": spec.file_sha256,
             "scenario": {"name": sc.name, "duration": sc.duration, "payload": bool(spec.payload and sc.payload),
                          "sensing": sc.sensing.as_dict(), "windows": [list(w) for w in spec.windows]},
             "rac_velocity": spec.rac_velocity, "robot": spec.robot.as_dict(), "robot_sha256": spec.robot.digest(),
-            "controller_sha256": spec.controller.digest(), "figures": [list(f) for f in figs],
-            **summary.as_dict()}
+            "controller": spec.controller.as_dict(), "controller_sha256": spec.controller.digest(),
+            "gain_sets": [{"run": label, "name": name, "pofc": dataclasses.asdict(gains[name].pofc)}
+                          for label, ctl, name in spec.runs if ctl == "pofc"],
+            "figures": [list(f) for f in figs], **summary.as_dict()}
 
 
 # --------------------------------------------------------------------------- #
@@ -541,8 +577,11 @@ class FinishedStudy:
     """A finished study's output directory, as :func:`read_study` found it.
 
     ``robot`` is the nominal robot the study's controllers were built from
-    (:meth:`RobotSpec.as_dict`) and ``robot_sha256`` its digest; ``controller_sha256``
-    the controller spec's digest; ``scenario`` the scenario's name, duration (s),
+    (:meth:`RobotSpec.as_dict`) and ``robot_sha256`` its digest; ``controller`` the
+    study's controller file (RAC's gains, and POFC's where no ``[pofc_gains]`` table
+    replaced them) and ``controller_sha256`` its digest; ``gain_sets`` ``(run label, gain
+    set name, controller)`` of each POFC run, the controller file with that set's POFC
+    gains; ``scenario`` the scenario's name, duration (s),
     payload (on or off), sensing (``Sensing.as_dict``, empty when off) and windows
     ``[name, t_start, t_end]``; ``figures`` ``(file, caption, bytes)``, each checked
     against the directory's manifest.
@@ -557,7 +596,9 @@ class FinishedStudy:
     rac_velocity: str
     robot: dict[str, Any]
     robot_sha256: str
+    controller: ControllerSpec
     controller_sha256: str
+    gain_sets: tuple[tuple[str, str, ControllerSpec], ...]
     summary: Summary
     figures: tuple[tuple[str, str, bytes], ...]
 
@@ -622,14 +663,25 @@ def read_study(directory: str | Path, option: str = "--study") -> FinishedStudy:
     try:
         figures = [(_text(name), _text(caption)) for name, caption in record["figures"]]
         scenario = dict(_mapping(record["scenario"]))
+        controller = ControllerSpec.from_table(_mapping(record["controller"]))
+        if controller.digest() != record["controller_sha256"]:
+            raise ValueError("its controller is not the one controller_sha256 names")
+        gain_sets = tuple((_text(g["run"]), _text(g["name"]),
+                           ControllerSpec.from_table({**record["controller"], "pofc": _mapping(g["pofc"])}))
+                          for g in record["gain_sets"])
+        summary = Summary.from_dict(record)
+        if sorted(g[0] for g in gain_sets) != sorted(r.label for r in summary.runs if r.label != "rac"):
+            raise ValueError("its gain_sets are not one for each POFC run")
         study = FinishedStudy(
             root=root.resolve(), name=_text(record["name"]), samples=_whole(record["samples"]),
             study_sha256=_text(record["study_sha256"]), file_sha256=_text(record["file_sha256"]), scenario=scenario,
             rac_velocity=_text(record["rac_velocity"]), robot=dict(_mapping(record["robot"])),
-            robot_sha256=_text(record["robot_sha256"]), controller_sha256=_text(record["controller_sha256"]),
-            summary=Summary.from_dict(record), figures=())
+            robot_sha256=_text(record["robot_sha256"]), controller=controller,
+            controller_sha256=_text(record["controller_sha256"]), gain_sets=gain_sets, summary=summary, figures=())
         _text(scenario["name"]), _real(scenario["duration"]), _mapping(scenario["sensing"])
         windows = [(_text(n), _real(a), _real(b)) for n, a, b in scenario["windows"]]
+    except ConfigError as exc:
+        raise refuse(f"its summary.json is damaged (controller: {exc.line()})") from None
     except (KeyError, TypeError, ValueError) as exc:
         raise refuse(f"its summary.json is damaged ({exc.__class__.__name__}: {exc})") from None
     scenario["windows"] = windows
