@@ -14,6 +14,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -181,6 +182,20 @@ def test_each_pofc_run_s_gain_set_is_recorded_and_stated(embedded, study, fast, 
     assert ("- run `pofc`: POFC with gain set `fast` (its [pofc_gains.fast] table): order 2, Lambda [16, 16, 4], "
             "K_d [1, 1, 1], omega_o [20, 20, 20]; not the controller file's POFC gains: omega_o [20, 20, 20] against "
             "the file's [16, 16, 4]") in (fast / "summary.md").read_text()
+
+
+def test_summary_md_names_each_fmu_build_digest_once(study, fast):
+    """The plant, RAC and the base gains' POFC share one build digest: it is shown
+    once, with the FMUs it builds; another gain set's POFC gets its own."""
+    def digests(directory: Path) -> str:
+        return next(line for line in (directory / "summary.md").read_text().splitlines() if "FMU build digest" in line)
+
+    line = digests(study)
+    (one,) = re.findall(r"`([0-9a-f]{12})`", line)
+    assert line.endswith(f"FMU build digest `{one}` (plant, pofc:base, rac)"), line
+    line = digests(fast)
+    shared, own = re.findall(r"`([0-9a-f]{12})`", line)
+    assert shared != own and line.endswith(f"FMU build digests `{shared}` (plant, rac), `{own}` (pofc:fast)"), line
 
 
 def test_the_headline_numbers_are_summary_json_s_on_the_true_and_the_measured_pose(embedded):
