@@ -198,6 +198,15 @@ def test_summary_md_names_each_fmu_build_digest_once(study, fast):
     assert shared != own and line.endswith(f"FMU build digests `{shared}` (plant, rac), `{own}` (pofc:fast)"), line
 
 
+def test_the_ray_of_a_drawn_wheel_distance_is_not_named_after_the_initial_posture(fast):
+    """x0 and y0 are the initial posture's parameters: the contact point the ray runs
+    through is the true robot's (x_i, y_i)."""
+    text = (fast / "summary.md").read_text()
+    ray = next(line for line in text.splitlines() if "moves its contact point along the ray" in line)
+    assert "x0" not in ray and "y0" not in ray, ray
+    assert "through wheel i's contact point (x_i, y_i) on the true robot: (x, y) = (x_i, y_i) d / hypot(x_i, y_i)" in ray
+
+
 def test_the_headline_numbers_are_summary_json_s_on_the_true_and_the_measured_pose(embedded):
     _, page, summary = embedded
     rows = table_rows(section(page), "| index | pose | run |")

@@ -447,8 +447,9 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
 
         wheels = [w for w in map(wheel_of_distance, spec.recorded) if w is not None]
         if wheels:
-            lines += ["", "A wheel's distance d moves its contact point along the ray from the centre through the "
-                      "plant's (x0, y0): (x, y) = (x0, y0) d / hypot(x0, y0); " + "; ".join(
+            lines += ["", "Wheel i's drawn distance d moves its contact point along the ray from the centre through "
+                      "wheel i's contact point (x_i, y_i) on the true robot: (x, y) = (x_i, y_i) d / hypot(x_i, y_i); "
+                      + "; ".join(
                           f"wheel {w}: ({spec.plant_base[f'wheel{w}_x']:.6g}, {spec.plant_base[f'wheel{w}_y']:.6g}) m"
                           for w in wheels) + "."]
     else:
