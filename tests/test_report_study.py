@@ -14,6 +14,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -45,6 +46,25 @@ def finished_study(directory: Path, extra: str = "", samples: int = 4, top: str 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory) -> Path:
     return finished_study(tmp_path_factory.mktemp("study"), SENSING)
+
+
+#: One gain set, from a table: it replaces the controller file's POFC gains (omega_o
+#: [16, 16, 4]), and wheel 2's contact radius is drawn.
+FAST = """
+[pofc_gains.fast]
+omega_o = [20.0, 20.0, 20.0]
+[parameters.wheel2_distance]
+distribution = "uniform"
+low = 0.18
+high = 0.2
+"""
+
+
+@pytest.fixture(scope="module")
+def fast(tmp_path_factory) -> Path:
+    """A study of 2 samples whose only POFC gain set is ``[pofc_gains.fast]``; its study
+    file has the same name as ``study``'s (``study.toml``)."""
+    return finished_study(tmp_path_factory.mktemp("fast"), FAST, samples=2)
 
 
 @pytest.fixture(scope="module")
@@ -108,6 +128,83 @@ def test_the_section_names_the_study_and_its_digests(embedded, study):
     manifest = json.loads((study / ".omr-manifest.json").read_text())
     assert f"study digest `{manifest['stages']['study']['study_sha256']}`" in text
     assert "encoders (counts 1024" in text and "RAC's velocity: differenced" in text
+
+
+#: The controller file's (the paper's) POFC gains, as summary.json records them.
+PAPER_POFC = {"order": 2, "Lambda": [16.0, 16.0, 4.0], "K_d": [1.0, 1.0, 1.0], "omega_o": [16.0, 16.0, 4.0]}
+
+
+def test_each_pofc_run_s_gain_set_is_recorded_and_stated(embedded, study, fast, tmp_path):
+    """summary.json records the controller file and each POFC run's gain set (its name
+    and gains); the section names each run's gain set and how its gains differ from
+    this report's controller. A single [pofc_gains.fast] table replaces the controller
+    file's POFC gains while the run is still labelled plain `pofc`: the section says so."""
+    from omr_codegen.cli import main
+
+    _, page, summary = embedded
+    assert summary["version"] == 2
+    assert summary["controller"]["pofc"] == PAPER_POFC and summary["controller"]["T_s"] == 0.01
+    assert summary["gain_sets"] == [{"run": "pofc", "name": "base", "pofc": PAPER_POFC}]
+    text = section(page)
+    assert ("- run `pofc`: POFC with its controller file's gains (gain set `base`): order 2, Lambda [16, 16, 4], "
+            "K_d [1, 1, 1], omega_o [16, 16, 4]; this report's POFC gains") in text
+    assert "- run `rac`: RAC with its controller file's gains: K_p [16, 16, 16], K_d [40, 40, 40]" in text
+    assert "and this report's controller file (sha256" in text and "replaced" not in text
+
+    record = json.loads((fast / "summary.json").read_text())
+    assert [r["label"] for r in record["runs"]] == ["pofc", "rac"]
+    assert record["controller"]["pofc"] == PAPER_POFC
+    assert record["gain_sets"] == [{"run": "pofc", "name": "fast", "pofc": {**PAPER_POFC, "omega_o": [20.0] * 3}}]
+    # this report's RAC is another than the study's: both its lines say how
+    import omr_codegen
+
+    paper = (Path(omr_codegen.__file__).parent / "data" / "controller.toml").read_text()
+    assert "K_p = [16.0, 16.0, 16.0]" in paper
+    (tmp_path / "controller.toml").write_text(paper.replace("K_p = [16.0, 16.0, 16.0]", "K_p = [12.0, 16.0, 16.0]"))
+    out = tmp_path / "report"
+    assert main(["report", "--controller-config", str(tmp_path / "controller.toml"), "--study", str(fast),
+                 "--out", str(out)]) == 0
+    text = section((out / "report.md").read_text())
+    assert (f"and another controller file than this report's (sha256 `{record['controller_sha256'][:12]}`: rac.K_p "
+            "[16, 16, 16] against the report's [12, 16, 16])") in text
+    assert ("- run `rac`: RAC with its controller file's gains: K_p [16, 16, 16], K_d [40, 40, 40]; not this "
+            "report's RAC gains: K_p [16, 16, 16] against the report's [12, 16, 16]") in text
+    assert ("- run `pofc`: POFC with gain set `fast` (its [pofc_gains.fast] table): order 2, Lambda [16, 16, 4], "
+            "K_d [1, 1, 1], omega_o [20, 20, 20]; not this report's POFC gains: omega_o [20, 20, 20] against the "
+            "report's [16, 16, 4]") in text
+    assert ("- its [pofc_gains] table replaced the controller file's POFC gains (order 2, Lambda [16, 16, 4], "
+            "K_d [1, 1, 1], omega_o [16, 16, 4]): no run used them") in text
+    assert "and controller gains" not in text
+
+    # and the study's own summary.md says the same against its controller file
+    assert ("- run `pofc`: POFC with the controller file's gains (gain set `base`): order 2, Lambda [16, 16, 4], "
+            "K_d [1, 1, 1], omega_o [16, 16, 4]; the controller file's POFC gains") in (study / "summary.md").read_text()
+    assert ("- run `pofc`: POFC with gain set `fast` (its [pofc_gains.fast] table): order 2, Lambda [16, 16, 4], "
+            "K_d [1, 1, 1], omega_o [20, 20, 20]; not the controller file's POFC gains: omega_o [20, 20, 20] against "
+            "the file's [16, 16, 4]") in (fast / "summary.md").read_text()
+
+
+def test_summary_md_names_each_fmu_build_digest_once(study, fast):
+    """The plant, RAC and the base gains' POFC share one build digest: it is shown
+    once, with the FMUs it builds; another gain set's POFC gets its own."""
+    def digests(directory: Path) -> str:
+        return next(line for line in (directory / "summary.md").read_text().splitlines() if "FMU build digest" in line)
+
+    line = digests(study)
+    (one,) = re.findall(r"`([0-9a-f]{12})`", line)
+    assert line.endswith(f"FMU build digest `{one}` (plant, pofc:base, rac)"), line
+    line = digests(fast)
+    shared, own = re.findall(r"`([0-9a-f]{12})`", line)
+    assert shared != own and line.endswith(f"FMU build digests `{shared}` (plant, rac), `{own}` (pofc:fast)"), line
+
+
+def test_the_ray_of_a_drawn_wheel_distance_is_not_named_after_the_initial_posture(fast):
+    """x0 and y0 are the initial posture's parameters: the contact point the ray runs
+    through is the true robot's (x_i, y_i)."""
+    text = (fast / "summary.md").read_text()
+    ray = next(line for line in text.splitlines() if "moves its contact point along the ray" in line)
+    assert "x0" not in ray and "y0" not in ray, ray
+    assert "through wheel i's contact point (x_i, y_i) on the true robot: (x, y) = (x_i, y_i) d / hypot(x_i, y_i)" in ray
 
 
 def test_the_headline_numbers_are_summary_json_s_on_the_true_and_the_measured_pose(embedded):
@@ -174,6 +271,20 @@ def test_the_figures_are_copied_and_owned_by_the_report(embedded, study):
     assert manifest["stages"]["report"]["studies"] == {f"studies/{summary['name']}": summary["study_sha256"]}
 
 
+def test_two_studies_of_one_name_get_distinct_headings(study, fast, tmp_path):
+    """Both study files are study.toml: the headings add each one's short study digest
+    (the figures go to studies/study and studies/study-2)."""
+    from omr_codegen.cli import main
+
+    out = tmp_path / "report"
+    assert main(["report", "--study", str(study), "--study", str(fast), "--out", str(out)]) == 0
+    text = section((out / "report.md").read_text())
+    digests = [json.loads((d / "summary.json").read_text())["study_sha256"] for d in (study, fast)]
+    headings = [line for line in text.splitlines() if line.startswith("### ")]
+    assert headings == [f"### study (study digest `{d[:12]}`)" for d in digests]
+    assert "](studies/study/ecdf.png)" in text and "](studies/study-2/ecdf.png)" in text
+
+
 def test_a_report_without_the_study_prunes_its_figures(embedded, tmp_path):
     """The copies are the report's own outputs: a later report without --study removes them."""
     from omr_codegen.cli import main
@@ -224,8 +335,11 @@ BROKEN = {
     "not UTF-8": (lambda d: (d / "summary.json").write_bytes(b"\xff\xfe"), "its summary.json is not UTF-8"),
     "not an object": (lambda d: (d / "summary.json").write_text("[1, 2]\n"), "format None version None"),
     "older format": (lambda d: edit_json(d / "summary.json", _drop_format), "format None version None"),
-    "another version": (lambda d: edit_json(d / "summary.json", lambda s: s.update(version=2)),
-                        "format 'omr-codegen study summary' version 2, not"),
+    "another version": (lambda d: edit_json(d / "summary.json", lambda s: s.update(version=3)),
+                        "format 'omr-codegen study summary' version 3, not"),
+    "version 1": (lambda d: edit_json(d / "summary.json", lambda s: s.update(version=1)),  # no gain sets
+                  "version 1, not 'omr-codegen study summary' version 2 (another omr-codegen wrote it: rerun the "
+                  "study with this one)"),
     "edited": (lambda d: edit_json(d / "summary.json", lambda s: s["paired"].update(pofc=1.0)),
                "was not written there by `omr-codegen study`, or was edited since"),
     "not the tool's": (lambda d: (d / ".omr-manifest.json").unlink(),
@@ -265,6 +379,16 @@ def test_an_empty_name_is_refused_not_the_working_directory(cli, study, tmp_path
 def test_the_same_study_twice_is_refused(cli, study, tmp_path):
     refused(cli, tmp_path, str(study), f"{study}/", reason=f"each study once (it is {str(study)!r} again)",
             bad=f"{study}/")
+
+
+def test_a_copy_of_the_same_study_is_refused_by_its_study_digest(cli, study, tmp_path):
+    """A copy elsewhere is the same study (the same study digest): embedding it again
+    would repeat its section and its figures under studies/NAME-2."""
+    copy = tmp_path / "copy"
+    shutil.copytree(study, copy)
+    digest = json.loads((study / "summary.json").read_text())["study_sha256"]
+    refused(cli, tmp_path, str(study), str(copy), bad=str(copy),
+            reason=f"each study once (it is {str(study)!r} again: the same study digest {digest[:12]})")
 
 
 def test_a_study_of_another_robot_is_refused(cli, study, tmp_path):

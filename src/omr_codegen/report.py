@@ -24,7 +24,7 @@ from omr_codegen.metrics import Indices, run_indices
 from omr_codegen.scenarios import Scenario, load_scenario
 from omr_codegen.model import Q, RobotModel
 from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
-from omr_codegen.study_analysis import INDEX_UNITS, FinishedStudy, read_study
+from omr_codegen.study_analysis import INDEX_UNITS, FinishedStudy, gains_by_name, gains_text, read_study, value_text
 
 DEFAULT_REPORT_DIR = Path("report")
 
@@ -593,18 +593,21 @@ def load_studies(directories: Sequence[str | Path], robot: RobotSpec, option: st
     report of ``robot``, in the order given.
 
     Raises :class:`ConfigError` naming ``option`` and the directory for one that is not
-    a finished study, one named twice, or a study whose controllers were built from
-    another robot than ``robot`` (the nominal robot every ``summary.json`` records: a
-    study of another robot answers another robot's question).
+    a finished study, one named twice or a copy of one named before (the same study
+    digest: the same results), or a study whose controllers were built from another
+    robot than ``robot`` (the nominal robot every ``summary.json`` records: a study of
+    another robot answers another robot's question).
     """
     studies: list[FinishedStudy] = []
-    seen: dict[Path, str] = {}
+    seen: dict[str, tuple[Path, str]] = {}  # study digest -> (its directory, as named)
     own = json.loads(json.dumps(robot.as_dict()))  # as summary.json holds it
     for directory in directories:
         study = read_study(directory, option)
-        if study.root in seen:
-            raise ConfigError(option, str(directory), f"each study once (it is {seen[study.root]!r} again)")
-        seen[study.root] = str(directory)
+        if study.study_sha256 in seen:
+            root, named = seen[study.study_sha256]
+            how = "" if root == study.root else f": the same study digest {study.study_sha256[:12]}"
+            raise ConfigError(option, str(directory), f"each study once (it is {named!r} again{how})")
+        seen[study.study_sha256] = (study.root, str(directory))
         if study.robot_sha256 != robot.digest():
             differ = [k for k in sorted(set(own) | set(study.robot)) if own.get(k) != study.robot.get(k)]
             shown = ", ".join(_robot_difference(k, study.robot.get(k), own.get(k)) for k in differ[:3])
@@ -676,32 +679,80 @@ def _influential(study: FinishedStudy) -> list[str]:
     return lines
 
 
+def _against(study: Mapping[str, Any], report: Mapping[str, Any]) -> str:
+    """Each value of ``study`` that is not ``report``'s, and the report's."""
+    return ", ".join(f"{k} {value_text(v)} against the report's {value_text(report[k])}"
+                     for k, v in study.items() if v != report[k])
+
+
+def _controller_file_text(study: FinishedStudy, controller: ControllerSpec) -> str:
+    """Whether the study's controller file (sample time, voltage limit, RAC's gains and
+    the POFC gains no ``[pofc_gains]`` table replaced) is this report's, and if not, how
+    it differs."""
+    if study.controller_sha256 == controller.digest():
+        return f"this report's controller file (sha256 `{study.controller_sha256[:12]}`)"
+
+    def flat(c: ControllerSpec) -> dict[str, Any]:
+        return {"T_s": c.T_s, "u_max": c.u_max, **{f"pofc.{k}": v for k, v in gains_by_name(c.pofc).items()},
+                **{f"rac.{k}": v for k, v in gains_by_name(c.rac).items()}}
+
+    return (f"another controller file than this report's (sha256 `{study.controller_sha256[:12]}`: "
+            f"{_against(flat(study.controller), flat(controller))})")
+
+
+def _gain_set_lines(study: FinishedStudy, controller: ControllerSpec) -> list[str]:
+    """Per POFC run, its gain set (the controller file's, or a ``[pofc_gains.NAME]``
+    table's), the gains and how they differ from this report's; that the tables
+    replaced the controller file's POFC gains when no run used those; RAC's gains."""
+    own = study.controller
+    lines = []
+    for run, name, c in study.gain_sets:
+        origin = (f"its controller file's gains (gain set `{name}`)" if name == "base" and c.pofc == own.pofc else
+                  f"gain set `{name}` (its [pofc_gains.{name}] table)")
+        versus = ("this report's POFC gains" if c.pofc == controller.pofc else
+                  f"not this report's POFC gains: {_against(gains_by_name(c.pofc), gains_by_name(controller.pofc))}")
+        lines.append(f"- run `{run}`: POFC with {origin}: {gains_text(c.pofc)}; {versus}")
+    if study.gain_sets and all(c.pofc != own.pofc for _, _, c in study.gain_sets):
+        tables = "table" if len(study.gain_sets) == 1 else "tables"
+        lines.append(f"- its [pofc_gains] {tables} replaced the controller file's POFC gains ({gains_text(own.pofc)}): "
+                     "no run used them")
+    if any(r.label == "rac" for r in study.summary.runs):
+        versus = ("this report's RAC gains" if own.rac == controller.rac else
+                  f"not this report's RAC gains: {_against(gains_by_name(own.rac), gains_by_name(controller.rac))}")
+        lines.append(f"- run `rac`: RAC with its controller file's gains: {gains_text(own.rac)}; {versus}")
+    return lines
+
+
 def study_section(studies: Sequence[FinishedStudy], controller: ControllerSpec) -> list[str]:
     """The report's "Robustness studies" section: per study, what it was, the headline
     statistics of the accuracy index (and, with sensing, of the same index on the
     measured pose), every index at the accuracy window, the most influential
     parameters and the figures (under :func:`study_folders`). Every number is the
-    study's ``summary.json``'s."""
+    study's ``summary.json``'s. Each heading is the study's name, with its short study
+    digest when two studies have the same name."""
     lines = ["## Robustness studies", "",
              "Each study was run with `omr-codegen study` and embedded with `omr-codegen report --study DIR`; "
              "every number below is its summary.json's. Failed runs count as worse than any finished one (a "
              "quantile on a failure reads \"failed\"); \"beats RAC\" is the fraction of the samples in which that "
              "POFC run's index is below RAC's on the same sample (a tie, or both failed, is not a win).", ""]
+    names = [study.name for study in studies]
     for study, folder in zip(studies, study_folders(studies)):
         s, sc = study.summary, study.scenario
+        # two study files of one name: each heading says which (their digests differ, see load_studies)
+        heading = study.name + (f" (study digest `{study.study_sha256[:12]}`)" if names.count(study.name) > 1 else "")
         index, _, window = s.column.partition("@")
         unit = INDEX_UNITS.get(index, "")
         span = next((f"{a:g}-{b:g} s" for n, a, b in sc["windows"] if n == window), "?")
-        gains = ("and controller gains" if study.controller_sha256 == controller.digest() else
-                 "but with other controller gains than this report's (its controller file differs)")
-        lines += [f"### {study.name}", "",
+        lines += [f"### {heading}", "",
                   f"- study file sha256 `{study.file_sha256}`; study digest `{study.study_sha256}` (the resolved "
                   "study, the files it names and the FMU builds)",
                   f"- {study.samples} samples; scenario {sc['name']} ({sc['duration']:g} s, payload "
                   f"{'on' if sc['payload'] else 'off'}); windows: "
                   + ", ".join(f"{n} {a:g}-{b:g} s" for n, a, b in sc["windows"]),
                   f"- sensing: {_sensing_text(sc['sensing'])}; RAC's velocity: {study.rac_velocity}",
-                  f"- the controllers were built from this report's robot (sha256 `{study.robot_sha256[:12]}`) {gains}",
+                  f"- the controllers were built from this report's robot (sha256 `{study.robot_sha256[:12]}`) and "
+                  f"{_controller_file_text(study, controller)}",
+                  *_gain_set_lines(study, controller),
                   f"- stated accuracy: {s.column} < {s.below:g} {unit} ({window}: {span})", ""]
         rows = [(s.column, "true", {r.label: (r.median, r.p95, r.meeting) for r in s.runs}, s.paired)]
         if s.measured_column:
