@@ -31,7 +31,7 @@ from omr_codegen import __version__
 from omr_codegen.spec import ControllerSpec
 
 __all__ = ["Summary", "analyse", "publish_study", "markdown", "console_lines", "FinishedStudy", "read_study",
-           "SUMMARY_FORMAT", "SUMMARY_VERSION", "INDEX_UNITS", "value_text", "gains_by_name", "gains_text"]
+           "SUMMARY_FORMAT", "SUMMARY_VERSION", "INDEX_UNITS", "value_text", "gains_by_name", "gains_text", "sensing_text"]
 
 #: Fewest finished samples for which PAWN is computed.
 PAWN_MIN_SAMPLES = 20
@@ -352,6 +352,14 @@ def figures(spec: Any, frame, summary: Summary, out: Path) -> list[tuple[str, st
 # --------------------------------------------------------------------------- #
 
 
+def sensing_text(sensing: Mapping[str, Any]) -> str:
+    """A sensing's plain data (``Sensing.as_dict``): ``{}`` -> ``"none (...)"``, else
+    each pose source with its options."""
+    parts = [f"{source} (" + ", ".join(f"{k} {v:g}" for k, v in options.items()) + ")"
+             for source, options in sensing.items() if isinstance(options, dict)]
+    return ", ".join(parts) if parts else "none (the controllers see the true pose)"
+
+
 def _num(v: float, unit: str = "") -> str:
     if isinstance(v, float) and math.isinf(v):
         return "failed"
@@ -422,6 +430,7 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
              f"- scenario {spec.scenario.name} ({spec.scenario.duration:g} s, payload "
              f"{'on' if spec.payload and spec.scenario.payload else 'off'}); windows: "
              + "; ".join(f"{n} {a:g}-{b:g} s" for n, a, b in spec.windows),
+             f"- sensing: {sensing_text(spec.scenario.sensing.as_dict())}",
              f"- controllers: {', '.join(r[0] for r in spec.runs)}; RAC velocity: {spec.rac_velocity}",
              *(_gain_set_text(spec, label, name) for label, ctl, name in spec.runs if ctl == "pofc"),
              f"- stated accuracy: {col} < {summary.below:g} {unit}", ""]
