@@ -226,15 +226,38 @@ CPPCHECK_ARGS = ["--enable=warning,style,performance,portability", "--std=c99", 
 MODEL_KINDS = ("plant", "pofc", "rac")
 
 
+#: Compiler macros that guard nothing but ``#pragma`` lines in the generated C
+#: (checked by :func:`pragma_only_blocks`): a configuration with one of them defined
+#: differs from the default one in no line cppcheck analyses.
+PRAGMA_ONLY = ("__GNUC__", "__clang__")
+
+
+def pragma_only_blocks(text: str, macro: str) -> bool:
+    """Does every ``#if defined(macro)`` block of ``text`` hold ``#pragma`` lines only?"""
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        if line.strip() == f"#if defined({macro})":
+            body = []
+            for inner in lines[i + 1:]:
+                if inner.strip() == "#endif":
+                    break
+                body.append(inner.strip())
+            if not body or not all(b.startswith("#pragma") for b in body):
+                return False
+    return True
+
+
 def impossible_configurations(source: Path) -> list[str]:
-    """``-U`` flags for the configurations ``source`` is never built in: an FMU's
-    translation unit always has its own kind's OMR_MODEL_<KIND> (from its config.h), so
-    cppcheck's ``--force`` need not also analyse it as another kind's (for the plant,
-    three of seven configurations, each re-analysing its CasADi kernels)."""
+    """``-U`` flags for the configurations cppcheck's ``--force`` need not analyse in
+    ``source``: the compiler macros that guard only pragmas (:data:`PRAGMA_ONLY`), and
+    for an FMU's translation unit the other FMU kinds' OMR_MODEL_<KIND> (its config.h
+    defines its own kind's). Each configuration re-analyses the whole file, the plant's
+    CasADi kernels included: seven configurations for the plant, of which two remain."""
+    flags = [f"-U{macro}" for macro in PRAGMA_ONLY]
     kind = source.parent.parent.name.removeprefix("omr_") if source.parent.name == "sources" else None
-    if kind not in MODEL_KINDS:
-        return []
-    return [f"-UOMR_MODEL_{other.upper()}" for other in MODEL_KINDS if other != kind]
+    if kind in MODEL_KINDS:
+        flags += [f"-UOMR_MODEL_{other.upper()}" for other in MODEL_KINDS if other != kind]
+    return flags
 
 
 def cppcheck_findings(sources: list[Path], include: list[Path]) -> list[dict[str, str]]:
@@ -247,8 +270,11 @@ def cppcheck_findings(sources: list[Path], include: list[Path]) -> list[dict[str
                                *(f"-I{d}" for d in include), str(source)], capture_output=True, text=True,
                               timeout=900)
 
+    def headers(source: Path) -> int:  # the plant's, beside its CasADi kernels, take longest: first
+        return sum(h.stat().st_size for h in source.parent.glob("*.h"))
+
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        procs = list(pool.map(check, sorted(sources, key=lambda f: -f.stat().st_size)))
+        procs = list(pool.map(check, sorted(sources, key=headers, reverse=True)))
     found = []
     for proc in procs:
         assert proc.returncode == 0, f"cppcheck itself failed:\n{proc.stdout}{proc.stderr}"
@@ -257,6 +283,13 @@ def cppcheck_findings(sources: list[Path], include: list[Path]) -> list[dict[str
                 _, file, lineno, severity, ident, message = line.split("|", 5)
                 found.append({"file": file, "line": lineno, "severity": severity, "id": ident, "message": message})
     return found
+
+
+def test_a_compiler_guard_around_code_is_not_taken_for_a_pragma_only_one():
+    """cppcheck skips the __GNUC__ / __clang__ configurations only while those guard pragmas alone."""
+    assert pragma_only_blocks('#if defined(__GNUC__)\n#pragma GCC diagnostic pop\n#endif\n', "__GNUC__")
+    assert not pragma_only_blocks('#if defined(__GNUC__)\n#pragma GCC x\nint f(void);\n#endif\n', "__GNUC__")
+    assert not pragma_only_blocks('#if defined(__clang__)\n#endif\n', "__clang__")
 
 
 @pytest.mark.skipif(not have("cppcheck"), reason="cppcheck not installed")
@@ -271,6 +304,9 @@ def test_cppcheck_counts_the_findings_of_a_defective_file(tmp_path):
 @pytest.mark.skipif(not have("cppcheck"), reason="cppcheck not installed")
 def test_cppcheck_is_clean():
     sources = c_sources()
+    for path in (*sources, *(p for d in {s.parent for s in sources} for p in d.glob("*.h"))):
+        for macro in PRAGMA_ONLY:
+            assert pragma_only_blocks(path.read_text(), macro), f"{path}: #if defined({macro}) guards more than pragmas"
     found = cppcheck_findings(sources, [CONTROLLER, FMI_HEADERS])
     suppressions = sum(p.read_text().count("cppcheck-suppress") for p in sources)
     version = subprocess.check_output(["cppcheck", "--version"], text=True).strip()
