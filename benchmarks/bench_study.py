@@ -68,7 +68,7 @@ def where_the_time_goes(paths, spec, values, repeat: int = 5) -> dict[str, float
             plant.fmu.reset()
             plant.initialize(params)
             calls = _Calls(plant)
-            vr, nvr = calls.refs(plant, motors)
+            vr, nvr = calls.refs(motors)
             at, row = _rows(u)
             for k in range(n):
                 calls.set(calls.component, vr, nvr, at + k * row)
@@ -78,8 +78,8 @@ def where_the_time_goes(paths, spec, values, repeat: int = 5) -> dict[str, float
             ctrl.fmu.reset()
             ctrl.initialize()
             calls = _Calls(ctrl)
-            i_vr, i_n = calls.refs(ctrl, POFC_INPUTS)
-            o_vr, o_n = calls.refs(ctrl, motors + DISTURBANCE)
+            i_vr, i_n = calls.refs(POFC_INPUTS)
+            o_vr, o_n = calls.refs(motors + DISTURBANCE)
             i_at, i_row = _rows(c_in)
             o_at, o_row = _rows(c_out)
             for k in range(n):

@@ -32,8 +32,8 @@ from fmpy.fmi2 import FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFre
 from fmpy.fmi1 import FMICallException, calloc, free
 
 from omr_codegen.errors import ConfigError, FmuError
-from omr_codegen.fmu.spec import DISTURBANCE, POFC_INPUTS, POSE, RAC_INPUTS, REFERENCE, VELOCITY, is_motor, \
-    shaft_names
+from omr_codegen.fmu.spec import DISTURBANCE, POFC_INPUTS, POSE, RAC_INPUTS, REFERENCE, REFERENCE_RATES, \
+    VELOCITY, is_motor, shaft_names
 from omr_codegen.scenarios import Reference, Scenario
 from omr_codegen.sensing import PoseSensor, Sensing, nominal_wheel_map
 
@@ -173,6 +173,7 @@ class _Calls:
     ``fmi2Warning``."""
 
     def __init__(self, slave: Slave):
+        self.slave = slave
         dll = slave.fmu.dll
         address = lambda name: ctypes.cast(getattr(dll, name), ctypes.c_void_p).value  # noqa: E731
         self.component = slave.fmu.component.value if hasattr(slave.fmu.component, "value") else slave.fmu.component
@@ -181,9 +182,9 @@ class _Calls:
         self.do_step = _DO_STEP(address("fmi2DoStep"))
         self._keep: list[ctypes.Array] = []
 
-    def refs(self, slave: Slave, names: list[str]) -> tuple[int, int]:
+    def refs(self, names: list[str]) -> tuple[int, int]:
         """The address and count of a value-reference array for ``names`` (kept alive here)."""
-        vr = slave.vrs(names)
+        vr = self.slave.vrs(names)
         self._keep.append(vr)
         return ctypes.addressof(vr), len(names)
 
@@ -313,21 +314,23 @@ def closed_loop(plant_fmu: "str | Path | Slave", controller_fmu: "str | Path | S
         y = np.zeros((n + 1, len(POSE + VELOCITY + shafts)))
         c_in = np.zeros((n + 1, len(inputs)))
         c_out = np.zeros((n + 1, len(outputs)))
-        ref_at = 3 if controller == "pofc" else 6
+        # the input columns, by the controller's own input list (both start with the pose)
+        ref_at = inputs.index(REFERENCE[0])
         c_in[:, ref_at:ref_at + 3] = q_d_all
         if controller == "rac":
-            c_in[:, 9:12], c_in[:, 12:15] = dq_d_all, ddq_d_all
+            rates_at, vel_at = inputs.index(REFERENCE_RATES[0]), inputs.index(VELOCITY[0])
+            c_in[:, rates_at:rates_at + 3], c_in[:, rates_at + 3:rates_at + 6] = dq_d_all, ddq_d_all
         pc, cc = _Calls(plant), _Calls(ctrl)
         p_comp, c_comp = pc.component, cc.component
         p_get, p_set, p_step, c_get, c_set, c_step = pc.get, pc.set, pc.do_step, cc.get, cc.set, cc.do_step
-        y_vr, y_n = pc.refs(plant, POSE + VELOCITY + shafts)
+        y_vr, y_n = pc.refs(POSE + VELOCITY + shafts)
         # the pose (and for RAC's exact velocity, the velocity) the controller is given,
         # read from the plant straight into its inputs when it is the true one
         direct = POSE + VELOCITY if controller == "rac" and not differenced else POSE
-        d_vr, d_n = pc.refs(plant, direct)
-        u_vr, u_n = pc.refs(plant, motors)
-        i_vr, i_n = cc.refs(ctrl, inputs)
-        o_vr, o_n = cc.refs(ctrl, outputs)
+        d_vr, d_n = pc.refs(direct)
+        u_vr, u_n = pc.refs(motors)
+        i_vr, i_n = cc.refs(inputs)
+        o_vr, o_n = cc.refs(outputs)
         y_at, y_row = _rows(y)
         i_at, i_row = _rows(c_in)
         o_at, o_row = _rows(c_out)
@@ -346,7 +349,7 @@ def closed_loop(plant_fmu: "str | Path | Slave", controller_fmu: "str | Path | S
                 else:
                     c_in[k, :3] = sensor.measure(k, y[k, :3], y[k, 6:])
                 if differenced and k > 0:
-                    c_in[k, 3:6] = (c_in[k, :3] - c_in[k - 1, :3]) / T_s
+                    c_in[k, vel_at:vel_at + 3] = (c_in[k, :3] - c_in[k - 1, :3]) / T_s
                 who = ctrl
                 status = c_set(c_comp, i_vr, i_n, i_at + k * i_row)
                 if status > 1:
