@@ -185,31 +185,19 @@ def analyse(spec: Any, frame) -> Summary:
             worst_status=str(worst_row["status"]) if worst_row is not None else "",
             meeting=float(np.mean(v < below)) if len(v) else math.nan,
             indices={c: (_quantile(_values(f, c), 0.5), _quantile(_values(f, c), 0.95)) for c in index_cols}))
-    paired: dict[str, float] = {}
+    # the sensitivity's targets: each run's index, and each POFC run's paired log ratio
+    # against RAC; with sensing the same on the measured pose, marked " (measured)"
     targets: dict[str, np.ndarray] = {}
-    for label, ctl, _ in spec.runs:
-        targets[label] = _values(by_label[label], col)
-    if "rac" in by_label:
-        rac = targets["rac"]
-        for label, ctl, _ in spec.runs:
-            if ctl == "pofc" and len(rac) == len(targets[label]):
-                paired[label] = float(np.mean(targets[label] < rac)) if len(rac) else math.nan
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    targets[f"log({label}/rac)"] = np.log(targets[label]) - np.log(rac)
+    true = {label: _values(by_label[label], col) for label, _, _ in spec.runs}
+    paired = _paired_wins(spec, true, targets, "")
     index, _, _ = col.partition("@")
     meas_col = f"{index}_meas@{window}"
     measured, measured_paired = {}, {}
     if meas_col in frame.columns:
         meas = {label: _values(by_label[label], meas_col) for label, _, _ in spec.runs}
-        for label, v in meas.items():
-            measured[label] = (_quantile(v, 0.5), _quantile(v, 0.95), float(np.mean(v < below)) if len(v) else math.nan)
-            targets[f"{label} (measured)"] = v
-        if "rac" in meas:
-            measured_paired = {label: float(np.mean(meas[label] < meas["rac"])) for label, ctl, _ in spec.runs
-                               if ctl == "pofc" and len(meas[label]) == len(meas["rac"]) and len(meas["rac"])}
-            for label in measured_paired:
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    targets[f"log({label}/rac) (measured)"] = np.log(meas[label]) - np.log(meas["rac"])
+        measured = {label: (_quantile(v, 0.5), _quantile(v, 0.95), float(np.mean(v < below)) if len(v) else math.nan)
+                    for label, v in meas.items()}
+        measured_paired = _paired_wins(spec, meas, targets, " (measured)")
     sensitivity: dict[str, dict[str, float]] = {}
     pawn: dict[str, dict[str, float]] = {}
     omitted: dict[str, int] = {}
@@ -231,6 +219,26 @@ def analyse(spec: Any, frame) -> Summary:
                 pawn[target] = _pawn(spec, X, y)
     return Summary(col, below, runs, paired, sensitivity, pawn, omitted,
                    meas_col if measured else "", measured, measured_paired)
+
+
+def _paired_wins(spec: Any, values: Mapping[str, np.ndarray], targets: dict[str, np.ndarray],
+                suffix: str) -> dict[str, float]:
+    """Per POFC run with as many samples as RAC: the fraction of samples in which its
+    index (``values``, by run label) is below RAC's on the same sample. Adds to
+    ``targets`` each run's index and each such POFC run's log ratio against RAC, their
+    names followed by ``suffix``."""
+    paired: dict[str, float] = {}
+    for label, _, _ in spec.runs:
+        targets[label + suffix] = values[label]
+    rac = values.get("rac")
+    if rac is None:
+        return paired
+    for label, ctl, _ in spec.runs:
+        if ctl == "pofc" and len(rac) == len(values[label]):
+            paired[label] = float(np.mean(values[label] < rac)) if len(rac) else math.nan
+            with np.errstate(divide="ignore", invalid="ignore"):
+                targets[f"log({label}/rac){suffix}"] = np.log(values[label]) - np.log(rac)
+    return paired
 
 
 def _pawn(spec: Any, X: np.ndarray, y: np.ndarray) -> dict[str, float]:
