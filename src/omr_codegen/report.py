@@ -24,8 +24,8 @@ from omr_codegen.metrics import Indices, run_indices
 from omr_codegen.scenarios import Scenario, load_scenario
 from omr_codegen.model import Q, RobotModel
 from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
-from omr_codegen.study_analysis import INDEX_UNITS, FinishedStudy, gains_by_name, gains_text, read_study, \
-    sensing_text, value_text
+from omr_codegen.study_analysis import INDEX_UNITS, FinishedStudy, gains_by_name, gains_text, number_text, \
+    read_study, sensing_text, value_text
 
 DEFAULT_REPORT_DIR = Path("report")
 
@@ -640,27 +640,12 @@ def study_folders(studies: Sequence[FinishedStudy]) -> list[str]:
     return out
 
 
-def _stat(value: float, unit: str) -> str:
-    if value == float("inf"):
-        return "failed"
-    if value != value:
-        return "n/a"
-    return f"{value:.4g} {unit}".rstrip()
-
-
 def _share(value: float) -> str:
     return "n/a" if value != value else f"{100 * value:.1f} %"
 
 
 #: How many parameters the report names per target, most influential first.
 TOP_PARAMETERS = 3
-
-
-def _sensing_text(sensing: Mapping[str, Any]) -> str:
-    """``{}`` -> ``"none (the true pose)"``; else each source with its options."""
-    parts = [f"{source} (" + ", ".join(f"{k} {v:g}" for k, v in options.items()) + ")"
-             for source, options in sensing.items() if isinstance(options, dict)]
-    return ", ".join(parts) if parts else "none (the controllers see the true pose)"
 
 
 def _influential(study: FinishedStudy) -> list[str]:
@@ -750,7 +735,7 @@ def study_section(studies: Sequence[FinishedStudy], controller: ControllerSpec) 
                   f"- {study.samples} samples; scenario {sc['name']} ({sc['duration']:g} s, payload "
                   f"{'on' if sc['payload'] else 'off'}); windows: "
                   + ", ".join(f"{n} {a:g}-{b:g} s" for n, a, b in sc["windows"]),
-                  f"- sensing: {_sensing_text(sc['sensing'])}; RAC's velocity: {study.rac_velocity}",
+                  f"- sensing: {sensing_text(sc['sensing'])}; RAC's velocity: {study.rac_velocity}",
                   f"- the controllers were built from this report's robot (sha256 `{study.robot_sha256[:12]}`) and "
                   f"{_controller_file_text(study, controller)}",
                   *_gain_set_lines(study, controller),
@@ -767,15 +752,15 @@ def study_section(studies: Sequence[FinishedStudy], controller: ControllerSpec) 
                 detail = ", ".join(f"{k} {v}" for k, v in r.failures.items())
                 wins = _share(paired[r.label]) if r.label in paired else ""
                 lines.append(f"| {column} | {pose} | {r.label} | {r.samples} | {failed}"
-                             f"{f' ({detail})' if detail else ''} | {_stat(median, unit)} | {_stat(p95, unit)} | "
-                             f"{_share(meeting)} | {wins} |")
+                             f"{f' ({detail})' if detail else ''} | {number_text(median, unit)} | "
+                             f"{number_text(p95, unit)} | {_share(meeting)} | {wins} |")
         order = {name: k for k, name in enumerate(INDEX_UNITS)}
         cols = sorted(s.runs[0].indices, key=lambda c: (order.get(c.split("@")[0], len(order)), c)) if s.runs else []
         if cols:
             lines += ["", f"Every index over {window} ({span}) on the true pose, median / 95th percentile:", "",
                       "| run | " + " | ".join(f"{c} ({INDEX_UNITS.get(c.split('@')[0], '')})" for c in cols) + " |",
                       "|---|" + "---|" * len(cols)]
-            lines += [f"| {r.label} | " + " | ".join(f"{_stat(r.indices[c][0], '')} / {_stat(r.indices[c][1], '')}"
+            lines += [f"| {r.label} | " + " | ".join(f"{number_text(r.indices[c][0])} / {number_text(r.indices[c][1])}"
                                                      for c in cols) + " |" for r in s.runs]
         influential = _influential(study)
         lines += [""]

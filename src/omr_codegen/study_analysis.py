@@ -31,7 +31,8 @@ from omr_codegen import __version__
 from omr_codegen.spec import ControllerSpec
 
 __all__ = ["Summary", "analyse", "publish_study", "markdown", "console_lines", "FinishedStudy", "read_study",
-           "SUMMARY_FORMAT", "SUMMARY_VERSION", "INDEX_UNITS", "value_text", "gains_by_name", "gains_text", "sensing_text"]
+           "SUMMARY_FORMAT", "SUMMARY_VERSION", "INDEX_UNITS", "value_text", "gains_by_name", "gains_text",
+           "sensing_text", "number_text"]
 
 #: Fewest finished samples for which PAWN is computed.
 PAWN_MIN_SAMPLES = 20
@@ -368,7 +369,9 @@ def sensing_text(sensing: Mapping[str, Any]) -> str:
     return ", ".join(parts) if parts else "none (the controllers see the true pose)"
 
 
-def _num(v: float, unit: str = "") -> str:
+def number_text(v: float, unit: str = "") -> str:
+    """A statistic as the summary and the report print it: 4 significant digits and
+    its unit; a failure (inf) as "failed", a missing one (nan) as "n/a"."""
     if isinstance(v, float) and math.isinf(v):
         return "failed"
     if isinstance(v, float) and math.isnan(v):
@@ -478,8 +481,8 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
     for r in summary.runs:
         failed = sum(r.failures.values())
         detail = ", ".join(f"{k} {v}" for k, v in r.failures.items())
-        lines.append(f"| {r.label} | {r.samples} | {failed}{f' ({detail})' if detail else ''} | {_num(r.median, unit)} | "
-                     f"{_num(r.p95, unit)} | {_num(r.worst, unit)} (#{r.worst_sample}) | {100 * r.meeting:.1f} % |")
+        lines.append(f"| {r.label} | {r.samples} | {failed}{f' ({detail})' if detail else ''} | {number_text(r.median, unit)} | "
+                     f"{number_text(r.p95, unit)} | {number_text(r.worst, unit)} (#{r.worst_sample}) | {100 * r.meeting:.1f} % |")
     lines.append("")
     for r in summary.runs:
         if r.worst_parameters:
@@ -495,7 +498,7 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
                   "What the robot's own sensing reports (the paper's tables were computed on its odometry); "
                   "the tables above are on the true pose.", "",
                   f"| run | median | 95th percentile | meets {mcol} < {summary.below:g} |", "|---|---|---|---|"]
-        lines += [f"| {label} | {_num(m, unit)} | {_num(q, unit)} | {100 * f:.1f} % |"
+        lines += [f"| {label} | {number_text(m, unit)} | {number_text(q, unit)} | {100 * f:.1f} % |"
                   for label, (m, q, f) in summary.measured.items()]
         lines += [""] + [f"- {label} beats RAC on {mcol} in {100 * v:.1f} % of the samples"
                          for label, v in summary.measured_paired.items()]
@@ -503,7 +506,7 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
     cols = list(summary.runs[0].indices) if summary.runs else []
     lines += ["| run | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for r in summary.runs:
-        lines.append(f"| {r.label} | " + " | ".join(f"{_num(r.indices[c][0])} / {_num(r.indices[c][1])}"
+        lines.append(f"| {r.label} | " + " | ".join(f"{number_text(r.indices[c][0])} / {number_text(r.indices[c][1])}"
                                                    for c in cols) + " |")
     if summary.sensitivity:
         names = [d.name for d in spec.distributions]
@@ -537,8 +540,8 @@ def console_lines(summary: Summary) -> list[str]:
     lines = []
     for r in summary.runs:
         failed = sum(r.failures.values())
-        lines.append(f"  {r.label:<14} {summary.column}: median {_num(r.median)}, p95 {_num(r.p95)}, "
-                     f"worst {_num(r.worst)}; {100 * r.meeting:.1f} % < {summary.below:g}; {failed} failed")
+        lines.append(f"  {r.label:<14} {summary.column}: median {number_text(r.median)}, p95 {number_text(r.p95)}, "
+                     f"worst {number_text(r.worst)}; {100 * r.meeting:.1f} % < {summary.below:g}; {failed} failed")
     lines += [f"  {label} beats RAC in {100 * v:.1f} % of the samples" for label, v in summary.paired.items()]
     return lines
 
