@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import tomllib
 from importlib.resources import files
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 DATA = Path(str(files("omr_codegen") / "data"))
@@ -102,15 +103,25 @@ def test_any_robot_file(cli, tmp_path, table, verb, as_json):
         json.loads(res.out, parse_constant=lambda c: pytest.fail(f"bare {c} in JSON"))
 
 
+#: A controller file the certificate refuses (T_s = 1 s is far too slow for the gains).
+SLOW_SAMPLING = {**CONTROLLER, "T_s": 1}
+
+
 @FAST
 @given(table=mutated(CONTROLLER), as_json=st.booleans())
+@example(table=SLOW_SAMPLING, as_json=False)
+@example(table=SLOW_SAMPLING, as_json=True)
 def test_any_controller_file(cli, tmp_path, table, as_json):
     path = tmp_path / "controller.toml"
     path.write_text(toml_text(table))
     res = cli("verify", "--controller-config", str(path), *(["--json"] if as_json else []))
     assert_clean(res)
-    if res.code == 1:
-        assert "FAIL" in res.out.upper() or not res.json()["holds"]
+    if res.code == 1:  # the certificate fails: it says so, in either form
+        if as_json:
+            assert not res.json()["holds"]
+        else:
+            held = re.search(r"^(\d+) of (\d+) checks hold$", res.out, re.M)
+            assert held and int(held[1]) < int(held[2]) and re.search(r"\sNO\s", res.out), res.out
     if res.code != 2 and as_json:
         json.loads(res.out, parse_constant=lambda c: pytest.fail(f"bare {c} in JSON"))
 
