@@ -76,6 +76,7 @@ class Stamp:
     certificate_sha256: str
     certificate_summary: str
     precision: str = "double"
+    closed_loop: str = ""
 
     def __str__(self) -> str:
         return self.digest
@@ -123,8 +124,9 @@ def make_stamp(robot: RobotSpec, controller: ControllerSpec, certificate: Certif
                precision: str = "double") -> Stamp:
     """The :class:`Stamp` for these inputs, their certificate (of that precision) and
     the precision of the C."""
+    loop = certificate.closed_loop.summary() if certificate.closed_loop is not None else ""
     return Stamp(build_digest(robot, controller, precision), certificate.digest(), certificate.summary(),
-                 precisions.get(precision).name)
+                 precisions.get(precision).name, loop)
 
 
 def provenance(template: str, digest: "Stamp | str") -> list[str]:
@@ -136,6 +138,8 @@ def provenance(template: str, digest: "Stamp | str") -> list[str]:
     ]
     if isinstance(digest, Stamp):
         lines.append(f"Certificate sha256: {digest.certificate_sha256}: {digest.certificate_summary}")
+        if digest.closed_loop:
+            lines.append(f"Closed loop: {digest.closed_loop}")
     lines.append("Do not edit: regenerate with `omr-codegen generate` (`make regenerate`).")
     return lines
 
@@ -330,6 +334,9 @@ def controller_context(lowered: Lowered) -> dict[str, object]:
     g = controller.pofc
     observers = lowered.observers
     gain_lines = [f"Lambda = {_vec(g.Lambda)} 1/s", f"K_d = {_vec(g.K_d)}", f"omega_o = {_vec(g.omega_o)} rad/s"]
+    if g.input_gain != "paper":  # the paper's M = I adds no line: its C stays as it was
+        gain_lines.insert(1, f"K_d in 1/s: tau = (-K_d s_hat - w1_hat) / b_hat")
+        gain_lines.append(f"b_hat = {_vec(g.b_hat)} (input gain, {g.rule()}; m/(V s^2), rad/(V m s^2))")
     for i in range(g.order + 2):
         gain_lines.append(f"lambda_{i} = {_vec(o.gains[i] for o in observers)}")
     layout = pofc_state_layout(controller)

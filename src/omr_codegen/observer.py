@@ -5,12 +5,14 @@ Per channel (x, y, theta) the observer of order ``p`` has the states
 of the second line; docs/paper-decisions.md section 4 restores it::
 
     d/dt e1_hat = e2_hat - Lambda e1_hat + (lambda_{p+1} - Lambda) e_tilde
-    d/dt e2_hat = tau + w1_hat + lambda_p e_tilde          (tau, w1_hat restored)
+    d/dt e2_hat = b tau + w1_hat + lambda_p e_tilde        (tau, w1_hat restored)
     d/dt w1_hat = w2_hat + lambda_{p-1} e_tilde
     ...
     d/dt wp_hat = lambda_0 e_tilde,         e_tilde = e - e1_hat
 
-``e2_hat`` estimates ``s = edot + Lambda e``. The restored form is the one whose
+``e2_hat`` estimates ``s = edot + Lambda e`` and ``b`` is the input gain the observer assumes
+(the paper's eq. 8 takes M = I, so b = 1; docs/paper-decisions.md section 10). The restored
+form is the one whose
 error dynamics are autonomous with characteristic polynomial
 ``s^(p+2) + lambda_{p+1} s^(p+1) + ... + lambda_0`` (eq. 10); :func:`verify_observer`
 proves it, and shows that the printed form is not.
@@ -62,8 +64,9 @@ class ObserverSystem:
 
     ``states`` are the estimates, ``rhs`` their derivatives (eq. 9), ``plant`` the
     true states ``(e, s, w1..wp)`` and ``plant_rhs`` their derivatives under the
-    observer's model (M = I, C = 0; ``delta^(p)`` is the exogenous input and is
-    omitted). ``e``, ``tau``, ``Lambda`` and ``lam`` are the symbols used.
+    observer's model (``sdot = b tau + w1``: the input gain ``b``, M = I for the paper's
+    b = 1, everything else in the disturbance; ``delta^(p)`` is the exogenous input and
+    is omitted). ``e``, ``tau``, ``b``, ``Lambda`` and ``lam`` are the symbols used.
     """
 
     order: int
@@ -75,6 +78,7 @@ class ObserverSystem:
     tau: sp.Symbol
     Lambda: sp.Symbol
     lam: tuple[sp.Symbol, ...]
+    b: sp.Symbol
 
 
 def observer_system(order: int, form: Form = "reconstructed") -> ObserverSystem:
@@ -83,24 +87,25 @@ def observer_system(order: int, form: Form = "reconstructed") -> ObserverSystem:
         raise ConfigError("order", order, "an integer observer order >= 1")
     p = order
     e, tau, Lam = sp.symbols("e tau Lambda", real=True)
+    b = sp.Symbol("b_hat", positive=True)
     lam = sp.symbols(f"lambda_0:{p + 2}", positive=True)
     e1, e2 = sp.symbols("e1_hat e2_hat", real=True)
     w = tuple(sp.Symbol(f"w{k}_hat", real=True) for k in range(1, p + 1))
     e_t = e - e1
     rhs = [e2 - Lam * e1 + (lam[p + 1] - Lam) * e_t]
-    rhs.append(tau + w[0] + lam[p] * e_t if form == "reconstructed" else lam[p] * e_t)
+    rhs.append(b * tau + w[0] + lam[p] * e_t if form == "reconstructed" else lam[p] * e_t)
     for k in range(p):
         nxt = w[k + 1] if k + 1 < p else 0
         rhs.append(nxt + lam[p - 1 - k] * e_t)
 
     true_e, true_s = sp.symbols("e_true s_true", real=True)
     true_w = tuple(sp.Symbol(f"w{k}_true", real=True) for k in range(1, p + 1))
-    plant_rhs = [true_s - Lam * true_e, tau + true_w[0]]
+    plant_rhs = [true_s - Lam * true_e, b * tau + true_w[0]]
     plant_rhs += [true_w[k + 1] if k + 1 < p else sp.Integer(0) for k in range(p)]
     rhs_on_plant = [r.subs(e, true_e) for r in rhs]
     return ObserverSystem(
         order=p, states=(e1, e2, *w), rhs=tuple(rhs_on_plant), plant=(true_e, true_s, *true_w),
-        plant_rhs=tuple(plant_rhs), e=true_e, tau=tau, Lambda=Lam, lam=tuple(lam),
+        plant_rhs=tuple(plant_rhs), e=true_e, tau=tau, Lambda=Lam, lam=tuple(lam), b=b,
     )
 
 

@@ -423,14 +423,67 @@ def robot_text(path: str | Path | None = None) -> str:
 Vec3 = tuple[float, float, float]
 
 
+#: The rules for the input gain b_hat the POFC observer and law assume (docs/paper-decisions.md
+#: section 10): "paper" is eq. 8's M = I (b_hat = 1), "matched" the plant's tau -> qddot gain at
+#: the observer bandwidth, "centred" the geometric centre of the closed loop's stable window
+#: (:mod:`omr_codegen.design`). A controller file may also give the three numbers.
+INPUT_GAIN_RULES = ("paper", "matched", "centred")
+
+#: The units of b_hat per channel: eq. 1's M^-1 (tau_x, tau_y in V, tau_theta in V m).
+INPUT_GAIN_UNITS = ("m/(V s^2)", "m/(V s^2)", "rad/(V m s^2)")
+
+#: The input gains the paper's eq. 8 assumes: M = I in eq. 1's volts.
+PAPER_INPUT_GAIN = (1.0, 1.0, 1.0)
+
+
 @dataclass(frozen=True)
 class PofcGains:
-    """POFC gains (eqs. 9-12); arrays are per channel [x, y, theta]."""
+    """POFC gains (eqs. 9-12); arrays are per channel [x, y, theta].
+
+    ``input_gain`` is the controller file's value: a rule of :data:`INPUT_GAIN_RULES` or
+    three numbers. ``b_hat`` is the input gain the observer and the law use, per channel
+    (:data:`INPUT_GAIN_UNITS`): known from the file for "paper" (1, 1, 1) and for numbers,
+    and None for "matched" and "centred" until :func:`omr_codegen.design.resolve_controller`
+    computes it from the robot's model. ``K_d`` is the sliding variable's rate (1/s): the law
+    is ``tau = (-K_d s_hat - w1_hat) / b_hat``, so with "paper" it is the paper's K_d.
+    """
 
     order: int
     Lambda: Vec3
     K_d: Vec3
     omega_o: Vec3
+    input_gain: "str | Vec3" = "paper"
+    b_hat: "Vec3 | None" = PAPER_INPUT_GAIN
+
+    @property
+    def resolved(self) -> bool:
+        """Whether ``b_hat`` is known (the gains can be lowered)."""
+        return self.b_hat is not None
+
+    def rule(self) -> str:
+        """The input gain's rule as a word: one of :data:`INPUT_GAIN_RULES`, or "given"."""
+        return self.input_gain if isinstance(self.input_gain, str) else "given"
+
+
+def _input_gain(table: Mapping[str, Any], where: str) -> tuple["str | Vec3", "Vec3 | None"]:
+    """``[pofc] input_gain`` (default "paper") as ``(input_gain, b_hat)``: a rule of
+    :data:`INPUT_GAIN_RULES` (b_hat (1, 1, 1) for "paper", None for the rules that need the
+    model) or three numbers in the robot file's range. Raises :class:`ConfigError`."""
+    raw = table.get("input_gain", "paper")
+    expected = ('"paper", "matched", "centred", or [b_x, b_y, b_theta], each from '
+                f"{ROBOT_RANGE[0]:g} to {ROBOT_RANGE[1]:g} "
+                f"({', '.join(INPUT_GAIN_UNITS[1:])}: eq. 1's M^-1)")
+    if isinstance(raw, str):
+        if raw not in INPUT_GAIN_RULES:
+            raise ConfigError("pofc.input_gain", raw, expected, where)
+        return raw, (PAPER_INPUT_GAIN if raw == "paper" else None)
+    if not isinstance(raw, list) or len(raw) != 3:
+        raise ConfigError("pofc.input_gain", raw, expected, where)
+    values = _vector(table, "input_gain", where, prefix="pofc.")
+    for i, v in enumerate(values):
+        if not ROBOT_RANGE[0] <= v <= ROBOT_RANGE[1]:
+            raise ConfigError(f"pofc.input_gain[{i}]", v, expected, where)
+    return values, values
 
 
 @dataclass(frozen=True)
@@ -460,11 +513,12 @@ class ControllerSpec:
             if not isinstance(table.get(section), dict):
                 raise ConfigError(f"[{section}]", table.get(section, "<missing>"), "a table", where)
         p, r = table["pofc"], table["rac"]
-        refuse_unknown(p, {"order", "Lambda", "K_d", "omega_o"}, where, "pofc.")
+        refuse_unknown(p, {"order", "Lambda", "K_d", "omega_o", "input_gain"}, where, "pofc.")
         refuse_unknown(r, {"K_p", "K_d"}, where, "rac.")
         order = p.get("order", "<missing>")
         if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= MAX_OBSERVER_ORDER:
             raise ConfigError("pofc.order", order, f"an integer observer order from 1 to {MAX_OBSERVER_ORDER}", where)
+        input_gain, b_hat = _input_gain(p, where)
         return cls(
             T_s=T_s,
             u_max=u_max,
@@ -473,15 +527,31 @@ class ControllerSpec:
                 Lambda=_vector(p, "Lambda", where, prefix="pofc."),
                 K_d=_vector(p, "K_d", where, strict=False, prefix="pofc."),
                 omega_o=_vector(p, "omega_o", where, prefix="pofc."),
+                input_gain=input_gain,
+                b_hat=b_hat,
             ),
             rac=RacGains(K_p=_vector(r, "K_p", where, prefix="rac."), K_d=_vector(r, "K_d", where, prefix="rac.")),
         )
 
     def as_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """Every value, in the controller file's form (``from_table`` reads it back), and
+        ``pofc.b_hat`` where the file's rule does not give it alone ("matched" and
+        "centred" once resolved); the digest is over this."""
+        out = dataclasses.asdict(self)
+        pofc = out["pofc"]
+        if isinstance(self.pofc.input_gain, tuple):
+            pofc["input_gain"] = list(self.pofc.input_gain)
+        if self.pofc.input_gain == "paper" or isinstance(self.pofc.input_gain, tuple) or self.pofc.b_hat is None:
+            del pofc["b_hat"]
+        return out
 
     def digest(self) -> str:
         return _digest(self.as_dict())
+
+    @property
+    def resolved(self) -> bool:
+        """Whether the POFC input gain is known (see :class:`PofcGains`)."""
+        return self.pofc.resolved
 
     def with_pofc(self, **changes: Any) -> "ControllerSpec":
         """A copy with some POFC gains replaced (e.g. ``K_d=(0, 0, 0)``)."""
