@@ -23,7 +23,7 @@ Three discrete-time kernels come out of here:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import math
 
@@ -230,15 +230,26 @@ def zoh(F: sp.Matrix, G: sp.Matrix, T_s: float, digits: int = 50,
     return Phi, Gamma
 
 
+def require_resolved(controller: ControllerSpec) -> None:
+    """Raise ``ValueError`` unless ``controller``'s input gain is known: "matched" and
+    "centred" are computed from the robot's model by
+    :func:`omr_codegen.design.resolve_controller` before anything is lowered."""
+    if not controller.resolved:
+        raise ValueError(f"the POFC input gain {controller.pofc.input_gain!r} is not resolved: "
+                         "pass the controller through omr_codegen.design.resolve_controller first")
+
+
 def discrete_observers(controller: ControllerSpec, precision: str = "double") -> list[DiscreteObserver]:
     """The three channels' observers, exactly discretised at ``controller.T_s`` and
-    rounded once to ``precision``."""
+    rounded once to ``precision``; the input ``tau`` enters through the channel's input
+    gain ``b_hat`` (``Gamma_tau`` is b_hat times the paper's)."""
+    require_resolved(controller)
     out = []
     g = controller.pofc
     for j, channel in enumerate(CHANNELS):
         system = observer_system(g.order)
         gains = observer_gains(g.order, g.omega_o[j])
-        subs = {**dict(zip(system.lam, gains)), system.Lambda: _exact(g.Lambda[j])}
+        subs = {**dict(zip(system.lam, gains)), system.Lambda: _exact(g.Lambda[j]), system.b: _exact(g.b_hat[j])}
         rhs = sp.Matrix(system.rhs).subs(subs)
         F = rhs.jacobian(sp.Matrix(system.states))
         G = rhs.jacobian(sp.Matrix([system.e, system.tau]))
@@ -248,6 +259,42 @@ def discrete_observers(controller: ControllerSpec, precision: str = "double") ->
             gains=tuple(float(x) for x in gains), Phi=tuple(map(tuple, Phi)),
             Gamma_e=tuple(row[0] for row in Gamma), Gamma_tau=tuple(row[1] for row in Gamma),
         ))
+    return out
+
+
+@lru_cache(maxsize=None)
+def _observer_matrices(order: int):
+    """``(F, G)`` of one channel's continuous observer (``x' = F x + G [e, tau]``) as a
+    NumPy function of ``(lambda_0 .. lambda_{p+1}, Lambda, b_hat)``."""
+    system = observer_system(order)
+    rhs = sp.Matrix(system.rhs)
+    F = rhs.jacobian(sp.Matrix(system.states))
+    G = rhs.jacobian(sp.Matrix([system.e, system.tau]))
+    return sp.lambdify((*system.lam, system.Lambda, system.b), (F, G), "numpy")
+
+
+def approximate_observers(controller: ControllerSpec) -> list[DiscreteObserver]:
+    """The three channels' observers discretised in double precision (SciPy's ``expm``,
+    not the 50-digit exponential of :func:`discrete_observers`): for a design's search,
+    which closes the loop many times; what is emitted and certified is
+    :func:`discrete_observers`'s."""
+    import numpy as np
+    import scipy.linalg
+
+    require_resolved(controller)
+    g = controller.pofc
+    names = tuple(str(s) for s in observer_system(g.order).states)
+    out = []
+    for j, channel in enumerate(CHANNELS):
+        gains = tuple(float(x) for x in observer_gains(g.order, g.omega_o[j]))
+        F, G = (np.array(m, dtype=float) for m in _observer_matrices(g.order)(*gains, g.Lambda[j], g.b_hat[j]))
+        n = F.shape[0]
+        aug = np.zeros((n + 2, n + 2))
+        aug[:n, :n], aug[:n, n:] = F, G
+        E = scipy.linalg.expm(aug * controller.T_s)
+        out.append(DiscreteObserver(channel=channel, state_names=names, gains=gains,
+                                    Phi=tuple(map(tuple, E[:n, :n].tolist())),
+                                    Gamma_e=tuple(E[:n, n].tolist()), Gamma_tau=tuple(E[:n, n + 1].tolist())))
     return out
 
 
@@ -271,10 +318,13 @@ def pofc_step(model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
     is quantity-major (see :func:`pofc_state_layout`); ``w_hat`` is the disturbance
     estimate before the update (w1_hat, the paper's Fig. 4c). The virtual input is
     allocated by the minimum-norm right inverse (:class:`Allocation`), each motor
-    clipped to ``+-u_max``, and the observer is fed ``B(theta) u_clipped``. Only the
-    wheel geometry of the robot enters. The heading error is wrapped to (-pi, pi] and
+    clipped to ``+-u_max``, and the observer is fed ``B(theta) u_clipped``. Of the robot,
+    only the wheel geometry enters here; the input gain ``b_hat`` comes with ``controller``
+    (for "matched" and "centred" computed from the model by :mod:`omr_codegen.design`). The
+    heading error is wrapped to (-pi, pi] and
     theta reduced before sin/cos; the ZOH matrices are rounded once to ``precision``.
     """
+    require_resolved(controller)
     p = controller.pofc.order
     nst = p + 2
     alloc = allocation(model, robot) if alloc is None else alloc
@@ -289,8 +339,10 @@ def pofc_step(model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
     for j in range(3):
         gains = observer_gains(p, controller.pofc.omega_o[j])
         subs = {**dict(zip(system.lam, gains)), system.Lambda: _exact(controller.pofc.Lambda[j])}
-        # Eq. 12: tau = -K_d (d/dt e1_hat + Lambda e) - w1_hat, from the observer's rhs.
-        law = -_exact(controller.pofc.K_d[j]) * (system.rhs[0] + system.Lambda * system.e) - system.states[2]
+        # Eq. 12 with the input gain: tau = (-K_d (d/dt e1_hat + Lambda e) - w1_hat) / b_hat,
+        # d/dt e1_hat from the observer's rhs (b_hat = 1: the paper's law, bit for bit).
+        law = (-_exact(controller.pofc.K_d[j]) * (system.rhs[0] + system.Lambda * system.e)
+               - system.states[2]) / _exact(controller.pofc.b_hat[j])
         law = sp.expand(law.subs(subs))
         symbols = [system.e, *system.states]
         values = [e[j], *[xhat[3 * k + j] for k in range(nst)]]
@@ -353,7 +405,7 @@ GRAVITY = 9.80665
 
 #: The unmodeled effects' parameters of the plant kernel, after the robot's.
 PLANT_EFFECTS = ("tau_coulomb", "omega_coulomb", "c_roll", "v_roll", "payload_mass", "payload_inertia",
-                 "u_max", "u_deadband")
+                 "u_max", "u_deadband", "drive_gain")
 
 #: Each wheel's geometry parameters of the plant kernel: contact point (m), heading
 #: and roller angle (rad); ``wheel<i>_<name>``.
@@ -384,8 +436,9 @@ def plant_acceleration(model: RobotModel) -> tuple[sp.Matrix, sp.Matrix, dict[st
     body-frame velocity ``nu = T^T qdot`` (:data:`NU`): the same equations, with no
     trigonometry of theta inside them.
 
-    - voltage saturation at ``u_max`` and a symmetric driver dead band ``u_deadband``
-      (the inputs ``u`` here are the voltages *after* those, ``u_eff``);
+    - voltage saturation at ``u_max``, a symmetric driver dead band ``u_deadband`` and
+      the drivers' voltage gain ``drive_gain`` (volts at the motor per volt commanded: it
+      multiplies eq. 1's B; the inputs ``u`` here are the voltages *after* those, ``u_eff``);
     - Coulomb friction ``tau_coulomb`` at each motor shaft with a smooth sign,
       ``-tau_coulomb phidot / sqrt(phidot^2 + omega_coulomb^2)``, mapped to the pose
       through the rolling constraint (virtual power: ``Q = W^T tau``);
@@ -439,8 +492,8 @@ def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs") -> ca.Function:
     ``x = [x, y, theta, vx, vy, omega, phi1 .. phiN]`` (world frame; ``phi_i`` the
     true angle of motor shaft i, integrated from ``phidot = W(theta) qdot``, which
     feeds back into nothing: the pose evolves exactly as without it), ``p`` ordered as
-    :func:`plant_parameters`. The voltages ``u`` are saturated to ``u_max`` and passed
-    through the dead band ``u_deadband`` first; ``M(0) a = rhs`` is solved at run time
+    :func:`plant_parameters`. The voltages ``u`` are saturated to ``u_max``, passed
+    through the dead band ``u_deadband`` and scaled by ``drive_gain`` first; ``M(0) a = rhs`` is solved at run time
     in the body frame (:func:`plant_acceleration`), so the true robot's geometry and
     parameters are inputs, never baked in.
     """
@@ -453,7 +506,7 @@ def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs") -> ca.Function:
     p, flag = ca.SX.sym("p", len(names)), ca.SX.sym("payload_on")
     pv = {n: p[i] for i, n in enumerate(names)}
     u_sat, db = clip(u, pv["u_max"]), pv["u_deadband"]
-    u_db = [ca.if_else(u_sat[i] > db, u_sat[i] - db, ca.if_else(u_sat[i] < -db, u_sat[i] + db, 0))
+    u_db = [pv["drive_gain"] * ca.if_else(u_sat[i] > db, u_sat[i] - db, ca.if_else(u_sat[i] < -db, u_sat[i] + db, 0))
             for i in range(count)]
     geometry_syms, geometry_vals = [], []
     for i, (X, Y, A_, B_) in enumerate(geometry_symbols(count), start=1):

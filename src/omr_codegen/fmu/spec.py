@@ -163,6 +163,9 @@ def plant_spec(robot: RobotSpec) -> FmuSpec:
         _param("payload_time", 0.0, "s", "time at which the payload is added", None),
         _param("u_max", 24.0, "V", "motor voltage saturation", strict=True),
         _param("u_deadband", 0.0, "V", "symmetric dead band of the motor drivers"),
+        _param("drive_gain", 1.0, "", "the motor drivers' voltage gain: volts at the motor per volt commanded, "
+               "after saturation and dead band (a battery off its nominal voltage; it multiplies eq. 1's B)",
+               strict=True),
         _param("h_max", 1e-3, "s", f"largest internal RK4 step; a communication step needing more than "
                f"{MAX_STEPS_PER_CALL} of them is refused", strict=True, maximum=1e-3),
     ]
