@@ -1,16 +1,18 @@
 """The whole certificate of a robot and its controllers: the symbolic passivity
 properties of the derived model, the observer's error polynomial for each channel,
-and the numerical health of the constants that will be emitted.
+the numerical health of the constants that will be emitted, and the closed loop those
+constants make with the robot (:mod:`omr_codegen.closedloop`).
 
 ``verify`` prints it; ``generate`` and ``fmu`` refuse to emit unless it holds.
 """
 
 from __future__ import annotations
 
+from omr_codegen.closedloop import CLOSED_LOOP_CHECKS, analyse, closed_loop_checks
 from omr_codegen.health import numerical_health
 from omr_codegen.lower import Lowered, lower
 from omr_codegen.observer import verify_observer
-from omr_codegen.passivity import Certificate, certify
+from omr_codegen.passivity import Certificate, Check, certify
 from omr_codegen.spec import ControllerSpec, RobotSpec
 
 __all__ = ["certify_pipeline", "certify_inputs"]
@@ -18,8 +20,9 @@ __all__ = ["certify_pipeline", "certify_inputs"]
 
 def certify_pipeline(lowered: Lowered) -> Certificate:
     """Every check the pipeline relies on: the passivity of the model, the observer's
-    error polynomial per channel, and the numerical health of the lowered functions
-    (their model, robot and controller are ``lowered``'s).
+    error polynomial per channel, the numerical health of the lowered functions (their
+    model, robot and controller are ``lowered``'s) and, when those hold, the closed loop's
+    gate (the analysis rides along as ``closed_loop``).
 
     Returns a :class:`Certificate`; it holds only when every check holds.
     """
@@ -27,7 +30,17 @@ def certify_pipeline(lowered: Lowered) -> Certificate:
     cert = certify(lowered.model, lowered.robot)
     for channel, omega in zip(("x", "y", "theta"), controller.pofc.omega_o):
         cert = cert + verify_observer(controller.pofc.order, omega, channel=channel)
-    return cert + numerical_health(lowered)
+    model_holds = cert.holds
+    health = numerical_health(lowered)
+    cert = cert + health
+    if not (model_holds and health.checks[0].holds):
+        # the loop of constants that are not finite, or of a model that is not sound, says nothing:
+        # its checks fail (never vanish) and say why
+        why = "not analysed: " + ("the model's certificate fails" if not model_holds else
+                                  "the controller's constants are not finite")
+        return cert + Certificate(tuple(Check(name, False, why) for name in CLOSED_LOOP_CHECKS))
+    analysis = analyse(lowered)
+    return cert + Certificate(closed_loop_checks(lowered, analysis).checks, analysis)
 
 
 def certify_inputs(robot: RobotSpec, controller: ControllerSpec, precision: str = "double") -> Certificate:

@@ -33,9 +33,12 @@ class Check:
 
 @dataclass(frozen=True)
 class Certificate:
-    """A list of checks; it holds when every check holds."""
+    """A list of checks; it holds when every check holds. ``closed_loop`` carries the
+    closed-loop analysis its gate was decided on (:mod:`omr_codegen.closedloop`), when
+    the certificate has one, for ``verify`` and the stamp of generated files."""
 
     checks: tuple[Check, ...] = field(default_factory=tuple)
+    closed_loop: object = field(default=None, compare=False)
 
     @property
     def holds(self) -> bool:
@@ -46,7 +49,8 @@ class Certificate:
         return [c for c in self.checks if not c.holds]
 
     def __add__(self, other: "Certificate") -> "Certificate":
-        return Certificate(self.checks + other.checks)
+        loop = other.closed_loop if other.closed_loop is not None else self.closed_loop
+        return Certificate(self.checks + other.checks, loop)
 
     def as_dict(self) -> dict[str, object]:
         return {"holds": self.holds, "checks": [c.as_dict() for c in self.checks]}
