@@ -19,7 +19,7 @@ import time
 from typing import Any, Callable, Sequence
 
 from omr_codegen import __version__
-from omr_codegen.errors import ConfigError, OmrError, UsageError
+from omr_codegen.errors import ConfigError, DesignError, OmrError, UsageError
 from omr_codegen.fsutil import TMP_MARK, output_dir, scratch_directory
 
 PROG = "omr-codegen"
@@ -87,15 +87,27 @@ def _warn(line: str) -> None:
 
 class _Inputs:
     """The robot and controller a command works on, and each stage's product, computed
-    once on first use: robot spec -> model -> lowered functions -> certificate."""
+    once on first use: robot spec -> model -> controller (designed or resolved) ->
+    lowered functions -> certificate.
+
+    Without ``--controller-config``, the built-in paper robot gets the paper's gains
+    (the reproduction of its experiments) and any other robot gains designed for it
+    (:func:`omr_codegen.design.design_gains`); :attr:`controller_source` says which."""
 
     def __init__(self, args: argparse.Namespace):
+        from omr_codegen.pipeline import is_paper_robot
         from omr_codegen.spec import load_controller, load_robot
 
         self.robot = load_robot(getattr(args, "robot", None))
-        self.controller = load_controller(getattr(args, "controller_config", None))
+        path = getattr(args, "controller_config", None)
+        self._file = load_controller(path) if path is not None else None  # read (and refused) up front
+        self._design = path is None and not is_paper_robot(self.robot)
+        self.controller_source = (f"the controller file {path}" if path is not None else
+                                  "gains designed for this robot (no --controller-config; `omr-codegen gains "
+                                  "--design` prints them)" if self._design else
+                                  "the paper's gains (the built-in controller file, for the paper's robot)")
         self.precision = getattr(args, "precision", "double")
-        self._model = self._lowered = self._certificate = None
+        self._model = self._controller = self._lowered = self._certificate = None
 
     @property
     def model(self):
@@ -104,6 +116,22 @@ class _Inputs:
         if self._model is None:
             self._model = derive(self.robot)
         return self._model
+
+    @property
+    def T_s(self) -> float:
+        """The sample time (known before any design: a design keeps the built-in file's)."""
+        from omr_codegen.spec import load_controller
+
+        return (self._file or load_controller()).T_s
+
+    @property
+    def controller(self):
+        """The controller spec, its input gain in numbers (:func:`~omr_codegen.pipeline.default_controller`)."""
+        from omr_codegen.pipeline import default_controller
+
+        if self._controller is None:
+            self._controller = default_controller(self.model, self.robot, self._file)
+        return self._controller
 
     @property
     def lowered(self):
@@ -195,15 +223,35 @@ def cmd_derive(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    cert = _Inputs(args).certificate
+    inputs = _Inputs(args)
+    cert = inputs.certificate
+    loop = cert.closed_loop
     if args.json:
-        _print_json({**cert.as_dict(), "sha256": cert.digest()})
+        _print_json({**cert.as_dict(), "sha256": cert.digest(), "controller": inputs.controller.as_dict(),
+                     "controller_source": inputs.controller_source,
+                     "closed_loop": loop.as_dict() if loop is not None else None})
     else:
+        print(f"controller: {inputs.controller_source}")
+        print(f"  {_gains_text(inputs.controller)}\n")
         rows = [("check", "holds", "detail")]
         rows += [(c.name, "yes" if c.holds else "NO", c.detail) for c in cert.checks]
         print(_table(rows))
+        if loop is not None:
+            print("\n" + "\n".join(loop.lines()))
         print(f"\n{len(cert.checks) - len(cert.failures)} of {len(cert.checks)} checks hold")
     return 0 if cert.holds else 1
+
+
+def _gains_text(controller) -> str:
+    """A controller's gains on one line."""
+    g, r = controller.pofc, controller.rac
+
+    def vec(v) -> str:
+        return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+
+    return (f"POFC p = {g.order}, Lambda = {vec(g.Lambda)}, K_d = {vec(g.K_d)}, omega_o = {vec(g.omega_o)}, "
+            f"b_hat = {vec(g.b_hat)} ({g.rule()}); RAC K_p = {vec(r.K_p)}, K_d = {vec(r.K_d)}; "
+            f"T_s = {controller.T_s:g} s, u_max = {controller.u_max:g} V")
 
 
 def cmd_gains(args: argparse.Namespace) -> int:
@@ -213,6 +261,15 @@ def cmd_gains(args: argparse.Namespace) -> int:
     from omr_codegen.observer import observer_gains, verify_observer
     from omr_codegen.spec import MAX_OBSERVER_ORDER
 
+    if args.design:
+        return _design(args)
+    for name, given in (("--robot", args.robot), ("--controller-config", args.controller_config),
+                        ("--out", args.out)):
+        if given is not None:
+            raise ConfigError(name, given, "only with --design (the observer gains need just --order and --omega)")
+    for name, given in (("--order", args.order), ("--omega", args.omega)):
+        if given is None:
+            raise ConfigError(name, "<missing>", "an option of `gains` (or --design, which designs every gain)")
     order = _bounded_int("--order", args.order, MAX_OBSERVER_ORDER)
     omega = _positive_float("--omega", args.omega)
     gains = observer_gains(order, omega)
@@ -237,6 +294,53 @@ def cmd_gains(args: argparse.Namespace) -> int:
         for c in cert.checks:
             print(f"{'holds' if c.holds else 'FAILS'}: {c.name}: {c.detail}")
     return 0 if cert.holds else 1
+
+
+def _design(args: argparse.Namespace) -> int:
+    """``gains --design``: the controller file designed for ``--robot`` (T_s and u_max
+    from ``--controller-config``), printed or written to ``--out DIR/controller.toml``."""
+    from omr_codegen.design import controller_toml, design_gains
+    from omr_codegen.fsutil import publish
+    from omr_codegen.spec import load_controller, load_robot
+
+    for name, given in (("--order", args.order), ("--omega", args.omega)):
+        if given is not None:
+            raise ConfigError(name, given, "no --order or --omega with --design (it designs them)")
+    robot = load_robot(args.robot)
+    base = load_controller(args.controller_config) if args.controller_config is not None else None
+    out = output_dir(args.out, "") if args.out is not None else None
+    from omr_codegen.model import derive
+
+    design = design_gains(derive(robot), robot, base)
+    robot_where = args.robot if args.robot is not None else "<built-in robot.toml>"
+    base_where = args.controller_config if args.controller_config is not None else "<built-in controller.toml>"
+    text = controller_toml(design, robot_where, robot.digest(), base_where)
+    gate = design.analysis.window is not None and design.analysis.window.contains(*_gate())
+    if not gate:
+        raise DesignError(f"no design found whose closed loop is stable for g in [{_gate()[0]:g}, {_gate()[1]:g}] "
+                          f"({'; '.join(design.misses)})")
+    for miss in design.misses:
+        _warn(f"the design misses its target: {miss}")
+    if args.json:
+        _print_json({"controller": design.controller.as_dict(), "reasons": design.reasons, "tried": list(design.tried),
+                     "target": {"window": design.target.window, "damping": design.target.damping,
+                                "decay": design.target.decay},
+                     "meets_target": design.meets_target, "misses": list(design.misses),
+                     "closed_loop": design.analysis.as_dict(), "controller_toml": text})
+    elif out is None:
+        sys.stdout.write(text)
+    if out is not None:
+        published = publish({"controller.toml": text}, out, stage="gains", force=args.force, prune=False,
+                            about={"generator": f"{PROG} {__version__}", "robot": robot.digest()})
+        if not args.json:
+            print(f"wrote {published.root / 'controller.toml'}")
+    return 0
+
+
+def _gate() -> tuple[float, float]:
+    from omr_codegen.closedloop import GATE
+
+    return GATE
 
 
 def cmd_generate(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> int:
@@ -308,8 +412,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if out is not None and (TMP_MARK in name or len(name.encode()) > 255 or name.startswith(".omr-")):
         raise ConfigError("--scenario", args.scenario, "a file name that makes a plain CSV name (no '.omr-' "
                           "prefix or '.omr-tmp-', at most 255 bytes with the controller's name)")
-    sample_count(scenario.duration, inputs.controller.T_s)
-    check_sampling(scenario, inputs.controller.T_s)
+    sample_count(scenario.duration, inputs.T_s)
+    check_sampling(scenario, inputs.T_s)
     for line in scenario.warnings:
         _warn(line)
     with scratch_directory("simulate") as scratch:
@@ -494,9 +598,18 @@ def build_parser() -> argparse.ArgumentParser:
     precision_opt(p, "whose numerical health is checked")
     p.set_defaults(func=cmd_verify)
 
-    p = sub.add_parser("gains", help="GPI observer gains for an order and a pole location")
-    p.add_argument("--order", required=True, metavar="P", help="observer order p, 1 to 8")
-    p.add_argument("--omega", required=True, metavar="W", help="pole location omega > 0 (rad/s)")
+    p = sub.add_parser("gains", help="GPI observer gains for an order and a pole location; with --design, every "
+                       "POFC and RAC gain designed from the robot's model")
+    p.add_argument("--order", metavar="P", help="observer order p, 1 to 8 (without --design)")
+    p.add_argument("--omega", metavar="W", help="pole location omega > 0 (rad/s; without --design)")
+    p.add_argument("--design", action="store_true", help="design the controller file for --robot: input gain, "
+                   "observer order and bandwidths, K_d and a bandwidth-matched RAC, each with its reason")
+    robot_opt(p)
+    p.add_argument("--controller-config", metavar="FILE", help="with --design: the file whose T_s and u_max to "
+                   "keep (default: the built-in one's)")
+    p.add_argument("--out", metavar="DIR", help="with --design: write DIR/controller.toml instead of printing it")
+    p.add_argument("--force", action="store_true", help="overwrite a controller.toml there that the tool did "
+                   "not write")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_gains)
 

@@ -12,7 +12,8 @@ Exit statuses (one convention for every verb, documented in the README):
 
 from __future__ import annotations
 
-__all__ = ["OmrError", "ConfigError", "ModelError", "CertificateError", "BuildError", "FmuError", "UsageError"]
+__all__ = ["OmrError", "ConfigError", "ModelError", "CertificateError", "DesignError", "BuildError", "FmuError",
+           "UsageError"]
 
 
 class OmrError(Exception):
@@ -58,6 +59,19 @@ class CertificateError(OmrError):
         return (f"certificate fails ({len(self.failing)} check{'s' if len(self.failing) != 1 else ''}: "
                 f"{'; '.join(self.failing)}); nothing written. See `omr-codegen verify`; {self.override} "
                 "emits anyway, for experiments")
+
+
+class DesignError(OmrError):
+    """``gains --design`` found no gains whose closed loop passes the certificate's gate."""
+
+    exit_status = 1
+
+    def __init__(self, message: str):
+        self.message = message
+        super().__init__("design", message, "a closed loop that passes the gate")
+
+    def line(self) -> str:
+        return f"{self.message}; nothing written"
 
 
 class BuildError(OmrError):

@@ -17,14 +17,37 @@ from typing import Any
 
 from omr_codegen.certificate import certify_pipeline
 from omr_codegen.lower import Lowered, lower
-from omr_codegen.model import derive
+from omr_codegen.model import RobotModel, derive
 from omr_codegen.spec import ControllerSpec, RobotSpec
 
 
-def lowered_for(robot: RobotSpec, controller: ControllerSpec, precision: str = "double") -> Lowered:
-    """``robot``'s model (derivation cached per layout) lowered with ``controller`` for C
-    of ``precision``."""
-    return lower(derive(robot), robot, controller, precision)
+def is_paper_robot(robot: RobotSpec) -> bool:
+    """Whether ``robot`` is the built-in paper robot (by its values, wherever it was read from)."""
+    from omr_codegen.spec import load_robot
+
+    return robot.digest() == load_robot().digest()
+
+
+def default_controller(model: RobotModel, robot: RobotSpec, controller: ControllerSpec | None = None) -> ControllerSpec:
+    """The controller a verb uses for ``robot`` (derived as ``model``): ``controller`` (a
+    file's) with its input gain resolved; without one, the paper's gains for the paper's
+    robot (the reproduction of its experiments), and gains designed for any other robot
+    (:func:`omr_codegen.design.design_gains`)."""
+    from omr_codegen.design import design_gains, resolve_controller
+    from omr_codegen.spec import load_controller
+
+    if controller is None:
+        if not is_paper_robot(robot):
+            return design_gains(model, robot).controller
+        controller = load_controller()
+    return resolve_controller(model, robot, controller)
+
+
+def lowered_for(robot: RobotSpec, controller: ControllerSpec | None = None, precision: str = "double") -> Lowered:
+    """``robot``'s model (derivation cached per layout) lowered with ``controller`` (its
+    input gain resolved; None: :func:`default_controller`) for C of ``precision``."""
+    model = derive(robot)
+    return lower(model, robot, default_controller(model, robot, controller), precision)
 
 
 def generated_stages(T_s: float) -> dict[str, Any]:
@@ -50,14 +73,14 @@ def generate_tree(lowered: Lowered, certificate, out_dir: str | Path, **options:
     return generate(lowered, certificate, out_dir, stages=generated_stages(lowered.controller.T_s), **options)
 
 
-def generate_for(robot: RobotSpec, controller: ControllerSpec, out_dir: str | Path, *, precision: str = "double",
+def generate_for(robot: RobotSpec, controller: ControllerSpec | None, out_dir: str | Path, *, precision: str = "double",
                  **options: Any):
     """Derive, lower, certify and generate in one call."""
     lowered = lowered_for(robot, controller, precision)
     return generate_tree(lowered, certify_pipeline(lowered), out_dir, **options)
 
 
-def build_fmus_for(robot: RobotSpec, controller: ControllerSpec, out_dir: str | Path, *,
+def build_fmus_for(robot: RobotSpec, controller: ControllerSpec | None, out_dir: str | Path, *,
                    precision: str = "double", **options: Any):
     """Derive, lower, certify and build the three FMUs into ``out_dir``."""
     from omr_codegen.fmu import build_fmus
@@ -66,12 +89,12 @@ def build_fmus_for(robot: RobotSpec, controller: ControllerSpec, out_dir: str | 
     return build_fmus(lowered, certify_pipeline(lowered), out_dir, **options)
 
 
-def compile_fmus_for(robot: RobotSpec, controller: ControllerSpec, work: Path,
+def compile_fmus_for(robot: RobotSpec, controller: ControllerSpec | None, work: Path,
                      only: tuple[str, ...] | None = None, precision: str = "double") -> dict[str, Path]:
     """Derive, lower, certify and compile the FMUs in the scratch directory ``work``."""
     from omr_codegen.emit import make_stamp
     from omr_codegen.fmu import compile_fmus
 
     lowered = lowered_for(robot, controller, precision)
-    stamp = make_stamp(robot, controller, certify_pipeline(lowered), precision)
+    stamp = make_stamp(robot, lowered.controller, certify_pipeline(lowered), precision)
     return compile_fmus(lowered, stamp, work, only)

@@ -479,11 +479,13 @@ def _input_gain(table: Mapping[str, Any], where: str) -> tuple["str | Vec3", "Ve
         return raw, (PAPER_INPUT_GAIN if raw == "paper" else None)
     if not isinstance(raw, list) or len(raw) != 3:
         raise ConfigError("pofc.input_gain", raw, expected, where)
-    values = _vector(table, "input_gain", where, prefix="pofc.")
-    for i, v in enumerate(values):
-        if not ROBOT_RANGE[0] <= v <= ROBOT_RANGE[1]:
+    values = []
+    for i, v in enumerate(raw):
+        number_ = float(v) if isinstance(v, (int, float, Decimal)) and not isinstance(v, bool) else math.nan
+        if not (math.isfinite(number_) and ROBOT_RANGE[0] <= number_ <= ROBOT_RANGE[1]):
             raise ConfigError(f"pofc.input_gain[{i}]", v, expected, where)
-    return values, values
+        values.append(number_)
+    return tuple(values), tuple(values)  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
