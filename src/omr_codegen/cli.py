@@ -95,8 +95,7 @@ class _Inputs:
     (:func:`omr_codegen.design.design_gains`); :attr:`controller_source` says which."""
 
     def __init__(self, args: argparse.Namespace):
-        from omr_codegen.pipeline import is_paper_robot
-        from omr_codegen.spec import load_controller, load_robot
+        from omr_codegen.spec import is_paper_robot, load_controller, load_robot
 
         self.robot = load_robot(getattr(args, "robot", None))
         path = getattr(args, "controller_config", None)
@@ -416,6 +415,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     check_sampling(scenario, inputs.T_s)
     for line in scenario.warnings:
         _warn(line)
+    headroom = _headroom(inputs, scenario, args.payload, args.allow_saturation)
     with scratch_directory("simulate") as scratch:
         fmus = _fmus_for(inputs, args, scratch)
         run = simulate(scenario, args.controller, fmus, payload=args.payload)
@@ -425,7 +425,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 about={"generator": f"{PROG} {__version__}"})
     if args.json:
         _print_json({"scenario": scenario.name, "controller": args.controller,
-                     "payload": bool(args.payload and scenario.payload),
+                     "payload": bool(args.payload and scenario.payload), "headroom": headroom.as_dict(),
                      "windows": [w.as_dict() for w in windows]})
         return 0
     rows = [("window", "t (s)", "IAE_xy (m)", "IAE_theta (rad)", "MAE_xy (m)", "MAE_theta (rad)")]
@@ -436,6 +436,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if out is not None:
         print(f"wrote {Path(out) / name}")
     return 0
+
+
+def _headroom(inputs: _Inputs, scenario, payload: bool, allow: bool):
+    """The voltage ``scenario``'s reference needs on the robot: refused when beyond u_max
+    (:class:`~omr_codegen.actuator.SaturationError`), or a warning with ``allow``."""
+    from omr_codegen.actuator import check_headroom, required_voltages
+
+    headroom = required_voltages(inputs.lowered, scenario, payload=payload)
+    warning = check_headroom(headroom, allow)
+    if warning:
+        _warn(warning)
+    return headroom
 
 
 def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: Any = None) -> int:
@@ -449,9 +461,16 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
     def progress(line: str) -> None:
         print(f"  {line}", file=sys.stderr, flush=True)
 
+    import dataclasses
+
+    from omr_codegen.design import bandwidth_matched_rac
+    from omr_codegen.report import report_scenarios
+
     inputs = inputs or _Inputs(args)
     out = output_dir(args.out, DEFAULT_REPORT_DIR)
     studies = load_studies(getattr(args, "study", None) or [], inputs.robot)  # before anything is built
+    for scenario in report_scenarios():
+        _headroom(inputs, scenario, True, args.allow_saturation)
     with scratch_directory("report") as scratch:
         fmus = fmus or _fmus_for(inputs, args, scratch)
         kd0 = inputs.lowered_for(inputs.controller.with_pofc(K_d=(0.0, 0.0, 0.0)))
@@ -460,8 +479,15 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
         kd0_fmu = compile_fmus(kd0, make_stamp(inputs.robot, kd0.controller, kd0_cert, kd0.precision),
                                Path(scratch) / "kd0",
                                only=("omr_pofc",))["omr_pofc"]
-        result = make_report(inputs.model, inputs.robot, inputs.controller, fmus, kd0_fmu, out, force=args.force,
-                             progress=progress, studies=studies)
+        matched = inputs.lowered_for(dataclasses.replace(inputs.controller,
+                                                         rac=bandwidth_matched_rac(inputs.controller.pofc.Lambda)))
+        matched_cert = certify_pipeline(matched)
+        require_certificate(matched_cert, args.allow_uncertified)
+        matched_fmu = compile_fmus(matched, make_stamp(inputs.robot, matched.controller, matched_cert,
+                                                       matched.precision), Path(scratch) / "rac_matched",
+                                   only=("omr_rac",))["omr_rac"]
+        result = make_report(inputs.model, inputs.robot, inputs.controller, fmus, kd0_fmu, matched_fmu, out,
+                             force=args.force, progress=progress, studies=studies)
     embedded = f"; {len(studies)} stud{'y' if len(studies) == 1 else 'ies'} embedded" if studies else ""
     print(f"wrote {result.root / 'report.md'} ({len(result.files)} files{embedded})")
     return 0
@@ -570,6 +596,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--allow-uncertified", action="store_true",
                        help="emit even when the certificate fails (for experiments)")
 
+    def saturation_opt(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--allow-saturation", action="store_true",
+                       help="run a reference that needs more than u_max (checked before any run: the voltage the "
+                       "robot needs to follow it) with a warning, instead of refusing it")
+
     def precision_opt(p: argparse.ArgumentParser, what: str) -> None:
         from omr_codegen.precision import PRECISIONS
 
@@ -648,6 +679,7 @@ def build_parser() -> argparse.ArgumentParser:
     gate_opt(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     precision_opt(p, "inside the controller FMU")
+    saturation_opt(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("report", help="reproduce the paper's Tables 2 and 3 and Figs. 4, 6, 7 as one report")
@@ -658,6 +690,7 @@ def build_parser() -> argparse.ArgumentParser:
     gate_opt(p)
     p.add_argument("--study", action="append", metavar="DIR", help="embed the finished study in DIR (the --out of "
                    "`omr-codegen study`, of this robot): its headline figures, parameters and plots; repeatable")
+    saturation_opt(p)
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("study", help="a robustness study: many co-simulations over uncertain robots, on Dask")
@@ -677,6 +710,7 @@ def build_parser() -> argparse.ArgumentParser:
     controller_opt(p)
     out_opt(p, "the working directory: generated/, build/controller/, build/fmu/, report/ under it")
     gate_opt(p)
+    saturation_opt(p)
     p.set_defaults(func=cmd_all)
     return parser
 

@@ -486,7 +486,7 @@ def plant_acceleration(model: RobotModel) -> tuple[sp.Matrix, sp.Matrix, dict[st
     return M0.applyfunc(sp.expand), rhs, sym, on, u_eff
 
 
-def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs") -> ca.Function:
+def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs", equations: tuple | None = None) -> ca.Function:
     """The plant's right-hand side ``(x[6+N], u[N], p[NP], payload_on) -> xdot[6+N]``.
 
     ``x = [x, y, theta, vx, vy, omega, phi1 .. phiN]`` (world frame; ``phi_i`` the
@@ -499,7 +499,7 @@ def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs") -> ca.Function:
     """
     from omr_codegen.model import geometry_symbols
 
-    M0, rhs, sym, on, u_eff = plant_acceleration(model)
+    M0, rhs, sym, on, u_eff = plant_acceleration(model) if equations is None else equations
     count = len(u_eff)
     names = plant_parameters(count)
     x, u = ca.SX.sym("x", plant_state_size(count)), ca.SX.sym("u", count)
@@ -538,10 +538,10 @@ def plant_state_size(count: int) -> int:
     return 6 + count
 
 
-def plant_rk4(model: RobotModel, name: str = "omr_plant_kernel") -> ca.Function:
+def plant_rk4(model: RobotModel, name: str = "omr_plant_kernel", equations: tuple | None = None) -> ca.Function:
     """One classical RK4 step of :func:`plant_rhs` with ``u`` held:
     ``(x[6+N], u[N], p[NP], payload_on, h) -> x_next[6+N]``."""
-    xdot = plant_rhs(model)
+    xdot = plant_rhs(model, equations=equations)
     count, n_p = xdot.size1_in(1), xdot.size1_in(2)
     x, u = ca.SX.sym("x", plant_state_size(count)), ca.SX.sym("u", count)
     p, flag, h = ca.SX.sym("p", n_p), ca.SX.sym("payload_on"), ca.SX.sym("h")
@@ -636,7 +636,12 @@ class Lowered:
 
     @cached_property
     def plant(self) -> PlantKernels:
-        return plant_kernels(plant_rk4(self.model))
+        return plant_kernels(plant_rk4(self.model, equations=self.plant_equations))
+
+    @cached_property
+    def plant_equations(self) -> tuple:
+        """:func:`plant_acceleration` of the model (the plant's equations, symbolic)."""
+        return plant_acceleration(self.model)
 
     @property
     def wheel_count(self) -> int:

@@ -21,20 +21,13 @@ from omr_codegen.model import RobotModel, derive
 from omr_codegen.spec import ControllerSpec, RobotSpec
 
 
-def is_paper_robot(robot: RobotSpec) -> bool:
-    """Whether ``robot`` is the built-in paper robot (by its values, wherever it was read from)."""
-    from omr_codegen.spec import load_robot
-
-    return robot.digest() == load_robot().digest()
-
-
 def default_controller(model: RobotModel, robot: RobotSpec, controller: ControllerSpec | None = None) -> ControllerSpec:
     """The controller a verb uses for ``robot`` (derived as ``model``): ``controller`` (a
     file's) with its input gain resolved; without one, the paper's gains for the paper's
     robot (the reproduction of its experiments), and gains designed for any other robot
     (:func:`omr_codegen.design.design_gains`)."""
     from omr_codegen.design import design_gains, resolve_controller
-    from omr_codegen.spec import load_controller
+    from omr_codegen.spec import is_paper_robot, load_controller
 
     if controller is None:
         if not is_paper_robot(robot):

@@ -18,12 +18,13 @@ import numpy as np
 
 from omr_codegen import __version__
 from omr_codegen.cosim import Run, signals, simulate
+from omr_codegen.design import bandwidth_matched_rac
 from omr_codegen.errors import ConfigError
 from omr_codegen.fsutil import publish, read_tree, scratch_directory, write_text
 from omr_codegen.metrics import Indices, run_indices
 from omr_codegen.scenarios import Scenario, load_scenario
 from omr_codegen.model import Q, RobotModel
-from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
+from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest, is_paper_robot
 from omr_codegen.study_analysis import INDEX_UNITS, FinishedStudy, gains_by_name, gains_text, number_text, \
     read_study, sensing_text, value_text
 
@@ -48,12 +49,15 @@ class RunSpec:
     controller: str
     payload: bool = True
     zero_damping: bool = False
+    matched_rac: bool = False
 
     @property
     def label(self) -> str:
         name = "POFC" if self.controller == "pofc" else "RAC"
         if self.zero_damping:
             name += " (K_d = 0)"
+        if self.controller == "rac":
+            name += " (bandwidth-matched)" if self.matched_rac else " (the controller file's gains)"
         if self.scenario == "lemniscate":
             name += ", with payload" if self.payload else ", without payload"
         return f"{self.scenario}: {name}"
@@ -67,7 +71,18 @@ RUNS = (
     RunSpec("lemniscate_W_rac", "lemniscate", "rac", payload=True),
     RunSpec("lemniscate_WT_rac", "lemniscate", "rac", payload=False),
     RunSpec("circle_pofc_kd0", "circle", "pofc", zero_damping=True),
+    RunSpec("circle_rac_matched", "circle", "rac", matched_rac=True),
+    RunSpec("lemniscate_W_rac_matched", "lemniscate", "rac", payload=True, matched_rac=True),
+    RunSpec("lemniscate_WT_rac_matched", "lemniscate", "rac", payload=False, matched_rac=True),
 )
+
+#: The shipped scenarios the report runs.
+REPORT_SCENARIOS = ("circle", "lemniscate")
+
+
+def report_scenarios() -> list[Scenario]:
+    """The scenarios :func:`make_report` runs (for the checks made before it starts)."""
+    return [load_scenario(name) for name in REPORT_SCENARIOS]
 
 
 @dataclass
@@ -94,31 +109,26 @@ def write_run_csv(run: Run, path: Path) -> None:
     write_text(path, run_csv(run))
 
 
-def is_paper_robot(robot: RobotSpec) -> bool:
-    """Is ``robot`` the paper's prototype (the built-in robot file's values)? Only then
-    does the report set the paper's hardware numbers and prose beside the simulation."""
-    from omr_codegen.spec import load_robot
-
-    return robot.as_dict() == load_robot().as_dict()
-
-
 def make_report(model: RobotModel, robot: RobotSpec, controller: ControllerSpec, fmus: Mapping[str, Path],
-                kd0_pofc_fmu: Path, out_dir: str | Path = DEFAULT_REPORT_DIR, *, force: bool = False,
-                progress: Callable[[str], None] | None = None,
+                kd0_pofc_fmu: Path, matched_rac_fmu: Path, out_dir: str | Path = DEFAULT_REPORT_DIR, *,
+                force: bool = False, progress: Callable[[str], None] | None = None,
                 studies: Sequence[FinishedStudy] = ()) -> ReportResult:
-    """Run the report's seven co-simulations and write CSV, PNG and ``report.md``.
+    """Run the report's co-simulations (:data:`RUNS`) and write CSV, PNG and ``report.md``.
 
     ``model`` is the model derived for ``robot`` (its numbers enter the prose); ``fmus`` are the built plant, POFC and RAC FMUs for ``robot`` and ``controller``
     (:func:`omr_codegen.fmu.build_fmus`); ``kd0_pofc_fmu`` is the POFC FMU with
-    ``K_d = 0``. ``studies`` (:func:`load_studies`) are embedded as the section
+    ``K_d = 0`` and ``matched_rac_fmu`` the RAC FMU at POFC's bandwidth
+    (:func:`omr_codegen.design.bandwidth_matched_rac`), so RAC is compared at its
+    paper gains and at fair ones. ``studies`` (:func:`load_studies`) are embedded as the section
     "Robustness studies", their figures copied under ``studies/NAME/``. Everything is
     written into a scratch directory and then published into ``out_dir`` (only files
     the tool owns are replaced; ``force`` overwrites others).
     """
 
     say = progress or (lambda _: None)
-    scenarios = {name: load_scenario(name) for name in ("circle", "lemniscate")}
+    scenarios = {sc.name: sc for sc in report_scenarios()}
     kd0 = {**fmus, "omr_pofc": kd0_pofc_fmu}
+    matched = {**fmus, "omr_rac": matched_rac_fmu}
     with scratch_directory("report") as scratch:
         tmp = Path(scratch)
         runs: dict[str, Run] = {}
@@ -126,7 +136,8 @@ def make_report(model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
         for i, spec in enumerate(RUNS, 1):
             scenario = scenarios[spec.scenario]
             start = time.perf_counter()
-            runs[spec.key] = simulate(scenario, spec.controller, kd0 if spec.zero_damping else fmus, spec.payload)
+            which = kd0 if spec.zero_damping else matched if spec.matched_rac else fmus
+            runs[spec.key] = simulate(scenario, spec.controller, which, spec.payload)
             wall = time.perf_counter() - start
             result.wall_time[spec.key], result.robot_time[spec.key] = wall, scenario.duration
             result.indices[spec.key] = run_indices(runs[spec.key].data, scenario.all_windows())
@@ -291,6 +302,11 @@ def _span(scenario: Scenario, name: str) -> str:
 def _gain(values: tuple[float, ...]) -> str:
     """One number when every channel has it, else the list."""
     return f"{values[0]:g}" if len(set(values)) == 1 else "[" + ", ".join(f"{v:g}" for v in values) + "]"
+
+
+def _slowest_pole(rac: Any) -> float:
+    """The slowest error pole of RAC's ``edd + K_d edot + K_p e = 0`` over the channels, 1/s."""
+    return min(min(abs(r.real) for r in np.roots([1.0, rac.K_d[j], rac.K_p[j]])) for j in range(3))
 
 
 def _hardware_ratios() -> tuple[float, float]:
@@ -503,7 +519,7 @@ def _robot_line(robot: RobotSpec) -> str:
 def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list[tuple[str, str]],
              model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
              studies: Sequence[FinishedStudy] = ()) -> str:
-    """The report page. For a robot other than the paper's (:func:`is_paper_robot`),
+    """The report page. For a robot other than the paper's (:func:`~omr_codegen.spec.is_paper_robot`),
     the paper's hardware rows and its hardware discussion are left out; ``studies``
     make the section "Robustness studies" (:func:`study_section`)."""
     ix = result.indices
@@ -515,8 +531,14 @@ def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list
              "Plant FMU (derived eq. 1 + unmodeled effects) driven by the generated controller FMUs through "
              f"FMPy; every figure and table gives its time window. {source}", ""]
     g = controller.pofc
+    matched = bandwidth_matched_rac(g.Lambda)
+    rac_file = f"K_p = {_gain(controller.rac.K_p)}, K_d = {_gain(controller.rac.K_d)}"
+    rac_matched = f"bandwidth-matched: K_p = {_gain(matched.K_p)}, K_d = {_gain(matched.K_d)}"
     lines += [f"POFC: order {g.order}, Lambda = {list(g.Lambda)}, K_d = {list(g.K_d)}, omega_o = "
-              f"{list(g.omega_o)}; RAC: K_p = {list(controller.rac.K_p)}, K_d = {list(controller.rac.K_d)}; "
+              f"{list(g.omega_o)}, input gain b_hat = {list(g.b_hat)} ({g.rule()}); RAC, twice: with the "
+              f"controller file's gains ({rac_file}: its slowest error pole at {_slowest_pole(controller.rac):.2g} "
+              f"1/s) and at POFC's bandwidth ({rac_matched}: a double pole at Lambda, "
+              "`omr_codegen.design.bandwidth_matched_rac`), so that RAC is also compared at fair gains; "
               f"T_s = {controller.T_s:g} s, u_max = {controller.u_max:g} V; {_robot_line(robot)}.", ""]
     for name, sc in scenarios.items():
         payload = (f"; payload {sc.payload['mass']:g} kg, {sc.payload['inertia']:g} kg m^2 at "
@@ -534,7 +556,9 @@ def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list
               f"IAE over the whole run ({_span(circle, WHOLE_RUN)}); MAE over the steady-state window "
               f"({_span(circle, STEADY)}, chosen: {chosen}).", "",
               "| | IAE_xy (m) | IAE_theta (rad) | MAE_xy (m) | MAE_theta (rad) |", "|---|---|---|---|---|"]
-    for key, label in (("circle_rac", "RAC"), ("circle_pofc", "POFC"), ("circle_pofc_kd0", "POFC, K_d = 0")):
+    rac_rows = (("rac", f"RAC, {rac_file}"), ("rac_matched", f"RAC, {rac_matched}"))
+    for key, label in (*((f"circle_{k}", lab) for k, lab in rac_rows), ("circle_pofc", "POFC"),
+                       ("circle_pofc_kd0", "POFC, K_d = 0")):
         w, s = _by_name(ix[key], WHOLE_RUN), _by_name(ix[key], STEADY)
         lines.append(f"| {label} (sim) | {_f(w.IAE_xy)} | {_f(w.IAE_theta)} | {_f(s.MAE_xy)} | {_f(s.MAE_theta)} |")
     for key, label in (("rac", "RAC"), ("pofc", "POFC")) if paper else ():
@@ -546,7 +570,7 @@ def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list
               f"{_span(lem, AFTER_PAYLOAD)}.", "",
               "| | IAE_xy WT | IAE_xy W | IAE_theta WT | IAE_theta W | MAE_xy WT | MAE_xy W | MAE_theta WT | "
               "MAE_theta W |", "|---|---|---|---|---|---|---|---|---|"]
-    for ctrl, label in (("rac", "RAC"), ("pofc", "POFC")):
+    for ctrl, label in (*rac_rows, ("pofc", "POFC")):
         wt, w = (_by_name(ix[f"lemniscate_{k}_{ctrl}"], AFTER_PAYLOAD) for k in ("WT", "W"))
         vals = (wt.IAE_xy, w.IAE_xy, wt.IAE_theta, w.IAE_theta, wt.MAE_xy, w.MAE_xy, wt.MAE_theta, w.MAE_theta)
         lines.append(f"| {label} (sim) | " + " | ".join(_f(v) for v in vals) + " |")

@@ -409,6 +409,11 @@ def load_robot(path: str | Path | None = None) -> RobotSpec:
     return RobotSpec.from_table(table, where)
 
 
+def is_paper_robot(robot: RobotSpec) -> bool:
+    """Whether ``robot`` is the built-in paper robot, by its values (wherever it was read from)."""
+    return robot.as_dict() == load_robot().as_dict()
+
+
 def robot_text(path: str | Path | None = None) -> str:
     """The text of a robot file after validating it (the built-in one by default)."""
     table, text, where = read_toml(path, DEFAULT_ROBOT, "--robot", exact=True)
