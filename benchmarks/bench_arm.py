@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 import closed_loop  # noqa: E402
-from omr_codegen import target  # noqa: E402
+from omr_codegen import design, target  # noqa: E402
 from omr_codegen.certificate import certify_inputs  # noqa: E402
 from omr_codegen.pipeline import generate_for  # noqa: E402
 from omr_codegen.model import derive  # noqa: E402
@@ -99,6 +99,22 @@ def main() -> int:
                             _check("worst step / worst bare CasADi step", round(ratio, 3), TARGET_RATIO),
                         ]
                         worst = int(api.instructions.max())
+        # The same POFC with a non-unit input gain (the paper robot's matched b_hat): only the
+        # observer's input column and the law's scale change, so its cost must stay within 1.1x.
+        matched = design.resolve_controller(derive(robot), robot, controller.with_pofc(input_gain="matched",
+                                                                                        b_hat=None))
+        gen = work / "matched"
+        generate_for(robot, matched, gen, precision="single")
+        exe = closed_loop.build(gen / "controller", work / "loop-matched")
+        rec = closed_loop.run(exe, robot, matched, scenario, args.hour_steps * controller.T_s, work / "loop-matched")
+        build = target.cross_build(gen / "controller", work / "arm-matched", "cortex-m4f", ())
+        emu = target.Emulator(build.elf, "cortex-m4f")
+        api = target.measure_pofc(emu, rec.q[:args.hour_steps], rec.q_d[:args.hour_steps], "single", nx)
+        rows.append((f"POFC, b_hat {list(matched.pofc.b_hat)}", "single", "cortex-m4f", f"{args.hour_steps}",
+                     f"{api.instructions.max()}", f"{np.median(api.instructions):.0f}",
+                     *(f"{v}" for v in build.sizes["omr_pofc.o"]), f"{api.stack}", ""))
+        checks.append(_check("worst step with a non-unit input gain / with b_hat = 1",
+                             round(api.instructions.max() / worst, 3), 1.1))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:
         print("  ".join(c.rjust(w) if i >= 3 else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip())

@@ -1,5 +1,6 @@
 """ns per omr_pofc_step at -O2 over 1e6 steps, against the NumPy reference step and
-the CasADi Function called from Python, measured in the same run (issue 3).
+the CasADi Function called from Python, measured in the same run (issue 3); the step
+with a non-unit input gain against the paper's b_hat = 1 (issue 17: <= 1.1x).
 
 Targets: <= 70 ns per step, >= 1000x the NumPy step. Also prints .text sizes. This
 machine is shared, so each figure is the median of REPEATS runs, with the best beside it.
@@ -19,6 +20,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
+from omr_codegen import design  # noqa: E402
+from omr_codegen.model import derive  # noqa: E402
 from omr_codegen.pipeline import generate_for, lowered_for  # noqa: E402
 from omr_codegen.spec import load_controller, load_robot  # noqa: E402
 from reference import PofcReference  # noqa: E402
@@ -90,16 +93,20 @@ def step_times(source: Path, tmp: Path) -> list[list[float]]:
 
 def main() -> int:
     robot, controller = load_robot(), load_controller()
+    matched = design.resolve_controller(derive(robot), robot, controller.with_pofc(input_gain="matched", b_hat=None))
     with tempfile.TemporaryDirectory() as tmp:
         four = Path(tmp) / "ssl"
-        generate_for(load_robot(EXAMPLES / "ssl.toml"), controller, four)
-        # interleave the two builds' repeats so machine load hits both alike
-        runs, runs4 = [], []
-        (Path(tmp) / "a").mkdir()
-        (Path(tmp) / "b").mkdir()
+        generate_for(load_robot(EXAMPLES / "ssl.toml"), None, four)  # the SSL robot's designed gains
+        gain = Path(tmp) / "matched"
+        generate_for(robot, matched, gain)  # the paper robot with a non-unit input gain
+        # interleave the builds' repeats so machine load hits them alike
+        runs, runs4, runs_b = [], [], []
+        for d in ("a", "b", "c"):
+            (Path(tmp) / d).mkdir()
         for _ in range(2):
             runs += step_times(GENERATED, Path(tmp) / "a")
             runs4 += step_times(four / "controller", Path(tmp) / "b")
+            runs_b += step_times(gain / "controller", Path(tmp) / "c")
         for name in ("omr_pofc", "omr_rac"):
             subprocess.run(["gcc", "-std=c99", "-O2", "-c", str(GENERATED / f"{name}.c"), "-o",
                             str(Path(tmp) / f"{name}.o")], check=True)
@@ -108,6 +115,8 @@ def main() -> int:
     pofc_runs = sorted((loop - inputs) / STEPS * 1e9 for loop, inputs, _ in runs)
     pofc4_runs = sorted((loop - inputs) / STEPS * 1e9 for loop, inputs, _ in runs4)
     c4_ns = statistics.median(pofc4_runs)
+    b_runs = sorted((loop - inputs) / STEPS * 1e9 for loop, inputs, _ in runs_b)
+    cb_ns = statistics.median(b_runs)
     rac_runs = sorted(rac / STEPS * 1e9 for _, _, rac in runs)
     c_ns, rac_ns = statistics.median(pofc_runs), statistics.median(rac_runs)
 
@@ -131,6 +140,8 @@ def main() -> int:
           f"median of {2 * REPEATS}, best {pofc_runs[0]:.1f})")
     print(f"omr_pofc_step, 4 wheels (ssl example)  : {c4_ns:8.1f} ns/step   -> {c4_ns / c_ns:.2f}x the 3-wheel step "
           f"(target <= 1.3x; best {pofc4_runs[0]:.1f})")
+    print(f"omr_pofc_step, b_hat {list(matched.pofc.b_hat)}: {cb_ns:8.1f} ns/step   -> {cb_ns / c_ns:.2f}x the b_hat = 1 "
+          f"step (target <= 1.1x; best {b_runs[0]:.1f})")
     print(f"omr_rac_step  (C, -O2, {STEPS:.0e} steps): {rac_ns:8.1f} ns/step   (best {rac_runs[0]:.1f})")
     print(f"NumPy reference step                : {numpy_ns:8.0f} ns/step   -> C is {numpy_ns / c_ns:,.0f}x faster "
           "(target >= 1000x)")

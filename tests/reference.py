@@ -99,14 +99,20 @@ def layout_matrices(robot: dict, wheels, theta: float, dtheta: float):
 class PofcReference:
     """Discrete POFC; state per channel [e1, e2, w1..wp]. ``L_0`` gives the paper's
     B (eq. 1 as printed); ``B_of``, a function of theta, any layout's, allocated by
-    the Moore-Penrose pseudo-inverse (for a B of full row rank, B^T (B B^T)^-1)."""
+    the Moore-Penrose pseudo-inverse (for a B of full row rank, B^T (B B^T)^-1).
+    ``b_hat`` is the input gain per channel (docs/paper-decisions.md section 10): the
+    observer's second line ``d/dt e2_hat = b tau + w1_hat + lambda_p e_tilde`` and the
+    law divided by b (1: the paper's)."""
 
-    def __init__(self, L_0, Lambda, K_d, omega, p, Ts, u_max, B_of=None):
+    def __init__(self, L_0, Lambda, K_d, omega, p, Ts, u_max, B_of=None, b_hat=(1.0, 1.0, 1.0)):
         self.L_0, self.K_d, self.p, self.u_max = L_0, np.array(K_d), p, u_max
+        self.b_hat = np.array(b_hat, dtype=float)
         self.B_of = B_of or (lambda theta: B_paper(theta, L_0))
         self.Phi, self.Gam, self.lam = [], [], []
         for j in range(3):
             F, G, lam = observer_matrices(p, omega[j], Lambda[j])
+            G = G.copy()
+            G[:, 1] *= b_hat[j]
             Phi, Gam = zoh(F, G, Ts)
             self.Phi.append(Phi)
             self.Gam.append(Gam)
@@ -117,8 +123,8 @@ class PofcReference:
         q, q_d = np.asarray(q, float), np.asarray(q_d, float)
         e = heading_error(q, q_d)
         et = e - self.x[:, 0]
-        tau = np.array([-self.K_d[j] * (self.x[j, 1] + self.lam[j][self.p + 1] * et[j]) - self.x[j, 2]
-                        for j in range(3)])
+        tau = np.array([(-self.K_d[j] * (self.x[j, 1] + self.lam[j][self.p + 1] * et[j]) - self.x[j, 2])
+                        / self.b_hat[j] for j in range(3)])
         B = self.B_of(q[2])
         u = np.clip(np.linalg.pinv(B) @ tau, -self.u_max, self.u_max)
         tau_applied = B @ u

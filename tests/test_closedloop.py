@@ -148,7 +148,7 @@ def test_the_certificate_carries_the_analysis_and_the_stamp_says_it(paper):
     assert cert.holds and cert.closed_loop is not None
     assert [c.name for c in cert.checks][-2:] == list(closedloop.CLOSED_LOOP_CHECKS)
     stamp = make_stamp(paper.robot, paper.controller, cert)
-    line = next(line for line in provenance("x", stamp) if line.startswith("Closed loop:"))
+    line = next(line for line in provenance("x", stamp) if line.startswith("Closed loop (linearised):"))
     assert cert.closed_loop.window.text() in line
 
 
@@ -172,3 +172,16 @@ def test_verify_names_the_gate_for_ssl_with_the_paper_gains(cli, tmp_path):
     r = cli("generate", "--robot", str(SSL), "--controller-config", str(paper_file), "--out", str(tmp_path / "g"))
     assert r.code == 1 and "closed loop stable for g in [0.6, 1.6]" in r.err
     assert not (tmp_path / "g").exists() or not any((tmp_path / "g").iterdir())
+
+
+def test_verify_json_carries_the_closed_loop_and_text_its_lines(cli):
+    r = cli("verify", "--json")
+    assert r.code == 0
+    loop = r.json()["closed_loop"]
+    assert loop["window"]["low"] == pytest.approx(0.52, abs=0.01) and loop["delayed_window"]["high"] > 1.6
+    assert {c["channel"] for c in loop["channels"]} == {"x", "y", "theta"}
+    assert loop["least_damped"]["damping"] == min(m["damping"] for m in loop["modes"])
+    assert r.json()["controller_source"].startswith("the paper's gains")
+    text = cli("verify").out
+    assert "Closed loop, linearised (12 frozen headings, at rest and turning at 0.35 rad/s" in text
+    assert "least damped mode:" in text and "slowest mode:" in text

@@ -60,7 +60,7 @@ def test_generated_is_what_the_generator_produces(tmp_path, name):
     """Golden test: regenerate into a temporary folder and diff against the checked-in tree."""
     robot_file, golden = GOLDEN[name]
     fresh = tmp_path / "generated"
-    generate_for(load_robot(robot_file), load_controller(), fresh)
+    generate_for(load_robot(robot_file), None, fresh)  # as `make regenerate`: designed gains but for the paper robot
     shown = golden.relative_to(ROOT)
     problems = []
     for rel in sorted(tree(fresh) | tree(golden)):

@@ -24,7 +24,7 @@ from omr_codegen.cosim import simulate
 from omr_codegen.metrics import run_indices
 from omr_codegen.model import derive, robot_layout
 from omr_codegen.passivity import certify
-from omr_codegen.pipeline import build_fmus_for, generate_for, lowered_for
+from omr_codegen.pipeline import build_fmus_for, default_controller, generate_for, lowered_for
 from omr_codegen.scenarios import load_scenario
 from omr_codegen.spec import RobotSpec, load_controller, load_robot
 from reference import PofcReference, layout_J, rac_reference
@@ -82,6 +82,13 @@ ROBOTS = ("paper", "ssl", "mecanum", "fourth")
 @pytest.fixture(scope="module", params=ROBOTS)
 def robot(request, tmp_path_factory):
     return _robot(request.param, tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def controller(robot):
+    """What every verb uses for the robot: the paper's gains for the paper's robot,
+    designed gains for the others."""
+    return default_controller(derive(robot), robot)
 
 
 def wheels_of(robot: RobotSpec) -> list[tuple[float, float, float, float]]:
@@ -150,8 +157,7 @@ def relative_error(a, b) -> float:
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1.0))
 
 
-def test_the_c_equals_an_independent_numpy_pofc_and_rac(robot, tmp_path):
-    controller = load_controller()
+def test_the_c_equals_an_independent_numpy_pofc_and_rac(robot, controller, tmp_path):
     generate_for(robot, controller, tmp_path / "gen")
     header = (tmp_path / "gen" / "controller" / "omr_pofc.h").read_text()
     assert f"#define OMR_POFC_NU {robot.wheel_count} " in header
@@ -161,7 +167,7 @@ def test_the_c_equals_an_independent_numpy_pofc_and_rac(robot, tmp_path):
     wheels = wheels_of(robot)
     g = controller.pofc
     ref = PofcReference(None, g.Lambda, g.K_d, g.omega_o, g.order, controller.T_s, controller.u_max,
-                        B_of=lambda theta: layout_J(theta, wheels).T)
+                        B_of=lambda theta: layout_J(theta, wheels).T, b_hat=g.b_hat)
     q, q_d = random_sequence(np.random.default_rng(11))
     us, us_ref, xs, xs_ref = [], [], [], []
     for (u, x), k in zip(lib.pofc_run(q, q_d), range(len(q))):
@@ -186,8 +192,8 @@ def test_the_c_equals_an_independent_numpy_pofc_and_rac(robot, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def fmus(robot, tmp_path_factory):
-    return build_fmus_for(robot, load_controller(), tmp_path_factory.mktemp("fmus")).fmus
+def fmus(robot, controller, tmp_path_factory):
+    return build_fmus_for(robot, controller, tmp_path_factory.mktemp("fmus")).fmus
 
 
 def test_the_fmus_validate_clean_and_carry_the_layout(robot, fmus):
@@ -212,15 +218,12 @@ def test_the_fmus_validate_clean_and_carry_the_layout(robot, fmus):
 TRACKS = (0.05, 0.1)
 
 
-@pytest.mark.parametrize("controller", ["pofc", "rac"])
-def test_each_robot_tracks_the_circle(robot, fmus, controller, request):
-    if controller == "pofc" and robot.as_dict() == _robot("ssl", None).as_dict():
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            "POFC's observer assumes M = I in eq. 1's volts; the SSL robot's M_theta_theta is 0.004 (the "
-            "paper's 0.23), an input gain 250 times the assumed one, and the GPI loop is unstable for it. "
-            "Known limitation, reported; not tuned away.")))
+@pytest.mark.parametrize("which", ["pofc", "rac"])
+def test_each_robot_tracks_the_circle(robot, fmus, which):
+    """Each robot with the controller every verb gives it (designed gains for all but the
+    paper's): the SSL robot's POFC, unstable with the paper's M = I, now tracks too."""
     sc = load_scenario("circle")
-    run = simulate(sc, controller, fmus)
+    run = simulate(sc, which, fmus)
     steady = next(w for w in run_indices(run.data, sc.all_windows()) if w.name == "steady")
     assert steady.MAE_xy < TRACKS[0] and steady.MAE_theta < TRACKS[1], (steady.MAE_xy, steady.MAE_theta)
 

@@ -61,9 +61,8 @@ class SaturationError(ConfigError):
     """A scenario needs more voltage than the motors have."""
 
     def __init__(self, headroom: Headroom, option: str = "--allow-saturation"):
-        self.headroom = headroom
-        super().__init__("--scenario", headroom.scenario, f"a reference the robot can drive within u_max")
-        self.option = option
+        self.headroom, self.option = headroom, option
+        super().__init__("--scenario", headroom.scenario, "a reference the robot can drive within u_max")
 
     def line(self) -> str:
         return (f"{self.headroom.text()}: no controller can follow it without saturating (the motors' limit; "

@@ -463,7 +463,7 @@ class ClosedLoopAnalysis:
         """One line for the stamp of generated files."""
         win = self.window.text() if self.window else f"none (spectral radius {self.radius:.4g} at g = 1)"
         delayed = self.delayed.text() if self.delayed else "none"
-        return (f"closed loop (linearised) stable for g in {win}, with one sample of delay {delayed}; "
+        return (f"stable for g in {win}, with one sample of delay {delayed}; "
                 f"least damped {self.least_damped.damping:.2g}, slowest decay {self.slowest.decay:.2g} 1/s")
 
     def lines(self) -> list[str]:

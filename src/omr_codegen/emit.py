@@ -139,7 +139,7 @@ def provenance(template: str, digest: "Stamp | str") -> list[str]:
     if isinstance(digest, Stamp):
         lines.append(f"Certificate sha256: {digest.certificate_sha256}: {digest.certificate_summary}")
         if digest.closed_loop:
-            lines.append(f"Closed loop: {digest.closed_loop}")
+            lines.append(f"Closed loop (linearised): {digest.closed_loop}")
     lines.append("Do not edit: regenerate with `omr-codegen generate` (`make regenerate`).")
     return lines
 

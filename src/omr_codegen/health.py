@@ -16,11 +16,15 @@ Checks, each a :class:`~omr_codegen.passivity.Check`:
   under rounding (``eps`` of the emitted precision), so that is their tolerance; the
   polynomial's coefficients are well conditioned and get ``1e-9`` (double) or
   ``64 (p+2) eps`` (single: 3e-5 for p = 2, where rounding once moves them by 2e-8).
-- **sample time sane** (per channel): ``omega_o T_s <= 0.5`` and ``Lambda T_s <= 0.5``,
+- **sample time sane** (per channel): ``omega_o T_s <= 0.35`` and ``Lambda T_s <= 0.35``,
   and for RAC the fastest closed-loop pole times ``T_s <= 0.5``. The controllers are
   designed in continuous time and run with a zero-order hold; the usual rule for
   such designs is a sample rate of about 10 to 40 times the bandwidth
-  (``omega T_s`` of 0.15 to 0.6), and 0.5 is its permissive end. The paper's gains
+  (``omega T_s`` of 0.15 to 0.6). For POFC the closed loop (:mod:`omr_codegen.closedloop`)
+  showed 0.5 too loose: the SSL example's centred loop at ``omega_o T_s = Lambda T_s = 0.5``
+  is stable only for plant gains in [0.72, 1.45] (it fails the gate) with a least damping
+  of 0.02, at 0.35 in [0.44, 2.4]; the paper's robot is fine at either. The gate decides
+  each robot's loop; this bound keeps the discretisation itself sane. The paper's gains
   give 0.16 (observer), 0.16 (Lambda) and 0.40 (RAC).
 - **kernels finite at the input limits**: both step functions, evaluated with every
   input at ``+-OMR_INPUT_LIMIT`` (the largest the C accepts), return values finite in
@@ -46,13 +50,16 @@ from omr_codegen import precision as precisions
 from omr_codegen.precision import Precision
 from omr_codegen.spec import ControllerSpec, RobotSpec
 
-__all__ = ["INPUT_LIMIT", "SAMPLE_BOUND", "numerical_health"]
+__all__ = ["INPUT_LIMIT", "SAMPLE_BOUND", "RAC_SAMPLE_BOUND", "numerical_health"]
 
 #: The largest input magnitude the generated C accepts (OMR_INPUT_LIMIT in omr_status.h).
 INPUT_LIMIT = 1e6
 
-#: Largest accepted (bandwidth x sample time) of a continuous-time design run under a ZOH.
-SAMPLE_BOUND = 0.5
+#: Largest accepted (bandwidth x sample time) of a continuous-time design run under a ZOH:
+#: POFC's observer and Lambda (tightened from 0.5 by the closed loop, see the module
+#: docstring) and RAC's fastest error pole.
+SAMPLE_BOUND = 0.35
+RAC_SAMPLE_BOUND = 0.5
 
 
 def _finite_normal(x: float) -> bool:
@@ -186,11 +193,11 @@ def numerical_health(lowered: Lowered) -> Certificate:
         checks.append(Check(
             f"sample time sane ({ch})", ok,
             f"omega_o T_s = {g.omega_o[j] * T_s:.3g}, Lambda T_s = {g.Lambda[j] * T_s:.3g}: "
-            f"{'both' if ok else 'not both'} <= {SAMPLE_BOUND:g} (sample rate >= about 12x the bandwidth)"))
+            f"{'both' if ok else 'not both'} <= {SAMPLE_BOUND:g} (sample rate >= about 18x the bandwidth)"))
     kp, kd = controller.rac.K_p, controller.rac.K_d
     fastest = max(max(abs(r) for r in np.roots([1.0, kd[j], kp[j]])) for j in range(3))
-    checks.append(Check("sample time sane (RAC)", fastest * T_s <= SAMPLE_BOUND,
+    checks.append(Check("sample time sane (RAC)", fastest * T_s <= RAC_SAMPLE_BOUND,
                         f"fastest RAC error pole {fastest:.4g} rad/s, times T_s = {fastest * T_s:.3g} "
-                        f"{'<=' if fastest * T_s <= SAMPLE_BOUND else '>'} {SAMPLE_BOUND:g}"))
+                        f"{'<=' if fastest * T_s <= RAC_SAMPLE_BOUND else '>'} {RAC_SAMPLE_BOUND:g}"))
     checks.append(_kernels_finite(lowered, prec))
     return Certificate(tuple(checks))
