@@ -1,5 +1,5 @@
 """The full report's wall time and each run's real-time factor (issue 5: target, the
-whole report, 7 runs, in under 10 s), beside a pure NumPy/SciPy simulation of the same
+whole report, 10 runs, in under 10 s), beside a pure NumPy/SciPy simulation of the same
 closed loop (the NumPy POFC of tests/reference.py on eq. 1 integrated by solve_ivp,
 sample by sample), measured in the same run.
 """
@@ -57,7 +57,7 @@ def main() -> int:
         result = make_report(derive(), load_robot(), load_controller(), *report_fmus(Path(tmp)), Path(tmp) / "warm")
         warm = time.perf_counter() - start
     robot_time = sum(result.robot_time.values())
-    print(f"whole report, cold process (imports, derivation, FMU builds, 7 runs, figures): {cold:.2f} s "
+    print(f"whole report, cold process (imports, derivation, FMU builds, 10 runs, figures): {cold:.2f} s "
           f"(target < 10 s) for {robot_time:g} s of robot time")
     print(f"whole report, in a warm process: {warm:.2f} s")
     for spec in RUNS:

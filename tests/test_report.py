@@ -1,4 +1,5 @@
-"""The report: one command, seven runs, tables beside the paper's, figures, CSV.
+"""The report: one command, ten runs (RAC at the controller file's gains and at POFC's
+bandwidth), tables beside the paper's, figures, CSV.
 
 The page is checked against numbers computed here, independently of omr_codegen's
 metrics: the run CSVs are read back with NumPy and integrated with ``np.trapezoid``,
@@ -28,14 +29,25 @@ from omr_codegen.spec import load_controller, load_robot
 
 
 def report_fmus(scratch):
-    """The report's FMUs: plant, POFC and RAC, and the POFC with K_d = 0."""
+    """The report's FMUs: plant, POFC and RAC, the POFC with K_d = 0 and the RAC at POFC's
+    bandwidth."""
+    import dataclasses
+
+    from omr_codegen.design import bandwidth_matched_rac
     from omr_codegen.pipeline import compile_fmus_for
 
     robot, controller = load_robot(), load_controller()
     kd0 = controller.with_pofc(K_d=(0.0, 0.0, 0.0))
+    matched = dataclasses.replace(controller, rac=bandwidth_matched_rac(controller.pofc.Lambda))
     fmus = compile_fmus_for(robot, controller, scratch / "fmu")
     kd0_fmu = compile_fmus_for(robot, kd0, scratch / "kd0", only=("omr_pofc",))["omr_pofc"]
-    return fmus, kd0_fmu
+    rac_fmu = compile_fmus_for(robot, matched, scratch / "rac", only=("omr_rac",))["omr_rac"]
+    return fmus, kd0_fmu, rac_fmu
+
+
+#: Table 2's and 3's row labels of the two RACs, with the paper's controller file.
+RAC_ROWS = {"rac": "RAC, K_p = 16, K_d = 40 (sim)",
+            "rac_matched": "RAC, bandwidth-matched: K_p = [256, 256, 16], K_d = [32, 32, 8] (sim)"}
 
 
 # --------------------------------------------------------------------------- #
@@ -140,14 +152,14 @@ def test_tables_2_and_3_match_the_csvs(report, from_csv):
     out, _, _ = report
     page_tables = tables((out / "report.md").read_text())
     t2 = {row[0]: row[1:] for row in page_tables["Table 2: circle"]}
-    for key, label in (("circle_rac", "RAC (sim)"), ("circle_pofc", "POFC (sim)"),
-                       ("circle_pofc_kd0", "POFC, K_d = 0 (sim)")):
+    for key, label in (("circle_rac", RAC_ROWS["rac"]), ("circle_rac_matched", RAC_ROWS["rac_matched"]),
+                       ("circle_pofc", "POFC (sim)"), ("circle_pofc_kd0", "POFC, K_d = 0 (sim)")):
         whole, steady = from_csv[(key, "whole run")], from_csv[(key, "steady")]
         for cell, value in zip(t2[label], (whole[0], whole[1], steady[2], steady[3]), strict=True):
             assert close_to_printed(cell, value), (label, cell, value)
     (t3_name,) = [k for k in page_tables if k.startswith("Table 3")]
     t3 = {row[0]: row[1:] for row in page_tables[t3_name]}
-    for ctrl, label in (("rac", "RAC (sim)"), ("pofc", "POFC (sim)")):
+    for ctrl, label in (*RAC_ROWS.items(), ("pofc", "POFC (sim)")):
         wt = from_csv[(f"lemniscate_WT_{ctrl}", "after_payload")]
         w = from_csv[(f"lemniscate_W_{ctrl}", "after_payload")]
         expected = [v for pair in zip(wt, w) for v in pair]  # WT, W per index

@@ -356,8 +356,9 @@ def _modes(blocks: _Blocks, points: Sequence[OperatingPoint], T_s: float) -> lis
                 continue  # a dead-beat mode: gone after one sample
             s = np.log(complex(zi)) / T_s
             weight = [float(np.sum(np.abs(V[g, i]) ** 2)) for g in groups]
-            modes.append(Mode(CHANNELS[int(np.argmax(weight))], float(-s.real / abs(s)), float(-s.real),
-                              float(abs(s.imag)), p.heading, p.turning_rate))
+            damping = float(-s.real / abs(s)) if abs(s) > 0 else 0.0  # z = 1: an integrator, never decays
+            modes.append(Mode(CHANNELS[int(np.argmax(weight))], damping, float(-s.real), float(abs(s.imag)),
+                              p.heading, p.turning_rate))
     return modes
 
 

@@ -112,14 +112,15 @@ def write_run_csv(run: Run, path: Path) -> None:
 def make_report(model: RobotModel, robot: RobotSpec, controller: ControllerSpec, fmus: Mapping[str, Path],
                 kd0_pofc_fmu: Path, matched_rac_fmu: Path, out_dir: str | Path = DEFAULT_REPORT_DIR, *,
                 force: bool = False, progress: Callable[[str], None] | None = None,
-                studies: Sequence[FinishedStudy] = ()) -> ReportResult:
+                studies: Sequence[FinishedStudy] = (), kd0_loop: Any = None) -> ReportResult:
     """Run the report's co-simulations (:data:`RUNS`) and write CSV, PNG and ``report.md``.
 
     ``model`` is the model derived for ``robot`` (its numbers enter the prose); ``fmus`` are the built plant, POFC and RAC FMUs for ``robot`` and ``controller``
     (:func:`omr_codegen.fmu.build_fmus`); ``kd0_pofc_fmu`` is the POFC FMU with
     ``K_d = 0`` and ``matched_rac_fmu`` the RAC FMU at POFC's bandwidth
     (:func:`omr_codegen.design.bandwidth_matched_rac`), so RAC is compared at its
-    paper gains and at fair ones. ``studies`` (:func:`load_studies`) are embedded as the section
+    paper gains and at fair ones; ``kd0_loop`` is the K_d = 0 POFC's closed-loop analysis
+    (:class:`~omr_codegen.closedloop.ClosedLoopAnalysis`), which its finding quotes. ``studies`` (:func:`load_studies`) are embedded as the section
     "Robustness studies", their figures copied under ``studies/NAME/``. Everything is
     written into a scratch directory and then published into ``out_dir`` (only files
     the tool owns are replaced; ``force`` overwrites others).
@@ -152,7 +153,8 @@ def make_report(model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
             for name, _, data in study.figures:
                 (tmp / folder).mkdir(parents=True, exist_ok=True)
                 (tmp / folder / name).write_bytes(data)
-        write_text(tmp / "report.md", markdown(result, scenarios, figures, model, robot, controller, studies))
+        write_text(tmp / "report.md", markdown(result, scenarios, figures, model, robot, controller, studies,
+                                               kd0_loop))
         about: dict[str, Any] = {"generator": f"omr_codegen {__version__}",
                                  "inputs_sha256": inputs_digest(robot, controller)}
         if studies:
@@ -389,7 +391,7 @@ def facts(model: RobotModel, robot: RobotSpec, controller: ControllerSpec, scena
 
 
 def findings(ix: dict[str, list[Indices]], scenarios: dict[str, Scenario], model: RobotModel, robot: RobotSpec,
-             controller: ControllerSpec) -> list[str]:
+             controller: ControllerSpec, kd0_loop: Any = None) -> list[str]:
     """The paper's three claims, each answered from the simulated indices ``ix``.
 
     Every number in the text comes from ``ix``, the scenarios (windows, payload), the
@@ -447,8 +449,20 @@ def findings(ix: dict[str, list[Indices]], scenarios: dict[str, Scenario], model
         f"circle, IAE_xy {_f(k1.IAE_xy)} (K_d = {kd}) against {_f(k0.IAE_xy)} m (K_d = 0), IAE_theta "
         f"{_f(k1.IAE_theta)} against {_f(k0.IAE_theta)} rad, steady MAE_xy {_f(sp.MAE_xy)} against "
         f"{_f(s0.MAE_xy)} m: the largest relative change of the whole-run IAEs is {100 * change:.0f} % "
-        f"(\"nearly unchanged\" means at most {100 * NEARLY_UNCHANGED:.0f} %). {why}")
+        f"(\"nearly unchanged\" means at most {100 * NEARLY_UNCHANGED:.0f} %). {why}" + _kd0_loop_text(kd0_loop))
     return out
+
+
+def _kd0_loop_text(analysis: Any) -> str:
+    """What the K_d = 0 POFC's linearised loop says (it runs as the paper's experiment;
+    the certificate's gate is not asked of it)."""
+    if analysis is None:
+        return ""
+    if analysis.window is not None and analysis.window.contains(0.6, 1.6):
+        return f" Its linearised loop is stable for plant gains in {analysis.window.text()}."
+    return (f" Its linearised loop is not asymptotically stable (spectral radius {analysis.radius:.6f} at g = 1: "
+            "with K_d = 0 nothing damps the sliding variable but what the observer leaves), so the tool would "
+            "not emit this controller; it runs here only as the paper's experiment.")
 
 
 def _per_scenario(values: dict[str, float], unit: str = "") -> str:
@@ -518,7 +532,7 @@ def _robot_line(robot: RobotSpec) -> str:
 
 def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list[tuple[str, str]],
              model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
-             studies: Sequence[FinishedStudy] = ()) -> str:
+             studies: Sequence[FinishedStudy] = (), kd0_loop: Any = None) -> str:
     """The report page. For a robot other than the paper's (:func:`~omr_codegen.spec.is_paper_robot`),
     the paper's hardware rows and its hardware discussion are left out; ``studies``
     make the section "Robustness studies" (:func:`study_section`)."""
@@ -546,7 +560,7 @@ def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list
         effects = ", ".join(f"{k} = {v:g}" for k, v in sc.plant.items())
         lines.append(f"- **{name}** ({sc.duration:g} s): {effects}{payload}.")
     lines += ["", "## Findings", ""] + [f"{i}. {text}" for i, text in
-                                        enumerate(findings(ix, scenarios, model, robot, controller), 1)]
+                                        enumerate(findings(ix, scenarios, model, robot, controller, kd0_loop), 1)]
 
     circle, lem = scenarios["circle"], scenarios["lemniscate"]
     lead = _window(circle, STEADY)[0] - circle.reference.t_rotate
