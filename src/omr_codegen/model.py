@@ -145,9 +145,19 @@ def canonical(expr: sp.Expr) -> sp.Expr:
     ``sin^(k mod 2) a (1 - cos^2 a)^(k div 2)``. For polynomials in sine and cosine
     with coefficients that are sums of monomials (everything the derivation forms)
     this is the remainder by a Groebner basis, hence unique: no heuristic
-    simplification is involved, and it costs an expansion.
+    simplification is involved, and it costs an expansion. The expansion runs in
+    python-flint's exact multivariate polynomials over Q (:func:`_canonical_flint`);
+    an expression holding floating-point numbers takes SymPy's ``expand`` instead.
     """
-    expr = sp.expand(sp.sympify(expr))
+    expr = sp.sympify(expr)
+    if not expr.atoms(sp.Float):
+        return _canonical_flint(expr)
+    return _canonical_sympy(expr)
+
+
+def _canonical_sympy(expr: sp.Expr) -> sp.Expr:
+    """:func:`canonical` by SymPy's ``expand`` (the reference implementation)."""
+    expr = sp.expand(expr)
     args = sorted({a.args[0] for a in expr.atoms(sp.sin, sp.cos)}, key=sp.default_sort_key)
     for arg in args:
         s, c = sp.Dummy("s"), sp.Dummy("c")
@@ -158,6 +168,112 @@ def canonical(expr: sp.Expr) -> sp.Expr:
             terms.append(term / s**k * s ** (k % 2) * (1 - c**2) ** (k // 2) if k >= 2 else term)
         expr = sp.expand(sp.Add(*terms)).xreplace({s: sp.sin(arg), c: sp.cos(arg)})
     return expr
+
+
+def _canonical_flint(expr: sp.Expr) -> sp.Expr:
+    """:func:`canonical` in exact polynomial arithmetic (python-flint's ``fmpq_mpoly``).
+
+    Every symbol, every ``sin a`` and ``cos a``, and every other non-polynomial part
+    (a radical, a function, a negative power of a sum) becomes a generator; a
+    negative power of a symbol gets a generator of its own, netted against the
+    symbol's at the end (``x x^-1 = 1``, a ring homomorphism, so netting once at the
+    end equals netting everywhere). Then ``sin^k a`` is rewritten as above and the
+    sum rebuilt as a SymPy expression.
+    """
+    from math import comb
+
+    from flint import fmpq, fmpq_mpoly_ctx
+
+    gens: dict[sp.Expr, int] = {}
+    inverse: dict[sp.Symbol, sp.Expr] = {}
+    angles: dict[sp.Expr, None] = {}
+
+    def scan(e: sp.Expr) -> None:
+        if e.is_Rational:
+            return
+        if e.is_Symbol:
+            gens.setdefault(e, len(gens))
+        elif e.is_Add or e.is_Mul:
+            for a in e.args:
+                scan(a)
+        elif e.is_Pow and e.exp.is_Integer:
+            if e.exp < 0 and e.base.is_Symbol:
+                gens.setdefault(e.base, len(gens))
+                inverse.setdefault(e.base, sp.Dummy())
+                gens.setdefault(inverse[e.base], len(gens))
+            elif e.exp < 0:
+                gens.setdefault(e, len(gens))
+            else:
+                scan(e.base)
+        elif isinstance(e, (sp.sin, sp.cos)):
+            angles.setdefault(e.args[0], None)
+            gens.setdefault(sp.sin(e.args[0]), len(gens))
+            gens.setdefault(sp.cos(e.args[0]), len(gens))
+        else:
+            gens.setdefault(e, len(gens))
+
+    scan(expr)
+    if not gens:
+        return expr
+    ctx = fmpq_mpoly_ctx.get(tuple(f"g{i}" for i in range(len(gens))), "lex")
+    gen_polys = ctx.gens()
+    memo: dict[sp.Expr, object] = {}
+
+    def build(e: sp.Expr):
+        if e.is_Rational:
+            return ctx.constant(fmpq(int(e.p), int(e.q)))
+        if e in memo:
+            return memo[e]
+        if e.is_Add:
+            out = ctx.constant(0)
+            for a in e.args:
+                out += build(a)
+        elif e.is_Mul:
+            out = ctx.constant(1)
+            for a in e.args:
+                out *= build(a)
+        elif e.is_Pow and e.exp.is_Integer and e.exp < 0 and e.base.is_Symbol:
+            out = gen_polys[gens[inverse[e.base]]] ** int(-e.exp)
+        elif e.is_Pow and e.exp.is_Integer and e.exp >= 0:
+            out = build(e.base) ** int(e.exp)
+        else:
+            out = gen_polys[gens[e]]
+        memo[e] = out
+        return out
+
+    poly = build(expr)
+    order = list(gens)
+    n = len(order)
+    net = [(gens[x], gens[d]) for x, d in inverse.items()]
+    pairs = [(gens[sp.sin(a)], gens[sp.cos(a)]) for a in angles]
+    terms: dict[tuple[int, ...], object] = {}
+    for exps, coeff in poly.to_dict().items():
+        exps = list(exps)
+        for i, j in net:
+            exps[i], exps[j] = exps[i] - exps[j], 0
+        expanded = [(exps, coeff)]
+        for si, ci in pairs:
+            k = exps[si]
+            if k < 2:
+                continue
+            out = []
+            for base, c in expanded:
+                for j in range(k // 2 + 1):
+                    e2 = list(base)
+                    e2[si] = k % 2
+                    e2[ci] = base[ci] + 2 * j
+                    out.append((e2, c * comb(k // 2, j) * (-1) ** j))
+            expanded = out
+        for e2, c in expanded:
+            key = tuple(e2)
+            terms[key] = terms.get(key, 0) + c
+    parts = []
+    for key, c in terms.items():
+        if c == 0:
+            continue
+        factors = [order[i] ** k for i, k in enumerate(key) if k]
+        parts.append(sp.Mul(sp.Rational(int(c.p), int(c.q)), *factors))
+    return sp.Add(*parts)
 
 
 def _canonical_matrix(mat: sp.Matrix) -> sp.Matrix:
@@ -250,6 +366,29 @@ def derive_layout(wheels: tuple[Wheel, ...]) -> RobotModel:
     )
 
 
+def _affine(vec: sp.Matrix, syms: tuple[sp.Symbol, ...], what: str,
+            zero_rest: bool = False) -> tuple[sp.Matrix, sp.Matrix]:
+    """``vec = J syms + rest`` for a vector affine in ``syms``: returns ``(J, rest)`` in
+    canonical form, J's columns read off by setting one symbol to 1 and the others
+    to 0 (exact, and cheaper than differentiating). Raises :class:`ModelError` when
+    ``vec`` is not affine in them (J or rest still holds one), or, with
+    ``zero_rest``, when ``rest`` is not zero."""
+    zero = {s: sp.Integer(0) for s in syms}
+    base = vec.xreplace(zero)
+    cols = []
+    for s in syms:
+        point = dict(zero)
+        point[s] = sp.Integer(1)
+        cols.append(vec.xreplace(point) - base)
+    J = _canonical_matrix(sp.Matrix.hstack(*cols))
+    rest = _canonical_matrix(vec - J * sp.Matrix(syms))
+    if any(e.has(*syms) for e in (*J, *rest)):
+        raise ModelError(what, "nonlinear", f"affine in {', '.join(map(str, syms))}")
+    if zero_rest and any(e != 0 for e in rest):
+        raise ModelError(what, rest, f"linear in {', '.join(map(str, syms))}")
+    return J, rest
+
+
 @lru_cache(maxsize=8)
 def derive_generic(count: int) -> RobotModel:
     """Derive ``M qdd + C qd + D qd = B u`` symbolically for ``count`` wheels on
@@ -265,80 +404,76 @@ def derive_generic(count: int) -> RobotModel:
     k_t, k_b, n, b_0, R_a = P["k_t"], P["k_b"], P["n"], P["b_0"], P["R_a"]
     N = count
 
-    t = sp.Symbol("t", real=True)
-    x, y, th = (sp.Function(name, real=True)(t) for name in ("x", "y", "theta"))
-    phis = [sp.Function(f"phi{i + 1}", real=True)(t) for i in range(N)]
-    coords = sp.Matrix([x, y, th, *phis])
-    vel = coords.diff(t)
+    # Coordinates Q = (x, y, theta, phi_1..phi_N), their rates and accelerations, as
+    # plain symbols; d/dt along a trajectory is the chain rule (_rate), which is
+    # what SymPy's d/dt of functions of t computes, without their bookkeeping.
+    phis = sp.symbols(f"phi1:{N + 1}", real=True)
+    phidot_syms = tuple(sp.Symbol(f"dphi{i + 1}", real=True) for i in range(N))
+    phiddot = sp.symbols(f"ddphi1:{N + 1}", real=True)
+    coords = sp.Matrix([*Q, *phis])
+    vel = sp.Matrix([*DQ, *phidot_syms])
+    acc = sp.Matrix([*DDQ, *phiddot])
+    th = Q[2]
+
+    def rate(expr: sp.Expr) -> sp.Expr:
+        """d/dt of an expression in (coords, vel), along trajectories."""
+        return sum((expr.diff(c) * v for c, v in zip([*coords, *vel], [*vel, *acc])), sp.Integer(0))
 
     # Geometry: each contact point and the direction its rolling constraint projects
     # the contact velocity on, both turned into the world frame.
     rot = sp.Matrix([[sp.cos(th), -sp.sin(th)], [sp.sin(th), sp.cos(th)]])
-    centre = sp.Matrix([x, y])
+    centre = sp.Matrix([Q[0], Q[1]])
     drives, contacts = [], []
     for X, Y, A_, B_ in geometry_symbols(N):
         drives.append(rot * sp.Matrix([A_, B_]))
         contacts.append(centre + rot * sp.Matrix([X, Y]))
+    contact_vel = [c.applyfunc(rate) for c in contacts]
 
     # Energy and generalized (non-conservative) forces on the full coordinates.
-    T = (m * (x.diff(t) ** 2 + y.diff(t) ** 2) + I_v * th.diff(t) ** 2) / 2
-    T += sum(I_0 * phi.diff(t) ** 2 for phi in phis) / 2
+    T = (m * (DQ[0] ** 2 + DQ[1] ** 2) + I_v * DQ[2] ** 2) / 2
+    T += sum(I_0 * v**2 for v in phidot_syms) / 2
     u = sp.Matrix(inputs(N))
     forces = sp.zeros(3 + N, 1)
-    for i, phi in enumerate(phis):
-        current = (u[i] - k_b * phi.diff(t)) / R_a
-        forces[3 + i] = k_t * current - b_0 * phi.diff(t)
+    for i, v in enumerate(phidot_syms):
+        current = (u[i] - k_b * v) / R_a
+        forces[3 + i] = k_t * current - b_0 * v
 
     # Rolling constraints A(Q) Qdot = 0 (nonholonomic: linear in velocities).
-    constraints = sp.Matrix(
-        [r / n * phis[i].diff(t) - (contacts[i].diff(t).T * drives[i])[0] for i in range(N)]
-    )
+    constraints = sp.Matrix([r / n * phidot_syms[i] - (contact_vel[i].T * drives[i])[0] for i in range(N)])
     A = constraints.jacobian(vel)
 
     # Null space of A: each constraint gives its motor's speed.
     dq_syms = sp.Matrix(DQ)
-    phidot_syms = tuple(sp.Symbol(f"dphi{i + 1}", real=True) for i in range(N))
-    pose_vel = {x.diff(t): DQ[0], y.diff(t): DQ[1], th.diff(t): DQ[2]}
-    sol = sp.solve([c.subs(pose_vel).subs(dict(zip([p.diff(t) for p in phis], phidot_syms)))
-                    for c in constraints], phidot_syms, dict=True)
-    if len(sol) != 1:
-        raise ModelError("rolling constraints", sol, "a unique solution for the wheel speeds")
-    wheel_speeds = sp.Matrix([sol[0][s] for s in phidot_syms])
-    S_of_t = sp.Matrix.vstack(sp.eye(3), wheel_speeds.jacobian(dq_syms)).subs(Q[2], th)
-    if not is_zero_matrix(A * S_of_t):
-        raise ModelError("A S", A * S_of_t, "zero: S must span the constraint null space")
+    # Constraint i holds phidot_i alone, with the coefficient r/n (never zero): its
+    # unique solution is phidot_i = (n/r) t_i . v_contact_i, and A S = 0 proves it.
+    wheel_speeds = sp.Matrix([n / r * (contact_vel[i].T * drives[i])[0] for i in range(N)])
+    W, _ = _affine(wheel_speeds, DQ, "wheel speeds", zero_rest=True)
+    S = sp.Matrix.vstack(sp.eye(3), W)
+    if not is_zero_matrix(A * S):
+        raise ModelError("A S", A * S, "zero: S must span the constraint null space")
 
     # Lagrange-d'Alembert: E = d/dt dT/dQdot - dT/dQ - F = A^T lambda. Split E into
     # its inertial part (from T) and the generalized forces.
-    dT_dvel = sp.Matrix([T.diff(v) for v in vel])
-    E_inertial = dT_dvel.diff(t) - sp.Matrix([T.diff(c) for c in coords])
+    E_inertial = sp.Matrix([rate(T.diff(v)) - T.diff(c) for c, v in zip(coords, vel)])
 
     # Project with S^T (the multipliers drop out) and substitute the constraint
     # Qdot = S qdot, Qddot = S qddot + Sdot qdot.
-    dq_t = sp.Matrix([x.diff(t), y.diff(t), th.diff(t)])
-    full_vel = S_of_t * dq_t
-    full_acc = full_vel.diff(t)
-    on_manifold = {}
-    for i in range(3 + N):
-        on_manifold[vel[i].diff(t)] = full_acc[i]
-    for i in range(3, 3 + N):
-        on_manifold[vel[i]] = full_vel[i]
-    to_symbols = {x.diff(t, 2): DDQ[0], y.diff(t, 2): DDQ[1], th.diff(t, 2): DDQ[2]}
-    to_symbols_v = {x.diff(t): DQ[0], y.diff(t): DQ[1], th.diff(t): DQ[2]}
-    to_symbols_q = {x: Q[0], y: Q[1], th: Q[2]}
+    Sdot = S.diff(th) * DQ[2]
+    full_vel = S * dq_syms
+    full_acc = S * sp.Matrix(DDQ) + Sdot * dq_syms
+    on_manifold = {v: full_vel[3 + i] for i, v in enumerate(phidot_syms)}
+    on_manifold.update({a_: full_acc[3 + i] for i, a_ in enumerate(phiddot)})
 
     def reduce(expr: sp.Matrix) -> sp.Matrix:
-        out = (S_of_t.T * expr).subs(on_manifold)
-        return out.subs(to_symbols).subs(to_symbols_v).subs(to_symbols_q)
+        return (S.T * expr).xreplace(on_manifold)
 
-    inertial = reduce(E_inertial).applyfunc(sp.expand)
-    generalized = reduce(forces).applyfunc(sp.expand)
+    inertial = reduce(E_inertial)
+    generalized = reduce(forces)
 
-    ddq = sp.Matrix(DDQ)
-    M_r = _canonical_matrix(inertial.jacobian(ddq))
-    h_T = _canonical_matrix(inertial - M_r * ddq)
-    G_r = _canonical_matrix(generalized.jacobian(u))
-    D_r = _canonical_matrix(-(generalized - G_r * u).jacobian(dq_syms))
+    M_r, h_T = _affine(inertial, DDQ, "inertial forces")
+    G_r, rest = _affine(generalized, tuple(u), "generalized forces")
+    minus_D, _ = _affine(rest, DQ, "dissipative forces", zero_rest=True)
+    D_r = -minus_D
 
     # The Coriolis-like matrix in its canonical (Christoffel) factorization for the
     # constrained system: C = S^T (M_f Sdot + C_f S), with C_f from the Christoffel
@@ -348,11 +483,9 @@ def derive_generic(count: int) -> RobotModel:
     for k in range(3 + N):
         for j in range(3 + N):
             C_f[k, j] = sum(
-                (M_f[k, j].diff(coords[i]) + M_f[k, i].diff(coords[j]) - M_f[i, j].diff(coords[k])) / 2 * vel[i]
-                for i in range(3 + N)
-            )
-    C_r = S_of_t.T * (M_f * S_of_t.diff(t) + C_f * S_of_t)
-    C_r = _canonical_matrix(C_r.subs(on_manifold).subs(to_symbols_v).subs(to_symbols_q))
+                ((M_f[k, j].diff(coords[i]) + M_f[k, i].diff(coords[j]) - M_f[i, j].diff(coords[k])) / 2 * vel[i]
+                 for i in range(3 + N)), sp.Integer(0))
+    C_r = _canonical_matrix((S.T * (M_f * Sdot + C_f * S)).xreplace(on_manifold))
     if not is_zero_matrix(C_r * dq_syms - h_T):
         raise ModelError("C qdot", C_r * dq_syms, "equal to the velocity terms of the reduced equations")
 
@@ -362,16 +495,13 @@ def derive_generic(count: int) -> RobotModel:
     p2 = n * k_t / (r * R_a)
     normalize = lambda mat: _canonical_matrix(mat / p2)  # noqa: E731
 
-    wheel_map = _canonical_matrix(wheel_speeds.jacobian(dq_syms).subs(to_symbols_q))
-    contact_jac = tuple(
-        _canonical_matrix(c.diff(t).subs(to_symbols_v).subs(to_symbols_q).jacobian(dq_syms)) for c in contacts
-    )
-    T_sym = T.subs({p.diff(t): s for p, s in zip(phis, phidot_syms)}).subs(to_symbols_v)
+    wheel_map = _canonical_matrix(W)
+    contact_jac = tuple(_canonical_matrix(v.jacobian(dq_syms)) for v in contact_vel)
     return RobotModel(
         M=normalize(M_r), C=normalize(C_r), D=normalize(D_r), B=normalize(G_r),
         p0=p0, p1=p1, p2=p2,
         wheel_map=wheel_map, contact_jacobians=contact_jac,
-        kinetic_energy=T_sym, phi_dots=phidot_syms,
+        kinetic_energy=T, phi_dots=phidot_syms,
     )
 
 
