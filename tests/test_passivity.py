@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from omr_codegen.model import DQ, PARAMS
-from omr_codegen.passivity import certify, provably_positive
+from omr_codegen.model import DQ, PARAMS, derive_layout, polar_wheel
+from omr_codegen.passivity import PRECISIONS, certify, interval_sign, provably_positive
 from omr_codegen.spec import load_robot
 from reference import eq1_matrices
 
@@ -84,3 +84,49 @@ def test_positivity_is_never_assumed():
     assert provably_positive(m + I_v)
     assert not provably_positive(m - I_v)
     assert not provably_positive(-m)
+
+
+def test_interval_signs_raise_the_precision_and_never_guess():
+    """A sign is read off an Arb ball only when the ball excludes zero, raising the
+    precision until it does; a number whose ball never does is undecided (None), not
+    given a sign."""
+    tiny = sp.Integer(10) ** -200  # needs about 665 bits to separate from zero
+    hidden_zero = sp.sin(sp.pi / 7) ** 2 + sp.cos(sp.pi / 7) ** 2 - 1  # SymPy keeps it unevaluated
+    assert interval_sign(tiny + hidden_zero) == (1, 1024)
+    assert interval_sign(hidden_zero - tiny) == (-1, 1024)
+    assert interval_sign(hidden_zero) == (None, PRECISIONS[-1])
+    assert interval_sign(sp.cos(sp.Rational(337, 1800) * sp.pi) - sp.Rational(8319, 10000))[0] == 1
+    assert interval_sign(sp.cos(sp.Rational(337, 1800) * sp.pi) - sp.Rational(8320, 10000))[0] == -1
+
+
+def test_an_undecided_coefficient_is_a_failure_and_an_exact_zero_is_not():
+    m, I_v = PARAMS["m"], PARAMS["I_v"]
+    hidden_zero = sp.sin(sp.pi / 7) ** 2 + sp.cos(sp.pi / 7) ** 2 - 1  # canonical form proves it 0
+    assert provably_positive(m * hidden_zero + I_v)
+    # cos(2pi/7) + cos(4pi/7) + cos(6pi/7) = -1/2: true, but neither the intervals nor
+    # the canonical form (one angle at a time) can show it, so it stays undecided.
+    heptagon = sp.cos(2 * sp.pi / 7) + sp.cos(4 * sp.pi / 7) + sp.cos(6 * sp.pi / 7) + sp.Rational(1, 2)
+    assert not provably_positive(m * heptagon + I_v)
+
+
+def test_a_layout_without_radical_forms_is_certified_by_intervals_and_a_broken_one_fails():
+    """The paper's layout turned by 3.7 degrees: its trigonometric constants have no
+    radical form. The identities are proven on the generic geometry, the signs by
+    interval arithmetic (the detail says so, with the precision); the same model with
+    a symmetric part in C or a negative damping entry fails."""
+    deg = lambda d: sp.Rational(d) * sp.pi / 180  # noqa: E731
+    wheels = tuple(polar_wheel(deg(a + sp.Rational("3.7")), sp.Rational("0.192"), deg(a + sp.Rational("93.7")))
+                   for a in (30, 150, 270))
+    model = derive_layout(wheels)
+    checks = by_name(certify(model))
+    assert all(c.holds for c in checks.values()), [c for c in checks.values() if not c.holds]
+    for name in ("M positive definite", "D positive definite", "B full row rank"):
+        assert re.search(r"interval arithmetic .* at up to \d+ bits: a proof", checks[name].detail), checks[name]
+    assert "generic geometry" in checks["Mdot - 2C skew-symmetric"].detail
+    dtheta = DQ[2]
+    broken = by_name(certify(dataclasses.replace(model, C=model.C + sp.Matrix([[0, dtheta, 0], [dtheta, 0, 0],
+                                                                                 [0, 0, 0]]))))
+    assert not broken["Mdot - 2C skew-symmetric"].holds and not broken["energy balance"].holds
+    D = model.D.copy()
+    D[2, 2] = -D[2, 2]
+    assert not by_name(certify(dataclasses.replace(model, D=D)))["D positive definite"].holds

@@ -78,7 +78,7 @@ def _constants(lowered: Lowered, observers: list[DiscreteObserver]) -> dict[str,
     for name, mat in (("M", model.M), ("C+D", model.C + model.D), ("B0", alloc.B0), ("B^+", alloc.P0)):
         for i in range(mat.rows):
             for k in range(mat.cols):
-                numbers = sp.expand(mat[i, k].subs(subs).evalf(30)).atoms(sp.Number)
+                numbers = sp.expand(mat[i, k].xreplace(subs).evalf(30)).atoms(sp.Number)
                 for n, value in enumerate(sorted(numbers, key=str)):
                     out[f"{name}[{i}][{k}]#{n}"] = to_double(value)
     for j in range(3):
