@@ -330,8 +330,8 @@ def rac_step(model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
     """
     alloc = allocation(model, robot) if alloc is None else alloc
     subs = substitutions(robot)
-    M = model.M.subs(subs)
-    CD = (model.C + model.D).subs(subs)
+    M = model.M.xreplace(subs)
+    CD = (model.C + model.D).xreplace(subs)
     q, dq, q_d, dq_d, ddq_d = (ca.SX.sym(n, 3) for n in ("q", "dq", "q_d", "dq_d", "ddq_d"))
     Kp, Kd = controller.rac.K_p, controller.rac.K_d
     e, theta_r = heading_error(q, q_d), reduce_angle(q[2])
