@@ -1,12 +1,13 @@
 # The Makefile calls only the CLI (and pip/pytest). Two commands matter:
 #   make all    set up .venv, install, run the whole pipeline on the built-in robot
-#   make test   set up .venv if needed, run the tests
+#   make test   set up .venv if needed, run the developer tier of the tests (-m "not slow", every core)
+# `make test-all` runs that tier and then the slow one (what .ci/run runs).
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: all setup test bench studies regenerate hardening fuzz clean
+.PHONY: all setup test test-slow test-all bench studies regenerate hardening fuzz clean
 
 all: $(STAMP)
 	$(BIN)/omr-codegen all
@@ -19,8 +20,17 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[test]"
 	touch $@
 
+# pytest-xdist on every core; each test file stays on one worker (--dist loadfile), so a
+# file's module fixtures (built FMUs, generated trees) are made once.
+PYTEST := $(BIN)/python -m pytest -q -n auto --dist loadfile
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(PYTEST) -m "not slow"
+
+test-slow: $(STAMP)
+	$(PYTEST) -m slow
+
+test-all: test test-slow
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_derive_verify.py

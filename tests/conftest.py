@@ -29,10 +29,13 @@ def model():
 
 @pytest.fixture(scope="session")
 def default_fmus(tmp_path_factory):
-    """The paper robot's three FMUs, built once per session. Under the sanitizer pass
-    (where CasADi's code generator cannot run) the outer test builds them first and
-    names their directory in OMR_TEST_FMUS; they are checked to be up to date."""
-    from omr_codegen.certificate import certify_inputs
+    """The paper robot's three FMUs, built once per test run: under pytest-xdist the
+    workers share one build (the first to take the lock builds, the others find it by
+    its manifest's build digest, :func:`~omr_codegen.fmu.load_fmus`, which also checks
+    every file's SHA-256). Under the sanitizer pass (where CasADi's code generator
+    cannot run) the outer test builds them first and names their directory in
+    OMR_TEST_FMUS; they are checked to be up to date."""
+    from omr_codegen.errors import ConfigError
     from omr_codegen.pipeline import build_fmus_for
     from omr_codegen.fmu import load_fmus
     from omr_codegen.spec import load_controller, load_robot
@@ -40,7 +43,26 @@ def default_fmus(tmp_path_factory):
     robot, controller = load_robot(), load_controller()
     if os.environ.get("OMR_TEST_FMUS"):
         return load_fmus(os.environ["OMR_TEST_FMUS"], robot, controller)
-    return build_fmus_for(robot, controller, tmp_path_factory.mktemp("fmu")).fmus
+    return shared_build("default-fmus", tmp_path_factory, lambda d: load_fmus(d, robot, controller),
+                        lambda d: build_fmus_for(robot, controller, d).fmus, ConfigError)
+
+
+def shared_build(name, tmp_path_factory, find, build, missing):
+    """``find(directory)``, or ``build(directory)`` when that raises ``missing``, in one
+    directory of the test run shared by every pytest-xdist worker (the base temporary
+    directory's parent under xdist), under an exclusive lock so that one worker builds
+    and the others wait and find."""
+    import fcntl
+
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    directory = root / f"shared-{name}"
+    with open(root / f"shared-{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            return find(directory)
+        except missing:
+            return build(directory)
 
 
 @dataclass

@@ -29,7 +29,8 @@ try:
     import unicorn  # noqa: F401
 except ImportError as exc:  # pragma: no cover - depends on the environment
     _missing = _missing or f"{exc.name} is not installed (pip install -e '.[test]')"
-pytestmark = pytest.mark.skipif(_missing is not None, reason=f"Cortex-M tests: {_missing}")
+# Tier: `make test-all` only (firmware builds and instruction-counting emulation).
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(_missing is not None, reason=f"Cortex-M tests: {_missing}")]
 
 NX = 3 * (load_controller().pofc.order + 2)
 

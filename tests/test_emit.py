@@ -55,7 +55,7 @@ GOLDEN = {"paper": (None, GENERATED), **{name: (EXAMPLES / f"{name}.toml", ROOT 
                                          for name in ("ssl", "mecanum")}}
 
 
-@pytest.mark.parametrize("name", list(GOLDEN))
+@pytest.mark.parametrize("name", [n if n == "paper" else pytest.param(n, marks=pytest.mark.slow) for n in GOLDEN])
 def test_generated_is_what_the_generator_produces(tmp_path, name):
     """Golden test: regenerate into a temporary folder and diff against the checked-in tree."""
     robot_file, golden = GOLDEN[name]

@@ -66,6 +66,7 @@ def asan_runtime(compiler: str) -> list[str]:
     return [subprocess.check_output(["clang", "-print-file-name=libclang_rt.asan-x86_64.so"], text=True).strip()]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("compiler", COMPILERS)
 def test_equivalence_and_cosimulation_under_sanitizers(compiler, tmp_path):
     """The controller C and the FMU C built with ASan + UBSan (no recovery) pass the
@@ -102,6 +103,7 @@ def test_equivalence_and_cosimulation_under_sanitizers(compiler, tmp_path):
 FUZZ_SOURCES = [ROOT / "tests" / "fuzz" / "fuzz_controller.c", CONTROLLER / "omr_pofc.c", CONTROLLER / "omr_rac.c"]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not have("clang"), reason="clang not installed: the random driver below runs instead")
 def test_libfuzzer_controller(tmp_path):
     exe = tmp_path / "fuzz"
@@ -121,6 +123,7 @@ def test_libfuzzer_controller(tmp_path):
                                          "features": int(re.findall(r"ft: (\d+)", out)[-1])})
 
 
+@pytest.mark.slow
 def test_random_driver_controller(tmp_path):
     """The bounded random driver (gcc, sanitizers): the same properties without clang."""
     exe = tmp_path / "drive"
@@ -138,6 +141,7 @@ def test_random_driver_controller(tmp_path):
 # --------------------------------------------------------------------------- #
 
 
+@pytest.mark.slow
 def test_random_fmi_call_sequences(fmus, tmp_path):
     build_dir = Path(fmus["omr_plant"]).parent
     sequences = budget("OMR_FMI_SEQUENCES", 150)
@@ -155,6 +159,7 @@ def test_random_fmi_call_sequences(fmus, tmp_path):
 # --------------------------------------------------------------------------- #
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not have("valgrind"), reason="valgrind not installed")
 def test_no_leaks_over_cosimulation_and_1000_instantiate_free_cycles(fmus, tmp_path):
     specs = {s.identifier: s for s in fmu_specs(load_robot(), load_controller())}
@@ -301,6 +306,7 @@ def test_cppcheck_counts_the_findings_of_a_defective_file(tmp_path):
     assert {"arrayIndexOutOfBounds", "uninitvar"} <= ids, ids
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not have("cppcheck"), reason="cppcheck not installed")
 def test_cppcheck_is_clean():
     sources = c_sources()
@@ -317,6 +323,7 @@ def test_cppcheck_is_clean():
     assert suppressions == 0, "inline cppcheck suppressions in the generated C"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("compiler", COMPILERS)
 def test_generated_c_is_warning_free_with_conversion_shadow_double_promotion(compiler):
     flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow", "-Wdouble-promotion",

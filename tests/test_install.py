@@ -9,6 +9,11 @@ import sysconfig
 import zipfile
 from pathlib import Path
 
+import pytest
+
+# Tier: `make test-all` only (a wheel build and a fresh venv).
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -156,6 +156,7 @@ def two_trees(tmp_path_factory):
     return tmp, trees, (time.monotonic() - start) / 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig, fraction", [(signal.SIGTERM, 0.9), (signal.SIGKILL, 0.97)],
                          ids=["SIGTERM", "SIGKILL"])
 def test_a_signal_at_any_moment_leaves_each_file_old_or_new(two_trees, tmp_path, sig, fraction):

@@ -31,6 +31,9 @@ from reference import PofcReference, layout_J, rac_reference
 from test_controller_c import random_sequence
 from test_layouts import _zero, assert_equal_at_random_points, closed_form
 
+# Tier: `make test-all` only (every example layout through the whole pipeline).
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "src" / "omr_codegen" / "data" / "examples"
 

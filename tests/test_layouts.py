@@ -65,7 +65,8 @@ def _zero(mat: sp.Matrix) -> bool:
     return all(sp.simplify(sp.expand_trig(e)) == 0 for e in mat)
 
 
-@pytest.mark.parametrize("name", list(LAYOUTS))
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in ("ssl four-wheel omni", "five irregular")
+                                  else n for n in LAYOUTS])
 def test_the_derivation_equals_the_closed_form(name):
     wheels = LAYOUTS[name]
     model = derive_layout(wheels)
@@ -100,6 +101,7 @@ def test_symmetric_layouts_have_constant_M():
         assert not any(e.has(Q[2]) for e in derive_layout(LAYOUTS[name]).M), name
 
 
+@pytest.mark.slow
 def test_any_angles_derive_and_match_the_closed_form_numerically():
     """Angles like 33.7 degrees have no radical form: the derivation still goes through
     (its identities run on generic geometry symbols) and matches the closed form to 40
@@ -120,5 +122,5 @@ def assert_equal_at_random_points(got: dict[str, sp.Matrix], expected: dict[str,
         point.update({Q[2]: sp.Rational(rng.randint(-628, 628), 100)})
         point.update({v: sp.Rational(rng.randint(-100, 100), 10) for v in DQ})
         for key, mat in got.items():
-            diff = (mat - expected[key]).subs(point).evalf(50)
+            diff = (mat - expected[key]).xreplace(point).evalf(50)
             assert max(abs(e) for e in diff) < sp.Float("1e-40"), key

@@ -210,6 +210,7 @@ def test_dead_runs_temporaries_are_removed_by_the_next_run(cli, tmp_path):
     assert (out / "controller" / ".my-hidden-file").read_text() == "mine"
 
 
+@pytest.mark.slow
 def test_concurrent_runs_each_succeed_or_refuse_cleanly(tmp_path):
     """0.1: concurrent runs into one --out crashed with tracebacks."""
     out = tmp_path / "out"
@@ -306,6 +307,7 @@ def test_a_huge_robot_file_is_refused_without_reading_it(cli, tmp_path):
     assert res.code == 2 and "MiB" in one_line(res)
 
 
+@pytest.mark.slow
 def test_a_closed_stdout_ends_quietly_with_141():
     proc = subprocess.run(f"{sys.executable} -m omr_codegen derive | head -1", shell=True, capture_output=True,
                           text=True, executable="/bin/bash", timeout=600,

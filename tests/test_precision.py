@@ -205,6 +205,7 @@ def fmus(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["circle", "lemniscate"])
 def test_single_fmu_tracks_like_double(fmus, scenario):
     """Co-simulated through the single-precision controller FMU: every index within 1 %
@@ -224,6 +225,7 @@ def test_single_fmu_tracks_like_double(fmus, scenario):
             assert abs(b - a) <= 0.01 * abs(a), f"{scenario} {wd.name} {key}: double {a}, single {b}"
 
 
+@pytest.mark.slow
 def test_one_hour_single_stays_bounded_without_drift(trees, tmp_path):
     """360,000 samples of the circle (the heading turns 200 times): the single run's
     pose within 0.1 mm of the double run's throughout, and neither the observer state

@@ -24,6 +24,9 @@ from omr_codegen.study import load_study, run_study
 from omr_codegen.study_analysis import Summary
 from test_study import write_study
 
+# Tier: `make test-all` only (each module fixture runs a study; `make test` covers the report in test_report.py).
+pytestmark = pytest.mark.slow
+
 SENSING = """
 [sensing]
 seed = 0

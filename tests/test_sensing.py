@@ -106,7 +106,7 @@ def test_the_plant_fmu_outputs_shaft_angles_that_integrate_the_wheel_map(fmus):
 # --------------------------------------------------------------------------- #
 
 
-@pytest.mark.parametrize("name", EXAMPLES)
+@pytest.mark.parametrize("name", [n if n == "paper" else pytest.param(n, marks=pytest.mark.slow) for n in EXAMPLES])
 def test_odometry_matches_an_independent_computation(name):
     """The sensor's odometry against the test's own: counts from the SymPy wheel map's
     shaft angles, increments through numpy's least squares on the SymPy body-frame map

@@ -414,6 +414,7 @@ def test_a_sample_runs_the_plant_with_its_own_parameters(tmp_path, fmus):
 # --------------------------------------------------------------------------- #
 
 
+@pytest.mark.slow
 def test_results_are_identical_in_process_and_on_local_clusters_of_1_and_2_workers(tmp_path, fmus):
     spec = load_study(write_study(tmp_path, samples=6))
     outs = {}
@@ -436,6 +437,7 @@ def test_results_are_identical_in_process_and_on_local_clusters_of_1_and_2_worke
     assert same(sorted(streamed, key=lambda r: (r["sample"], r["run"])), base)
 
 
+@pytest.mark.slow
 def test_wheel_distances_and_ties_are_recorded_and_the_same_on_a_local_cluster(tmp_path, fmus):
     """A study drawing every wheel's distance and tying k_b to k_t records p.NAME for
     each (the tie too), gives the same bytes in-process and on 2 workers, and its
@@ -459,6 +461,7 @@ def test_wheel_distances_and_ties_are_recorded_and_the_same_on_a_local_cluster(t
     assert "along the ray from the centre" in summary
 
 
+@pytest.mark.slow
 def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_path, fmus):
     """``dask scheduler`` and two ``dask worker`` processes (no nanny, so a killed worker
     stays dead); one is killed with SIGKILL once samples are finishing. Every sample
@@ -519,6 +522,7 @@ def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_p
                 p.kill()
 
 
+@pytest.mark.slow
 def test_interrupted_study_is_refused_without_resume_and_completed_with_it(tmp_path, fmus):
     """A Ctrl-C (SIGINT to the process group, as a terminal sends it: the study and its
     two local workers) ends `omr-codegen study` with exit 130 and one line, no worker's
@@ -560,6 +564,7 @@ def test_interrupted_study_is_refused_without_resume_and_completed_with_it(tmp_p
     assert sorted(streamed) == sorted(set(streamed)) and len(streamed) == 96  # no part holds a run twice
 
 
+@pytest.mark.slow
 def test_the_cli_runs_a_study_on_a_local_cluster_and_owns_what_it_wrote(tmp_path, cli):
     import json
 
