@@ -126,3 +126,29 @@ def test_derive_is_pure(model, tmp_path):
     fresh = json.loads(proc.stdout)
     for field in DERIVED_FIELDS:
         assert fresh[field] == expected[field], f"{field} differs when derived in a fresh process"
+
+
+def test_the_flint_canonical_form_is_the_reference_one():
+    """canonical() expands in python-flint's polynomials; on random products and powers of
+    sums over parameters (negative powers too), sin/cos of theta and of a constant angle
+    with no radical form, it gives SymPy's expand-based form term for term, and it
+    reduces sin^2 + cos^2 - 1 to 0."""
+    import random
+
+    from omr_codegen.model import PARAMS, Q, _canonical_sympy, canonical
+
+    rng = random.Random(11)
+    m, n, r = PARAMS["m"], PARAMS["n"], PARAMS["r"]
+    a = sp.Rational(337, 1800) * sp.pi
+    atoms = [m, n, 1 / n, r ** -2, sp.sin(Q[2]), sp.cos(Q[2]), sp.sin(a), sp.cos(a), sp.sqrt(3), Q[0]]
+    for _ in range(25):
+        factors = []
+        for _ in range(rng.randint(1, 3)):
+            s = sum(sp.Rational(rng.randint(-5, 5), rng.randint(1, 4)) * sp.Mul(*rng.sample(atoms, rng.randint(1, 3)))
+                    for _ in range(rng.randint(1, 4)))
+            factors.append(s ** rng.randint(1, 3))
+        expr = sp.Mul(*factors)
+        assert canonical(expr) == _canonical_sympy(expr), expr
+    assert canonical(sp.sin(Q[2]) ** 2 + sp.cos(Q[2]) ** 2 - 1) == 0
+    assert canonical((sp.sin(a) ** 2 + sp.cos(a) ** 2) * m / n - m / n) == 0
+    assert canonical(sp.sin(Q[2]) ** 2 - sp.cos(Q[2]) ** 2) != 0
