@@ -10,13 +10,16 @@ from dataclasses import dataclass
 import os
 
 import pytest
-from hypothesis import settings
+from hypothesis import HealthCheck, settings
 
 # CI runs the property tests on a fixed sequence of examples (a red CI must be
 # reproducible); locally they explore new examples on every run.
-settings.register_profile("ci", derandomize=True, print_blob=True)
-if os.environ.get("CI"):
-    settings.load_profile("ci")
+# Hypothesis' too_slow health check times the drawing of inputs by the wall clock, which
+# a shared machine stretches (a 0.04 s draw took 37 s under pytest-xdist on a loaded
+# 2-core machine): the tests never assert wall-clock times, so it is off everywhere.
+settings.register_profile("ci", derandomize=True, print_blob=True, suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("local", suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("ci" if os.environ.get("CI") else "local")
 
 from omr_codegen.cli import main
 from omr_codegen.model import derive

@@ -87,7 +87,7 @@ def assert_clean(res, *, codes=(0, 1, 2)):
         assert res.err.startswith("omr-codegen: ") and res.out == "", res.err
 
 
-FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 
 @FAST
@@ -161,7 +161,7 @@ def test_any_scenario_file_is_validated_before_any_build(cli, tmp_path, table, c
     assert str(path) in res.err
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(argv=st.lists(st.sampled_from(["generate", "fmu", "compile", "simulate", "report", "all", "--out", "",
                                       "--force", "--fmus", "--robot", "/dev/zero", "--scenario", "circle",
                                       "--controller", "pofc", "--generated", "/", "--json", "--order", "x",

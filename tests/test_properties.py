@@ -28,7 +28,7 @@ def numeric(model):
     return {name: sp.lambdify(args, mat, "numpy") for name, mat in model.matrices().items()}
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(p=robots, x=states, tau=st.tuples(*[st.floats(-50, 50, allow_nan=False)] * 3))
 def test_derived_model_equals_eq1_and_is_passive_for_random_parameters(numeric, p, x, tau):
     theta, dtheta = x[2], x[5]
@@ -77,7 +77,7 @@ def toml_value(v) -> str:
     return str(v)
 
 
-@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(key=st.sampled_from(RobotSpec.names()), value=bad_values)
 def test_robot_files_with_invalid_values_are_refused_by_field_name(tmp_path, key, value):
     values = load_robot().as_dict()
