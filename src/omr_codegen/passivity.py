@@ -1,9 +1,13 @@
 """The passivity certificate of eq. 1, proven symbolically.
 
 Every check holds for *all* positive parameter values, not only the prototype's:
-positivity is decided by SymPy's assumptions on the positive parameter symbols,
-and an expression whose sign cannot be proven counts as a failure (a check never
-passes by default). Each check reports ``holds`` and a short ``detail``.
+a polynomial in the positive parameters is positive when its coefficients are >= 0
+and one > 0, each coefficient's sign proven by interval arithmetic (Arb balls,
+:func:`interval_sign`); SymPy's assumptions are the fallback for expressions of the
+parameters alone. An expression whose sign cannot be proven counts as a failure (a
+check never passes by default). The identities are exact algebra (canonical forms),
+proven on the generic geometry when the model is derive_layout's. Each check reports
+``holds`` and a short ``detail``.
 """
 
 from __future__ import annotations
@@ -367,8 +371,8 @@ def provably_positive(expr: sp.Expr, back: dict[sp.Symbol, sp.Expr] | None = Non
     The expansion is a sum of monomials in the symbols with exact numeric
     coefficients (wheel geometry). With every symbol positive, it is positive when
     every coefficient is >= 0 and one is > 0; each coefficient's sign is proven by
-    interval arithmetic (:func:`interval_sign`). Otherwise SymPy's assumptions
-    decide, on the canonical and the factored form. Undecided is False. ``back``
+    interval arithmetic (Arb balls, :data:`PRECISIONS`). Otherwise SymPy's
+    assumptions decide, on the canonical and the factored form. Undecided is False. ``back``
     maps stand-in symbols in ``expr`` to the constants they stand for
     (:func:`~omr_codegen.model.abstract_constants`).
     """
