@@ -160,6 +160,7 @@ def test_closed_loop_checks_fail_rather_than_vanish_when_the_constants_are_not_f
         assert not names[name].holds and names[name].detail.startswith("not analysed")
 
 
+@pytest.mark.slow
 def test_verify_names_the_gate_for_ssl_with_the_paper_gains(cli, tmp_path):
     from omr_codegen.spec import DEFAULT_CONTROLLER  # noqa: F401  (the built-in file is the paper's)
 

@@ -84,7 +84,9 @@ def alt_lib(tmp_path_factory):
     tree = os.environ.get("OMR_ALT_GENERATED")
     if not tree:
         tree = out / "gen"
-        generate_for(load_robot(), ALT, tree)
+        # ALT is an experiment, not a certified design (K_d = 0 leaves its x channel
+        # on the unit circle); the C must equal the reference all the same.
+        generate_for(load_robot(), ALT, tree, allow_uncertified=True)
     return Lib(Path(tree) / "controller", out, 3 * (ALT.pofc.order + 2))
 
 

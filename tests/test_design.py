@@ -18,7 +18,8 @@ EXAMPLES = ROOT / "src" / "omr_codegen" / "data" / "examples"
 ROBOTS = {"paper": None, "ssl": EXAMPLES / "ssl.toml", "mecanum": EXAMPLES / "mecanum.toml"}
 
 
-@pytest.fixture(scope="module", params=list(ROBOTS))
+@pytest.fixture(scope="module", params=[pytest.param(name, marks=() if name == "paper" else pytest.mark.slow)
+                                        for name in ROBOTS])
 def designed(request):
     robot = load_robot(ROBOTS[request.param])
     model = derive(robot)
@@ -120,6 +121,7 @@ def test_gains_options_that_do_not_go_together_are_one_line(cli, argv, what):
     assert r.code == 2 and what in r.err and r.err.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_a_robot_without_a_controller_file_gets_designed_gains_and_verify_says_so(cli):
     r = cli("verify", "--robot", str(ROBOTS["mecanum"]))
     assert r.code == 0, r.out[-1500:]

@@ -76,7 +76,7 @@ def test_equivalence_and_cosimulation_under_sanitizers(compiler, tmp_path):
 
     # CasADi's code generator cannot run under a sanitizer runtime (it dlopens a plugin
     # with RTLD_DEEPBIND), so every tree the tests need is generated here first.
-    generate_for(load_robot(), ALT, tmp_path / "alt")
+    generate_for(load_robot(), ALT, tmp_path / "alt", allow_uncertified=True)
     build_fmus_for(load_robot(), load_controller(), tmp_path / "fmu")
     flags = SANITIZE + (["-shared-libasan"] if compiler == "clang" else [])
     env = {**os.environ, "OMR_CC": compiler, "OMR_EXTRA_CFLAGS": " ".join(flags),

@@ -64,7 +64,8 @@ def test_single_c_is_float_throughout(trees, compiler):
         text = (tree / name).read_text()
         assert not re.search(r"\bdouble\b", text), f"{name} names double"
         assert not DOUBLE_MATH.findall(text), f"{name} calls double math: {DOUBLE_MATH.findall(text)}"
-        literals = re.findall(r"(?<![\w.])\d+\.\d*(?:e[+-]?\d+)?f?(?![\w.])", text.split("---- Input checks")[0])
+        code = re.sub(r"/\*.*?\*/|//[^\n]*", "", text.split("---- Input checks")[0], flags=re.S)
+        literals = re.findall(r"(?<![\w.])\d+\.\d*(?:e[+-]?\d+)?f?(?![\w.])", code)
         assert literals and all(lit.endswith("f") for lit in literals), "a double literal in the kernel"
 
 

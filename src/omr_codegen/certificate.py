@@ -33,11 +33,13 @@ def certify_pipeline(lowered: Lowered) -> Certificate:
     model_holds = cert.holds
     health = numerical_health(lowered)
     cert = cert + health
-    if not (model_holds and health.checks[0].holds):
-        # the loop of constants that are not finite, or of a model that is not sound, says nothing:
-        # its checks fail (never vanish) and say why
+    finite = {c.name: c.holds for c in health.checks}
+    finite = finite.get("constants finite", False) and finite.get("kernels finite at the input limits", True)
+    if not (model_holds and finite):
+        # the loop of constants (or of products of them) that are not finite, or of a model
+        # that is not sound, says nothing: its checks fail (never vanish) and say why
         why = "not analysed: " + ("the model's certificate fails" if not model_holds else
-                                  "the controller's constants are not finite")
+                                  "the controller's constants or kernels are not finite")
         return cert + Certificate(tuple(Check(name, False, why) for name in CLOSED_LOOP_CHECKS))
     analysis = analyse(lowered)
     return cert + Certificate(closed_loop_checks(lowered, analysis).checks, analysis)

@@ -391,7 +391,9 @@ def _unit(column: str) -> str:
 
 def value_text(v: Any) -> str:
     """A gain as the page prints it: ``[20.0, 20.0, 20.0]`` -> ``"[20, 20, 20]"``,
-    ``0.01`` -> ``"0.01"``."""
+    ``0.01`` -> ``"0.01"``, a rule ``centred`` -> ``'"centred"'``."""
+    if isinstance(v, str):  # a rule, e.g. input_gain = "centred"
+        return f'"{v}"'
     return "[" + ", ".join(f"{x:g}" for x in v) + "]" if isinstance(v, (list, tuple)) else f"{v:g}"
 
 
