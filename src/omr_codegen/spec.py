@@ -99,6 +99,31 @@ def read_input_text(p: Path, field: str, what: str = "file") -> str:
         raise ConfigError(field, str(p), f"a UTF-8 {what}") from None
 
 
+class Written(str):
+    """A number as the file wrote it (``1E-400``), for an error line: its ``repr`` is
+    the text itself, so the line shows the number, not a string or a rounded double."""
+
+    def __repr__(self) -> str:
+        return str(self)
+
+
+def as_written(raw: Any) -> Any:
+    """``raw`` as an error line should show it: a decimal that a double holds (to its
+    precision) as that double, one it does not (``1e1000``, ``1e-400``: a double would
+    say ``inf`` or ``0.0``) as written, an integer of more than 20 digits by its length;
+    anything else unchanged. Never builds an exact value, so it is cheap for any input."""
+    if isinstance(raw, Decimal):
+        if not raw.is_finite():
+            return Written(str(raw))
+        value = float(raw)
+        if math.isfinite(value) and (raw.is_zero() or abs(value) >= sys.float_info.min):
+            return value
+        return Written(str(raw))
+    if isinstance(raw, int) and not isinstance(raw, bool) and abs(raw) >= 10**20:
+        return Written(f"<an integer of {len(str(abs(raw)))} digits>")
+    return raw
+
+
 def number(table: Mapping[str, Any], key: str, where: str, *, minimum: float = 0.0,
             strict: bool = True, prefix: str = "", maximum: float = math.inf) -> float:
     """Return ``table[key]`` as a finite float ``> minimum`` (``>=`` when not strict)
@@ -108,6 +133,7 @@ def number(table: Mapping[str, Any], key: str, where: str, *, minimum: float = 0
     if key not in table:
         raise ConfigError(name, "<missing>", "a required key", where)
     raw = table[key]
+    shown = as_written(raw)
     if isinstance(raw, Decimal):
         raw = float(raw)
     if isinstance(raw, bool) or not isinstance(raw, (int, float)):
@@ -115,7 +141,6 @@ def number(table: Mapping[str, Any], key: str, where: str, *, minimum: float = 0
     bound = "" if minimum == -math.inf else (f" > {minimum:g}" if strict else f" >= {minimum:g}")
     if maximum != math.inf:
         bound += f" and <= {maximum:g}"
-    shown = float(raw) if isinstance(raw, float) or abs(raw) < 10**20 else f"<an integer of {len(str(abs(raw)))} digits>"
     try:
         value = float(raw)
     except OverflowError:
@@ -174,11 +199,18 @@ WHEEL_RANGE = 1e6
 MAX_ROLLER_DEG = 80
 
 
+#: Decimal places a wheel-geometry number may be written with: its exact value is a
+#: fraction over at most 10^40 (1e-40 m or degree is far below any geometry).
+EXACT_PLACES = 40
+
+
 def exact_number(table: Mapping[str, Any], key: str, where: str, prefix: str, *,
                  low: float = -WHEEL_RANGE, high: float = WHEEL_RANGE, strict_low: bool = False,
                  strict_high: bool = False, expected: str = "") -> Fraction:
     """``table[key]`` as the exact rational it is written as (a decimal is its
-    rational), finite and within ``[low, high]`` (open ends where ``strict_*``)."""
+    rational), finite and within ``[low, high]`` (open ends where ``strict_*``), with
+    at most :data:`EXACT_PLACES` decimal places. Raises :class:`ConfigError` showing
+    the value as written (:func:`as_written`); the work is bounded for any input."""
     name = prefix + key
     if key not in table:
         raise ConfigError(name, "<missing>", "a required key", where)
@@ -186,13 +218,25 @@ def exact_number(table: Mapping[str, Any], key: str, where: str, prefix: str, *,
     if isinstance(raw, bool) or not isinstance(raw, (int, Decimal, float)):
         raise ConfigError(name, raw, "a number", where)
     what = expected or f"a finite number from {low:g} to {high:g}"
+    shown = as_written(raw)
     if isinstance(raw, Decimal) and not raw.is_finite():
-        raise ConfigError(name, str(raw), what, where)
+        raise ConfigError(name, shown, what, where)
     if isinstance(raw, int) and abs(raw) > 10**20:
-        raise ConfigError(name, f"<an integer of {len(str(abs(raw)))} digits>", what, where)
+        raise ConfigError(name, shown, what, where)
+    if isinstance(raw, Decimal) and not raw.is_zero():
+        # The exact value of 1e-999999999 is a fraction with a billion-digit
+        # denominator (and 1e999999999 a billion-digit integer): decide by the
+        # exponent first, and build the fraction only for a number of bounded size.
+        if raw.adjusted() > math.log10(max(abs(low), abs(high))) + 1:
+            raise ConfigError(name, shown, what, where)
+        if raw.as_tuple().exponent < -EXACT_PLACES:
+            rough = float(raw)  # decides the range but for a hair's breadth at its ends
+            inside = (rough > low if strict_low else rough >= low) and (rough < high if strict_high else rough <= high)
+            raise ConfigError(name, shown, f"{what}, written with at most {EXACT_PLACES} decimal places" if inside
+                              else what, where)
     value = Fraction(raw)
     if (value <= low if strict_low else value < low) or (value >= high if strict_high else value > high):
-        raise ConfigError(name, float(value), what, where)
+        raise ConfigError(name, shown, what, where)
     return value
 
 
