@@ -121,7 +121,7 @@ def test_bad_input_is_one_line_and_exit_2(cli, argv, needle):
 def test_bad_robot_file_through_cli(cli, write):
     path = write("r.toml", "m = -1\n")
     res = cli("verify", "--robot", str(path))
-    assert res.code == 2 and "m = -1.0" in res.err and "Traceback" not in res.err
+    assert res.code == 2 and "m = -1:" in res.err and "Traceback" not in res.err
 
 
 def test_robot_prints_the_builtin_spec(cli):

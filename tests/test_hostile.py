@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import sympy as sp
 
 #: The body and drive train of the paper's robot, for files that add wheel tables.
 SHARED = """schema = 2
@@ -121,3 +122,163 @@ def test_a_subnormal_distance_is_shown_as_written_not_as_zero(cli, tmp_path):
     robot.write_text(wheel_robot(distance="1e-400"))
     line = one_error_line(cli("verify", "--robot", str(robot)))
     assert line.endswith("wheel[1].distance = 1E-400: expected a distance > 0 of at least 1e-12 m"), line
+
+
+# --------------------------------------------------------------------------- #
+# 17, 18: what an error line and a certificate say
+# --------------------------------------------------------------------------- #
+
+
+def test_an_unknown_key_holding_a_newline_an_escape_and_a_nul_is_quoted(cli, tmp_path):
+    """Item 17: such a key was echoed raw, breaking the one-line error (and an ESC
+    sequence restyling the terminal). It is quoted as TOML writes it."""
+    from omr_codegen.spec import robot_text
+
+    robot = tmp_path / "robot.toml"
+    robot.write_text('"foo\\u001b[31mred\\nx\\u0000" = 1\n' + robot_text())
+    line = one_error_line(cli("verify", "--robot", str(robot)))
+    assert line == (f'omr-codegen: error: {robot}: "foo\\u001b[31mred\\nx\\u0000" = 1: expected one of the known '
+                    "keys (I_0, I_v, L_0, R_a, b_0, k_b, k_t, m, n, r, schema, wheel)")
+    assert not any(ord(c) < 32 for c in line)
+
+
+def test_a_hostile_key_in_a_nested_table_is_quoted_too(cli, tmp_path):
+    """Item 17, in a wheel table and in a controller file's [pofc] table."""
+    robot = tmp_path / "robot.toml"
+    robot.write_text(wheel_robot(**{'"head\\ring"': "1"}))
+    assert 'wheel[1]."head\\ring" = 1: expected one of the known keys' in one_error_line(
+        cli("verify", "--robot", str(robot)))
+    from omr_codegen.spec import read_toml
+
+    _, text, _ = read_toml(None, "controller.toml")
+    controller = tmp_path / "controller.toml"
+    controller.write_text(text.replace("[pofc]\n", '[pofc]\n"\\u001b[2J" = 0\n'))
+    assert 'pofc."\\u001b[2J" = 0: expected one of the known keys' in one_error_line(
+        cli("verify", "--controller-config", str(controller)))
+
+
+def test_a_byte_order_mark_is_not_content(cli, tmp_path):
+    """Item 18: a UTF-8 BOM in a robot file was "Invalid statement" at line 1, column 1
+    (Windows editors write one). It is dropped, as every UTF-8 reader does."""
+    from omr_codegen.spec import robot_text
+
+    robot = tmp_path / "robot.toml"
+    robot.write_bytes(b"\xef\xbb\xbf" + robot_text().encode())
+    res = cli("robot", "--robot", str(robot))
+    assert res.code == 0, res.err
+    assert res.out == robot_text()
+
+
+def test_an_empty_robot_name_is_reported_as_empty_not_as_the_working_directory(cli):
+    """Item 18: ``--robot ""`` was reported as ``'.'``."""
+    assert one_error_line(cli("verify", "--robot", "")) == (
+        "omr-codegen: error: --robot = '': expected a file name (leave --robot out for the built-in one)")
+    assert "--scenario = ''" in one_error_line(cli("simulate", "--scenario", "", "--controller", "pofc"))
+
+
+def test_an_L_0_in_the_documented_range_is_not_called_singular(cli, tmp_path):
+    """Item 18: ``L_0 = 1e12`` (ROBOT_RANGE's top) was refused as "B(0) B(0)^T singular":
+    the rank test compared det(B B^T) with |B B^T|^3, which the theta row's scale of
+    L_0 alone makes fail. The rank of B does not depend on its rows' scales."""
+    from omr_codegen.lower import allocation
+    from omr_codegen.model import derive
+    from omr_codegen.spec import RobotSpec, load_robot
+
+    robot = RobotSpec(**{**load_robot().parameters(), "L_0": 1e12})
+    alloc = allocation(derive(robot), robot)
+    residual = (alloc.B0 * alloc.P0).evalf(40) - sp.eye(3)
+    assert max(abs(v) for v in residual) < 1e-30  # P0 is B0's right inverse
+
+
+def test_a_layout_that_is_singular_is_still_refused_by_the_allocation():
+    """The scale-free rank test still refuses B of rank 2 (every wheel's rolling
+    direction through the centre: the theta row vanishes)."""
+    from omr_codegen.errors import ModelError
+    from omr_codegen.lower import allocation
+    from omr_codegen.model import derive
+    from omr_codegen.spec import RobotSpec, WheelSpec, load_robot
+    from fractions import Fraction as F
+
+    wheels = tuple(WheelSpec(heading_deg=F(a), angle_deg=F(a), distance=F(1, 5)) for a in (0, 120, 240))
+    robot = RobotSpec(**load_robot().parameters() | {"L_0": None}, wheels=wheels)
+    with pytest.raises(ModelError, match="singular"):
+        allocation(derive(robot), robot)
+
+
+#: Item 18's robot: D's entries (n/r (b_0 R_a/k_t + k_b)) are 5e40, beyond a float.
+SINGLE_OVERFLOW = {"n": 1e12, "r": 1e-12, "R_a": 1e3, "b_0": 1e12}
+
+
+def test_verify_in_single_precision_never_drops_a_check(cli, tmp_path):
+    """Item 18: ``verify --precision single`` on a robot whose constants overflow single
+    precision printed "14 of 15 checks hold" where double prints 23: the checks after
+    the constants were left out. Every check is there; the ones the overflow leaves
+    undecided fail, saying so."""
+    from omr_codegen.spec import robot_text
+
+    text = robot_text()
+    for key, value in SINGLE_OVERFLOW.items():
+        text = "\n".join(f"{key} = {value!r}" if line.startswith(f"{key} ") else line for line in text.splitlines())
+    robot = tmp_path / "robot.toml"
+    robot.write_text(text + "\n")
+    double = cli("verify", "--robot", str(robot), "--json")
+    single = cli("verify", "--robot", str(robot), "--json", "--precision", "single")
+    assert (double.code, single.code) == (0, 1), (double.err, single.err)
+    d, s = double.json()["checks"], single.json()["checks"]
+    assert [c["name"] for c in s] == [c["name"] for c in d]
+    failing = {c["name"]: c["detail"] for c in s if not c["holds"]}
+    assert failing.pop("constants finite").startswith("not finite (or subnormal) in single precision: C+D")
+    assert set(failing) == {"discrete observer stable (x)", "discrete observer stable (y)",
+                            "discrete observer stable (theta)", "kernels finite at the input limits"}
+    assert all(detail.startswith("undecided: not evaluated") for detail in failing.values())
+
+
+def test_gains_that_overflow_single_precision_leave_no_check_out():
+    """The same for the other early exit: an observer gain beyond a float."""
+    from omr_codegen.health import numerical_health
+    from omr_codegen.lower import lower
+    from omr_codegen.model import derive
+    from omr_codegen.spec import load_controller, load_robot
+
+    robot, big = load_robot(), load_controller().with_pofc(omega_o=(1e10, 16.0, 4.0))
+    model = derive()
+    double, single = (numerical_health(lower(model, robot, big, p)) for p in ("double", "single"))
+    assert [c.name for c in single.checks] == [c.name for c in double.checks]
+    undecided = {c.name for c in single.checks if c.detail.startswith("undecided")}
+    assert undecided == {"discrete observer stable (x)", "discrete observer stable (y)",
+                         "discrete observer stable (theta)", "kernels finite at the input limits"}
+    assert not any(c.holds for c in single.checks if c.name in undecided)
+
+
+@pytest.mark.parametrize("option, text", [("--order", "٣"), ("--order", "0_3"), ("--order", "𝟑"),
+                                          ("--omega", "1_0"), ("--omega", "١٠"), ("--omega", "１０")])
+def test_gains_options_are_ascii_decimal_numbers(cli, option, text):
+    """Item 18: ``gains --order ٣`` and ``--omega 1_0`` were accepted (Python's int()
+    and float() take other scripts' digits and underscores)."""
+    args = {"--order": "2", "--omega": "10", option: text}
+    line = one_error_line(cli("gains", "--order", args["--order"], "--omega", args["--omega"]))
+    assert line.startswith(f"omr-codegen: error: {option} = {text!r}: expected "), line
+
+
+def test_gains_options_still_take_every_plain_decimal(cli):
+    for order, omega in (("2", "10"), ("+3", "2.5"), ("1", "1e3"), ("2", ".5"), ("2", "4.")):
+        assert cli("gains", "--order", order, "--omega", omega).code == 0, (order, omega)
+
+
+def test_a_byte_order_mark_in_a_reference_csv_is_not_content(tmp_path):
+    """Item 18: a reference CSV with a BOM was refused as lacking "the header
+    t,x,y,theta" while its header read t,x,y,theta. The BOM is dropped; a header that
+    differs invisibly is shown as found."""
+    from omr_codegen.errors import ConfigError
+    from omr_codegen.scenarios import load_scenario
+
+    (tmp_path / "ref.csv").write_bytes(b"\xef\xbb\xbft,x,y,theta\n0,0,0,0\n10,1,0,0\n")
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('duration = 10.0\n[reference]\ncsv = "ref.csv"\n[initial]\nx0 = 0.0\ny0 = 0.0\ntheta0 = 0.0\n'
+                        "[plant]\ntau_coulomb = 0.0\nomega_coulomb = 1.0\nc_roll = 0.0\nv_roll = 0.001\n"
+                        "u_deadband = 0.0\n")
+    assert load_scenario(scenario).reference.times == (0.0, 10.0)
+    (tmp_path / "ref.csv").write_text("t,x,y,theta\u200b\n0,0,0,0\n10,1,0,0\n")
+    with pytest.raises(ConfigError) as info:
+        load_scenario(scenario)
+    assert info.value.expected.endswith("(it is 't,x,y,theta\\u200b')"), info.value.expected

@@ -13,6 +13,7 @@ import argparse
 import json
 import math
 import os
+import re
 import signal
 import sys
 import time
@@ -35,8 +36,19 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message, self.prog)
 
 
+#: A number as the options take it: ASCII digits, an optional sign, point and exponent.
+#: Python's own float() and int() also take other scripts' digits (``٣``) and
+#: underscores (``1_0``), which no user means as a number.
+_DECIMAL = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_INTEGER = re.compile(r"[+-]?[0-9]+")
+
+
 def _positive_float(name: str, text: str) -> float:
-    """A CLI option as a finite, positive, normal (not subnormal) double."""
+    """A CLI option as a finite, positive, normal (not subnormal) double, written in
+    ASCII decimal (``10``, ``2.5``, ``1e3``)."""
+    if not _DECIMAL.fullmatch(text):
+        raise ConfigError(name, text[:40] + ("..." if len(text) > 40 else ""), "a finite number > 0, written in "
+                          "decimal digits 0-9 (such as 10, 2.5 or 1e3)")
     try:
         value = float(text)
     except ValueError:
@@ -53,6 +65,8 @@ def _bounded_int(name: str, text: str, maximum: int, minimum: int = 1, note: str
     error line adds, e.g. what 0 means)."""
     shown = text if len(text) <= 40 else text[:40] + "..."
     try:
+        if not _INTEGER.fullmatch(text):
+            raise ValueError(text)
         value = int(text)
     except ValueError:
         raise ConfigError(name, shown, f"an integer from {minimum} to {maximum}{note}") from None
@@ -572,6 +586,20 @@ def _terminate(signum: int, frame: object) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+def _one_line(text: str) -> str:
+    """``text`` with every control, format and line-separator character escaped
+    (``\\n``, ``\\x1b``, ``\\u202e``): an error line naming a hostile key, value or path
+    stays one line and cannot restyle the terminal."""
+    import unicodedata
+
+    def shown(ch: str) -> str:
+        if unicodedata.category(ch) not in ("Cc", "Cf", "Zl", "Zp"):
+            return ch
+        return repr(ch)[1:-1] if ch.isascii() or ord(ch) < 0x100 else f"\\u{ord(ch):04x}"
+
+    return "".join(map(shown, text))
+
+
 def _os_error_line(exc: OSError) -> str:
     what = exc.strerror or exc.__class__.__name__
     if exc.filename is None:  # a write to stdout (`> /dev/full`) is the only unnamed one
@@ -604,12 +632,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.stdout.flush()
             return status
         except OmrError as exc:
-            print(f"{PROG}: error: {exc.line()}", file=sys.stderr)
+            print(f"{PROG}: error: {_one_line(exc.line())}", file=sys.stderr)
             return exc.exit_status
         except BrokenPipeError:
             return _stdout_closed()
         except OSError as exc:
-            print(f"{PROG}: error: {_os_error_line(exc)}", file=sys.stderr)
+            print(f"{PROG}: error: {_one_line(_os_error_line(exc))}", file=sys.stderr)
             return 2
         except RecursionError:
             print(f"{PROG}: error: input nested too deeply", file=sys.stderr)

@@ -161,27 +161,34 @@ def numerical_health(lowered: Lowered) -> Certificate:
     """The numerical-health checks of what :func:`omr_codegen.emit.generate` will bake in.
 
     Takes the lowered functions (with their nominal robot, controller spec and
-    model); returns a :class:`Certificate`. Never raises for extreme (finite) values:
-    a constant that overflows is a failing check, not an exception.
+    model); returns a :class:`Certificate`, always of the same checks. Never raises
+    for extreme (finite) values: a constant that overflows is a failing check, not an
+    exception, and the checks it leaves undecidable (the observer's stability, the
+    kernels at the input limits) are failing ones saying so, never left out.
     """
     controller = lowered.controller
     g = controller.pofc
     prec = precisions.get(lowered.precision)
+    channels = ("x", "y", "theta")
     # The continuous gains first: when one already overflows a double, the exact
     # discretisation (50-digit matrix exponentials of enormous matrices, seconds each)
     # is pointless; the constants check fails on the gains alone.
-    gains = {f"lambda_{i}[{ch}]": to_double(v) for j, ch in enumerate(("x", "y", "theta"))
+    gains = {f"lambda_{i}[{ch}]": to_double(v) for j, ch in enumerate(channels)
              for i, v in enumerate(observer_gains(g.order, g.omega_o[j]))}
     if not all(_finite_normal(v) and prec.normal(v) for v in gains.values()):
-        return Certificate((_constants_check(gains, prec),))
-    observers = list(lowered.observers)
-    checks = [_constants_check(_constants(lowered, observers), prec)]
-    if not checks[0].holds:  # nothing below is meaningful with an infinite constant
-        return Certificate(tuple(checks))
+        constants = _constants_check(gains, prec)
+        observers = None
+    else:
+        observers = list(lowered.observers)
+        constants = _constants_check(_constants(lowered, observers), prec)
     T_s = controller.T_s
-    for j, obs in enumerate(observers):
-        checks.append(_observer_check(obs, g.omega_o[j], T_s, prec))
-    for j, ch in enumerate(("x", "y", "theta")):
+    if constants.holds:
+        stability = [_observer_check(obs, g.omega_o[j], T_s, prec) for j, obs in enumerate(observers)]
+    else:  # not evaluated, but never left out: a skipped check is a failed one
+        why = f"undecided: not evaluated, as a constant is not finite in {prec.name} precision (see constants finite)"
+        stability = [Check(f"discrete observer stable ({ch})", False, why) for ch in channels]
+    checks = [constants, *stability]
+    for j, ch in enumerate(channels):
         ok = g.omega_o[j] * T_s <= SAMPLE_BOUND and g.Lambda[j] * T_s <= SAMPLE_BOUND
         checks.append(Check(
             f"sample time sane ({ch})", ok,
@@ -192,5 +199,6 @@ def numerical_health(lowered: Lowered) -> Certificate:
     checks.append(Check("sample time sane (RAC)", fastest * T_s <= SAMPLE_BOUND,
                         f"fastest RAC error pole {fastest:.4g} rad/s, times T_s = {fastest * T_s:.3g} "
                         f"{'<=' if fastest * T_s <= SAMPLE_BOUND else '>'} {SAMPLE_BOUND:g}"))
-    checks.append(_kernels_finite(lowered, prec))
+    checks.append(_kernels_finite(lowered, prec) if constants.holds else
+                  Check("kernels finite at the input limits", False, why))
     return Certificate(tuple(checks))

@@ -142,7 +142,12 @@ def allocation(model: RobotModel, robot: RobotSpec) -> Allocation:
         Bm = mpmath.matrix([[mpmath.mpmathify(str(B0[i, k].evalf(60))) for k in range(B0.cols)]
                             for i in range(B0.rows)])
         G = Bm * Bm.T
-        if abs(mpmath.det(G)) <= mpmath.mpf(10) ** -40 * mpmath.norm(G) ** 3:
+        # The rank test on B's rows scaled to unit length: the theta row is L_0 times
+        # the others (1e12 for L_0 = 1e12), which no more makes B singular than 1e-12 does.
+        lengths = [mpmath.sqrt(G[i, i]) for i in range(G.rows)]
+        unit = mpmath.matrix([[G[i, k] / (lengths[i] * lengths[k]) if lengths[i] * lengths[k] else 0
+                               for k in range(G.cols)] for i in range(G.rows)])
+        if min(lengths) == 0 or abs(mpmath.det(unit)) <= mpmath.mpf(10) ** -40:
             raise ModelError("B", "B(0) B(0)^T singular", "full row rank: every motion of the body driven by "
                              "some wheel (see `omr-codegen verify`)")
         P = Bm.T * mpmath.inverse(G)

@@ -151,6 +151,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     non-finite or out of range.
     """
     text_name = str(name_or_path)
+    if text_name == "":
+        raise ConfigError("--scenario", "", f"one of {', '.join(SHIPPED)} or a TOML file name")
     if text_name in SHIPPED:
         table, _, where = read_toml(None, f"scenarios/{text_name}.toml")
         name = text_name
@@ -238,8 +240,9 @@ def _spline_reference(ref: dict[str, Any], where: str, base: Path | None) -> Spl
         lines = [(i, line.strip()) for i, line in enumerate(text.splitlines(), start=1)]
         lines = [(i, line) for i, line in lines if line and not line.startswith("#")]
         if not lines or [c.strip() for c in lines[0][1].split(",")] != ["t", "x", "y", "theta"]:
-            raise ConfigError("reference.csv", str(path), "a CSV file whose first line is the header t,x,y,theta",
-                              where)
+            found = f"{lines[0][1][:60]!r}" if lines else "nothing but comments"
+            raise ConfigError("reference.csv", str(path), "a CSV file whose first line is the header t,x,y,theta "
+                              f"(it is {found})", where)
         rows, keys = [], []
         for i, line in lines[1:]:
             cells = line.split(",")

@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import sys
 import tomllib
 from decimal import Decimal
@@ -45,6 +46,8 @@ def read_toml(path: str | Path | None, default: str, field: str = "file", *,
     if path is None:
         text = resources.files("omr_codegen.data").joinpath(default).read_text("utf-8")
         where = f"<built-in {default}>"
+    elif str(path) == "":  # Path("") is ".", which would be reported as a directory
+        raise ConfigError(field, "", f"a file name (leave {field} out for the built-in one)")
     else:
         p = Path(path)
         where = str(p)
@@ -76,7 +79,8 @@ T_S_RANGE = (1e-6, 1.0)
 
 
 def read_input_text(p: Path, field: str, what: str = "file") -> str:
-    """The UTF-8 text of the regular file ``p``, at most :data:`MAX_INPUT_BYTES`.
+    """The UTF-8 text of the regular file ``p``, at most :data:`MAX_INPUT_BYTES`; a
+    leading byte-order mark (which Windows editors write) is dropped.
 
     Raises :class:`ConfigError` naming ``field`` and the path for anything else: a
     missing file, a directory, a device or FIFO, a file too large, no permission,
@@ -94,7 +98,7 @@ def read_input_text(p: Path, field: str, what: str = "file") -> str:
     if len(data) > MAX_INPUT_BYTES:
         raise ConfigError(field, str(p), f"a {what} of at most {MAX_INPUT_BYTES >> 20} MiB")
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError:
         raise ConfigError(field, str(p), f"a UTF-8 {what}") from None
 
@@ -167,10 +171,22 @@ def _vector(table: Mapping[str, Any], key: str, where: str, *, strict: bool = Tr
     return tuple(number(items, f"{i}]", where, strict=strict, prefix=f"{name}[") for i in range(3))  # type: ignore[return-value]
 
 
+def toml_key(key: str) -> str:
+    """``key`` as TOML writes it: bare (``heading_deg``) when it is a bare key, else a
+    quoted basic string with every control character escaped (``"a\\nb"``), so an error
+    line naming a hostile key stays one line and shows what the file holds."""
+    if re.fullmatch(r"[A-Za-z0-9_-]+", key):
+        return key
+    return json.dumps(key)
+
+
 def refuse_unknown(table: Mapping[str, Any], known: set[str], where: str, prefix: str = "") -> None:
+    """Raise :class:`ConfigError` for the first key of ``table`` not in ``known``,
+    naming it (``prefix`` + the key as TOML writes it, :func:`toml_key`)."""
     for key in table:
         if key not in known:
-            raise ConfigError(prefix + key, table[key], f"one of the known keys ({', '.join(sorted(known))})", where)
+            raise ConfigError(prefix + toml_key(key), table[key], f"one of the known keys ({', '.join(sorted(known))})",
+                              where)
 
 
 def _digest(obj: Any) -> str:
