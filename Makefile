@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_report.py
 	$(BIN)/python benchmarks/bench_arm.py
 	$(BIN)/python benchmarks/bench_study.py
+	$(BIN)/python benchmarks/bench_publish.py
 
 # The paper-question studies (1024 samples each: many minutes on 2 cores; not part of
 # `all` or `test`), then the report with both embedded. --resume runs a study afresh,

@@ -282,3 +282,143 @@ def test_a_byte_order_mark_in_a_reference_csv_is_not_content(tmp_path):
     with pytest.raises(ConfigError) as info:
         load_scenario(scenario)
     assert info.value.expected.endswith("(it is 't,x,y,theta\\u200b')"), info.value.expected
+
+
+# --------------------------------------------------------------------------- #
+# 8, 9: what publishing reads and walks
+# --------------------------------------------------------------------------- #
+
+GENERATED = Path(__file__).resolve().parents[1] / "generated"
+
+
+def compile_into(out: Path, timeout: float = 180) -> subprocess.CompletedProcess:
+    """``omr-codegen compile`` of the checked-in tree into ``out``, in a process of its
+    own: a writing verb whose work (make) is seconds, so the publication it ends with
+    is what a test exercises. A hang is a timeout failure, not a hung test run."""
+    try:
+        return subprocess.run([sys.executable, "-m", "omr_codegen", "compile", "--generated", str(GENERATED),
+                               "--out", str(out)], capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"compile --out {out} did not finish in {timeout:g} s (blocked on a FIFO?)")
+
+
+@pytest.mark.parametrize("name", [".omr-manifest.json", "manifest.json"])
+def test_a_fifo_for_a_manifest_does_not_hang_a_writing_verb(tmp_path, name):
+    """Item 8: a FIFO named ``.omr-manifest.json`` (the manifest) or ``manifest.json``
+    (0.1's, still honoured) in the output directory hung every writing verb: its
+    read blocked, waiting for a writer. Now refused in one line, or (for the old name,
+    which is only a claim to honour when it is one) passed by."""
+    import os
+
+    out = tmp_path / "out"
+    out.mkdir()
+    os.mkfifo(out / name)
+    proc = compile_into(out)
+    if name == ".omr-manifest.json":
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.strip().splitlines() == [
+            f"omr-codegen: error: --out = '{out / name}': expected the tool's manifest file; it is a directory, a "
+            "link, or a FIFO, device or socket"]
+    else:
+        assert proc.returncode == 0, proc.stderr
+        assert (out / "example").is_file()
+    assert os.path.exists(out / name) and not (out / name).is_file()  # the user's FIFO is left alone
+
+
+def test_a_fifo_replacing_a_file_the_tool_wrote_does_not_hang_the_next_run(tmp_path):
+    """Item 8: a FIFO in place of a file the tool wrote hung its SHA-256. It is refused
+    as a replaced file (the user's now), naming it and --force."""
+    import os
+
+    out = tmp_path / "out"
+    assert compile_into(out).returncode == 0
+    (out / "example.o").unlink()
+    os.mkfifo(out / "example.o")
+    proc = compile_into(out)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"omr-codegen: error: {out / 'example.o'}: this file was replaced by a FIFO, device or socket; refusing to "
+        "overwrite it (pass --force to overwrite it anyway)"]
+
+
+def test_an_unreadable_link_in_the_output_directory_does_not_abort_a_publish(cli, tmp_path, monkeypatch):
+    """Item 9: a symbolic link to an unreadable target, such as ``/proc/1/cwd``, in
+    ``--out`` aborted the run with an unrelated "Permission denied": publishing
+    walked six levels below --out and stat-ed every entry. (Where /proc/1/cwd is
+    readable, a link into a directory this test makes unreadable stands for it.)"""
+    import os
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "cwd").symlink_to("/proc/1/cwd")
+    try:
+        os.stat(out / "cwd")
+        readable = True
+    except PermissionError:
+        readable = False
+    if readable:  # stat of the link itself fails the same way through a monkeypatched stat
+        real = os.stat
+
+        def stat(path, *args, **kwargs):
+            if str(path) == str(out / "cwd") and kwargs.get("follow_symlinks", True):
+                raise PermissionError(13, "Permission denied", str(path))
+            return real(path, *args, **kwargs)
+
+        monkeypatch.setattr(os, "stat", stat)
+    from omr_codegen.fsutil import publish
+
+    published = publish({"a.txt": "a\n", "sub/b.txt": "b\n"}, out, stage="compile")
+    assert published.files == ("a.txt", "sub/b.txt") and (out / "sub" / "b.txt").read_text() == "b\n"
+    assert (out / "cwd").is_symlink()
+
+
+def test_a_publish_lists_only_the_directories_the_outputs_and_the_manifest_name(tmp_path, monkeypatch):
+    """Item 9: "walk only what the manifest and the outputs name". A big tree beside
+    the outputs (a user's --out of /usr, a hung mount) is never listed: the test
+    records every directory listed while publishing."""
+    import os
+
+    from omr_codegen import fsutil
+
+    out = tmp_path / "out"
+    for i in range(3):
+        (out / "user" / f"d{i}" / "deeper" / "still").mkdir(parents=True)
+    fsutil.publish({"gen/a.c": "a\n", "b.txt": "b\n"}, out, stage="generate")
+    fsutil.publish({"fmu/x.fmu": b"x"}, out, stage="fmu")
+    listed: list[Path] = []
+    real_iterdir, real_scandir, real_listdir = Path.iterdir, os.scandir, os.listdir
+    monkeypatch.setattr(Path, "iterdir", lambda self: listed.append(self) or real_iterdir(self))
+    monkeypatch.setattr(os, "scandir", lambda path=".": listed.append(Path(path)) or real_scandir(path))
+    monkeypatch.setattr(os, "listdir", lambda path=".": listed.append(Path(path)) or real_listdir(path))
+    fsutil.publish({"gen/a.c": "a2\n", "gen/new/c.h": "c\n", "b.txt": "b\n"}, out, stage="generate")
+    assert {p for p in listed if tmp_path in p.parents or p == tmp_path} <= {
+        out, out / "gen", out / "gen" / "new", out / "fmu"}, sorted(map(str, listed))
+    assert not [p for p in listed if "user" in p.parts]
+
+
+def test_a_run_killed_while_writing_temporaries_leaves_them_where_any_verb_removes_them(tmp_path):
+    """Item 9's price, paid: with no walk of the tree, a run killed (kill -9) while
+    writing its temporaries must leave them where the next run of *any* verb looks.
+    They are all written in the output directory itself, never beside a nested target:
+    a real process dies by os._exit after its second temporary of nested files, then
+    another verb publishes one file at the top, and no temporary is left anywhere."""
+    from omr_codegen.fsutil import TMP_MARK, publish
+
+    out = tmp_path / "out"
+    script = ("import os, sys\n"
+              "from omr_codegen import fsutil\n"
+              "real, calls = fsutil._write_atomic, [0]\n"
+              "def dying(*args, **kwargs):\n"
+              "    calls[0] += 1\n"
+              "    if calls[0] == 3:\n"
+              "        os._exit(9)\n"
+              "    return real(*args, **kwargs)\n"
+              "fsutil._write_atomic = dying\n"
+              "fsutil.publish({'controller/deep/a.c': 'a', 'controller/deep/b.c': 'b', 'controller/c.c': 'c'},\n"
+              "               sys.argv[1], stage='generate')\n")
+    proc = subprocess.run([sys.executable, "-c", script, str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 9, proc.stderr
+    assert len([p for p in out.rglob("*") if TMP_MARK in p.name]) == 2  # the dead run's
+    publish({"x.fmu": b"x"}, out, stage="fmu")
+    assert not [p for p in out.rglob("*") if TMP_MARK in p.name]
+

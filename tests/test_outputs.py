@@ -677,19 +677,6 @@ def test_a_damaged_manifest_is_named_as_such(tmp_path):
     assert "damaged" in info.value.line()
 
 
-def test_a_kill_while_temporaries_are_written_is_cleaned_by_any_verb(tmp_path):
-    """Second review: temporaries of a run killed before its manifest existed stayed in
-    subdirectories no later run of another verb looked at."""
-    dead = subprocess.Popen(["true"])
-    dead.wait()
-    deep = tmp_path / "controller" / "sub"
-    deep.mkdir(parents=True)
-    stray = deep / f"{TMP_MARK}{dead.pid}-7"
-    stray.write_text("partial")
-    publish({"x.fmu": b"x"}, tmp_path, stage="fmu")
-    assert not stray.exists()
-
-
 def test_an_interrupted_fmu_run_is_not_taken_by_fmus(tmp_path, monkeypatch, fmus):
     """Second review: after a kill -9 mid-commit the claim manifest already held the new
     build's digest, so --fmus accepted the old FMUs as the new inputs'."""

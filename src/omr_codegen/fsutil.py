@@ -9,8 +9,9 @@ directory) into an output directory:
   A file the tool did not write, or one edited since it wrote it, is never
   overwritten or deleted: where an output's path is taken by such a file,
   :class:`OwnershipError` names it and the ``--force`` flag that overwrites it.
-- **Atomic files.** Each file is first written to a temporary sibling
-  (``.omr-tmp-PID-N``), flushed to disk, then renamed over its target; the manifest
+- **Atomic files.** Each file is first written to a temporary (``.omr-tmp-PID-N``)
+  in the output directory itself (a subdirectory that is a mount point of another
+  file system gets its own), flushed to disk, then renamed over its target; the manifest
   is written the same way, twice: before the renames it claims every file old and
   new (with both contents' digests), after them it lists exactly what is there. An
   interrupted run (Ctrl-C, SIGTERM, ``kill -9``, a full disk) leaves every file old or
@@ -18,7 +19,10 @@ directory) into an output directory:
 - **One writer.** The output directory is locked (``flock`` on the directory) for
   the whole publication; a concurrent run refuses cleanly with :class:`BusyError`.
   Temporaries whose process is dead are removed by the next run (a live run's, in
-  a nested output directory under another lock, are left alone).
+  a nested output directory under another lock, are left alone). Only the
+  directories the outputs and the manifest name are looked at, never the rest of
+  the tree: a file the tool reads (its manifest, a file it wrote) must be a regular
+  file, and a FIFO, device or socket in its place is refused, never opened to block.
 - **Pruning, per stage.** A stage whose product is a whole tree (``generate``,
   ``compile``, ``fmu``, ``report``) removes the files *it* wrote before and no longer
   produces, if unchanged since and never through a symbolic link; files of other
@@ -36,6 +40,7 @@ import os
 import re
 import shutil
 import signal
+import stat
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -43,8 +48,8 @@ from typing import Any, Mapping
 
 from omr_codegen.errors import ConfigError
 
-__all__ = ["MANIFEST", "BusyError", "OwnershipError", "Published", "publish", "owned_files", "output_dir",
-           "scratch_directory"]
+__all__ = ["MANIFEST", "BusyError", "NotRegularFile", "OwnershipError", "Published", "check_outputs", "publish",
+           "owned_files", "output_dir", "read_regular", "scratch_directory"]
 
 #: The ownership manifest, inside every output directory the tool writes.
 MANIFEST = ".omr-manifest.json"
@@ -128,9 +133,40 @@ def output_dir(path: str | Path | None, default: str | Path, option: str = "--ou
     return p
 
 
+class NotRegularFile(OSError):
+    """A path the tool would read (its manifest, a file it wrote) is a FIFO, a device
+    or a socket: reading it could block forever or have effects, so it is never read."""
+
+
+def _open_regular(path: Path):
+    """``path`` opened for reading as a binary file object, only if it is a regular
+    file (a symbolic link to one is followed). A FIFO, device or socket raises
+    :class:`NotRegularFile` without blocking: it is stat-ed first, opened
+    non-blocking, and checked again on the open descriptor."""
+    def refuse() -> NotRegularFile:
+        return NotRegularFile(errno.EINVAL, "not a regular file (a FIFO, device or socket)", str(path))
+
+    if not stat.S_ISREG(os.stat(path).st_mode):
+        raise refuse()
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    if not stat.S_ISREG(os.fstat(fd).st_mode):  # swapped between the two
+        os.close(fd)
+        raise refuse()
+    os.set_blocking(fd, True)
+    return os.fdopen(fd, "rb")
+
+
+def read_regular(path: Path) -> bytes:
+    """The bytes of the regular file ``path``; :class:`NotRegularFile` (an ``OSError``)
+    for anything else, without blocking on a FIFO."""
+    with _open_regular(path) as fh:
+        return fh.read()
+
+
 def _sha256(path: Path) -> str:
+    """The SHA-256 of the regular file ``path`` (:class:`NotRegularFile` otherwise)."""
     h = hashlib.sha256()
-    with open(path, "rb") as fh:
+    with _open_regular(path) as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
@@ -157,7 +193,7 @@ def _read_manifest(root: Path) -> tuple[dict[str, Any] | None, bool]:
     if not (path.exists() or path.is_symlink()):
         return None, False
     try:
-        data = json.loads(path.read_text("utf-8"))
+        data = json.loads(read_regular(path).decode("utf-8"))
     except (OSError, ValueError):
         return None, True
     ours = isinstance(data, dict) and str(data.get("generator", "")).startswith(("omr-codegen", "omr_codegen")) \
@@ -183,7 +219,7 @@ def owned_files(root: Path) -> dict[str, Owned]:
                 out[name] = Owned(_digests(entry), "")
         return out
     try:
-        legacy = json.loads((root / LEGACY_MANIFEST).read_text("utf-8"))
+        legacy = json.loads(read_regular(root / LEGACY_MANIFEST).decode("utf-8"))
         if str(legacy.get("generator", "")).startswith("omr_codegen") and isinstance(legacy.get("files"), dict):
             # 0.1 recorded every file's SHA-256: an edit since is recognised as one
             out = {k: Owned(_digests(v) or ("0" * 64,), "generate") for k, v in legacy["files"].items()
@@ -261,12 +297,14 @@ def _remove_dead_temporaries(directory: Path) -> None:
                 pass
 
 
-def _write_atomic(target: Path, data: bytes, serial: list[int], mode: int = 0o644) -> Path:
-    """Write ``data`` to a fresh temporary sibling of ``target``; returns its path.
-    On failure the temporary is removed and the error names ``target``. (``serial``
-    counts this publication's temporaries; names come from a process-wide counter.)"""
+def _write_atomic(target: Path, data: bytes, serial: list[int], mode: int = 0o644, where: Path | None = None) -> Path:
+    """Write ``data`` to a fresh temporary in ``where`` (default: beside ``target``; a
+    directory on its file system, so the temporary can be renamed over it); returns
+    its path. On failure the temporary is removed and the error names ``target``.
+    (``serial`` counts this publication's temporaries; names come from a
+    process-wide counter.)"""
     serial[0] += 1
-    tmp = target.parent / f"{TMP_MARK}{os.getpid()}-{next(_SERIAL)}"
+    tmp = (target.parent if where is None else where) / f"{TMP_MARK}{os.getpid()}-{next(_SERIAL)}"
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
     except OSError as exc:
@@ -310,6 +348,68 @@ def _no_symlink_between(root: Path, target: Path) -> bool:
     return True
 
 
+def _check_targets(root: Path, names: list[str], stage: str, force: bool,
+                   option: str) -> tuple[dict[str, Any] | None, dict[str, Owned], dict[str, str]]:
+    """The checks :func:`publish` makes before it writes anything into the existing
+    directory ``root``: the manifest is the tool's (or ``force``), and no output's path is
+    taken by a file the tool did not write, one edited since, one another stage wrote,
+    a link, a FIFO, device or socket, or a directory; no parent is a link or a file.
+    Returns the manifest (or None), the owned files and the digests of the outputs'
+    present contents; raises :class:`OwnershipError` or :class:`ConfigError`."""
+    data, foreign_manifest = _read_manifest(root)
+    manifest_path = root / MANIFEST
+    if manifest_path.is_symlink() or manifest_path.exists() and not manifest_path.is_file():
+        raise ConfigError(option, str(manifest_path), "the tool's manifest file; it is a directory, a link, or a "
+                          "FIFO, device or socket")
+    if foreign_manifest and not force:
+        raise OwnershipError(root / MANIFEST, reason="is not a manifest omr-codegen can read (yours, or damaged)")
+    previous = owned_files(root)
+    targets = {name: root / name for name in names}
+    old_digest: dict[str, str] = {}
+    for name, target in targets.items():
+        for parent in reversed(Path(name).parents[:-1]):
+            p = root / parent
+            if p.is_symlink():
+                raise ConfigError(option, str(p), "a real directory inside the output directory; it is a "
+                                  "symbolic link, and the tool writes nowhere else")
+            if p.exists() and not p.is_dir():
+                raise ConfigError(option, str(p), "a directory for the tool's files; it is a file")
+        if target.is_dir() and not target.is_symlink():
+            raise ConfigError(option, str(target), "a file path the tool can write; it is a directory")
+        if not (target.is_symlink() or target.exists()) or force:
+            continue
+        owner = previous.get(name)
+        if owner is None:
+            raise OwnershipError(target)
+        if target.is_symlink():
+            raise OwnershipError(target, reason="was replaced by a symbolic link")
+        try:
+            old_digest[name] = _sha256(target)
+        except NotRegularFile:
+            raise OwnershipError(target, reason="was replaced by a FIFO, device or socket") from None
+        if not owner.matches(old_digest[name]):
+            raise OwnershipError(target, edited=True)
+        if owner.stage and owner.stage != stage:
+            raise OwnershipError(target, reason=f"was written by `omr-codegen {owner.stage}`, not {stage}")
+    return data, previous, old_digest
+
+
+def check_outputs(names: list[str] | tuple[str, ...], out_dir: str | Path, *, stage: str, force: bool = False,
+                  option: str = "--out") -> None:
+    """Refuse, before any work, what :func:`publish` of the files ``names`` into
+    ``out_dir`` by ``stage`` would refuse at the end (the same rules, no lock, nothing
+    written): a verb that runs for minutes checks its outputs first, so a user's file
+    in the way costs nothing. Raises :class:`OwnershipError` or :class:`ConfigError`."""
+    root = Path(out_dir)
+    if root.exists() and not root.is_dir():
+        raise ConfigError(option, str(root), "a directory; it names an existing file")
+    for name in names:
+        if not _safe_name(name):
+            raise ConfigError(option, name, "outputs with plain relative names")
+    if root.is_dir():
+        _check_targets(root, sorted(names), stage, force, option)
+
+
 def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, stage: str, force: bool = False,
             prune: bool = True, about: Mapping[str, Any] | None = None, option: str = "--out") -> Published:
     """Put ``files`` (relative path -> source file, bytes or text) into ``out_dir``.
@@ -336,36 +436,8 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, sta
                               f"normalized: {MANIFEST} and names holding {TMP_MARK!r} belong to the tool)")
     root.mkdir(parents=True, exist_ok=True)
     with _Lock(root, option):
-        data, foreign_manifest = _read_manifest(root)
-        if (root / MANIFEST).is_dir() or (root / MANIFEST).is_symlink():
-            raise ConfigError(option, str(root / MANIFEST), "the tool's manifest file; it is a directory or a link")
-        if foreign_manifest and not force:
-            raise OwnershipError(root / MANIFEST, reason="is not a manifest omr-codegen can read (yours, or damaged)")
-        previous = owned_files(root)
+        data, previous, old_digest = _check_targets(root, names, stage, force, option)
         targets = {name: root / name for name in names}
-        old_digest: dict[str, str] = {}
-        for name, target in targets.items():
-            for parent in reversed(Path(name).parents[:-1]):
-                p = root / parent
-                if p.is_symlink():
-                    raise ConfigError(option, str(p), "a real directory inside the output directory; it is a "
-                                      "symbolic link, and the tool writes nowhere else")
-                if p.exists() and not p.is_dir():
-                    raise ConfigError(option, str(p), "a directory for the tool's files; it is a file")
-            if target.is_dir() and not target.is_symlink():
-                raise ConfigError(option, str(target), "a file path the tool can write; it is a directory")
-            if not (target.is_symlink() or target.exists()) or force:
-                continue
-            owner = previous.get(name)
-            if owner is None:
-                raise OwnershipError(target)
-            if target.is_symlink():
-                raise OwnershipError(target, reason="was replaced by a symbolic link")
-            old_digest[name] = _sha256(target)
-            if not owner.matches(old_digest[name]):
-                raise OwnershipError(target, edited=True)
-            if owner.stage and owner.stage != stage:
-                raise OwnershipError(target, reason=f"was written by `omr-codegen {owner.stage}`, not {stage}")
         for name, target in targets.items():
             if force and target.is_file() and not target.is_symlink():
                 old_digest[name] = _sha256(target)
@@ -374,8 +446,13 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, sta
         new_stages = {**old_stages, stage: dict(about or {})}
         head = {"generator": f"omr-codegen {__version__}", "schema": MANIFEST_SCHEMA}
         kept = {n: o for n, o in previous.items() if n not in files and n not in stale}
-        sweep = {root} | {t.parent for t in targets.values()} | {(root / n).parent for n in previous}
-        sweep |= set(_subdirectories(root))
+        # Only what the outputs and the manifest name is looked at, never the rest of the
+        # tree (a --out holding /usr or a link to /proc/1/cwd): this run's temporaries are
+        # all written in the output directory itself (below), so a run killed at any
+        # moment leaves them there; a directory the outputs or the manifest name is
+        # swept for those of older versions, which wrote them beside their targets.
+        sweep = {root} | {d for d in {t.parent for t in targets.values()} | {(root / n).parent for n in previous}
+                          if _no_symlink_between(root, d / "x")}
         temporaries: dict[str, Path] = {}
         claim_tmp = final_tmp = None
         serial = [0]
@@ -392,6 +469,8 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, sta
         try:
             for directory in sorted({t.parent for t in targets.values()}):
                 directory.mkdir(parents=True, exist_ok=True)
+            home = {d: root if d == root or os.stat(d).st_dev == os.stat(root).st_dev else d
+                    for d in {t.parent for t in targets.values()}}  # a mount point inside keeps its own
             for directory in sorted(sweep):
                 _remove_dead_temporaries(directory)
             hashes: dict[str, str] = {}
@@ -404,7 +483,7 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, sta
                 else:
                     payload = src.encode() if isinstance(src, str) else src
                 hashes[name] = hashlib.sha256(payload).hexdigest()
-                temporaries[name] = _write_atomic(target, payload, serial, mode)
+                temporaries[name] = _write_atomic(target, payload, serial, mode, home[target.parent])
             as_kept = {n: _entry(list(o.hashes), o.stage) for n, o in kept.items()}
             # The claim keeps the stages' old records: until the final manifest is in
             # place, nothing reads this run's record (a --fmus check after a kill -9
@@ -431,7 +510,7 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, sta
             for name in stale:
                 target = root / name
                 if (target.is_file() and not target.is_symlink() and _no_symlink_between(root, target)
-                        and previous[name].matches(_sha256(target))):
+                        and _unchanged(previous[name], target)):
                     target.unlink()
                     _remove_empty_parents(target.parent, root)
             os.replace(final_tmp, root / MANIFEST)
@@ -445,22 +524,12 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, sta
     return Published(root.resolve(), tuple(names), manifest)
 
 
-def _subdirectories(root: Path, depth: int = 6) -> list[Path]:
-    """Real (not linked), not hidden subdirectories of ``root``, ``depth`` levels deep:
-    where a killed run of any verb may have left temporaries."""
-    found: list[Path] = []
-    level = [root]
-    for _ in range(depth):
-        nxt = []
-        for directory in level:
-            try:
-                entries = list(directory.iterdir())
-            except OSError:
-                continue
-            nxt += [e for e in entries if not e.name.startswith(".") and e.is_dir() and not e.is_symlink()]
-        found += nxt
-        level = nxt
-    return found
+def _unchanged(owner: Owned, path: Path) -> bool:
+    """Is ``path`` still the file ``owner`` records (False for anything unreadable)?"""
+    try:
+        return owner.matches(_sha256(path))
+    except OSError:
+        return False
 
 
 def _remove_empty_parents(directory: Path, root: Path) -> None:
@@ -530,7 +599,7 @@ class scratch_directory:
                 if not match or _alive(int(match.group(1))) or entry.is_symlink() or not entry.is_dir():
                     continue
                 try:
-                    if (entry / SCRATCH_MARK).read_text() == self._host():
+                    if read_regular(entry / SCRATCH_MARK).decode("utf-8", "replace") == self._host():
                         shutil.rmtree(entry, ignore_errors=True)
                 except OSError:
                     continue
