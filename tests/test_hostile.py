@@ -422,3 +422,65 @@ def test_a_run_killed_while_writing_temporaries_leaves_them_where_any_verb_remov
     publish({"x.fmu": b"x"}, out, stage="fmu")
     assert not [p for p in out.rglob("*") if TMP_MARK in p.name]
 
+
+# --------------------------------------------------------------------------- #
+# 10, 11: the README's build instruction and the example program
+# --------------------------------------------------------------------------- #
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def readme_build_commands() -> list[str]:
+    """The README's two commands after "Build:": the make and the example run."""
+    import re
+
+    text = (ROOT / "README.md").read_text()
+    para = text[text.index("Build: `make -C generated/controller"):]
+    para = para[:para.index("\n\n")]
+    commands = re.findall(r"`([^`]+)`", " ".join(para.split()))
+    make = next(c for c in commands if c.startswith("make -C generated/controller"))
+    run = next(c for c in commands if c.startswith("build/controller/example "))
+    return [make, run]
+
+
+def snapshot(root: Path) -> set[str]:
+    return {str(p.relative_to(root)) for p in root.rglob("*")}
+
+
+@pytest.mark.skipif(not (Path("/usr/bin/make").exists() or Path("/bin/make").exists()), reason="make not installed")
+def test_the_readme_build_instruction_works_on_a_fresh_clone(tmp_path):
+    """Item 10: ``make -C generated/controller O=build/controller`` built inside the
+    checked-in tree (O is relative after -C), so ``build/controller/example ...`` then
+    found nothing. The README's commands, run as written in a copy of the checked-in
+    tree, build into ``build/controller`` and leave ``generated/`` as it was."""
+    import shutil
+
+    clone = tmp_path / "clone"
+    shutil.copytree(ROOT / "generated", clone / "generated")
+    before = snapshot(clone / "generated")
+    make, run = readme_build_commands()
+    built = subprocess.run(["bash", "-c", make], cwd=clone, capture_output=True, text=True, timeout=300)
+    assert built.returncode == 0, built.stderr
+    assert snapshot(clone / "generated") == before, "the build wrote into the checked-in tree"
+    ran = subprocess.run(["bash", "-c", run], cwd=clone, capture_output=True, text=True, timeout=120)
+    assert ran.returncode == 0, ran.stderr
+    assert ran.stdout.splitlines()[0] == "t,u1,u2,u3,w_x,w_y,w_theta,status"
+    assert len(ran.stdout.splitlines()) == 1002  # the header, 1001 samples
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full on this machine")
+def test_the_example_fails_when_its_output_cannot_be_written(tmp_path):
+    """Item 11: ``example ... > /dev/full`` exited 0 while every write failed with
+    ENOSPC. It stops, says so on stderr and exits 3 (the README's status)."""
+    built = subprocess.run(["make", "-s", "-C", str(GENERATED / "controller"), f"O={tmp_path}"],
+                           capture_output=True, text=True, timeout=300)
+    assert built.returncode == 0, built.stderr
+    with open("/dev/full", "w") as full:
+        ran = subprocess.run([str(tmp_path / "example"), str(GENERATED / "controller" / "example_input.csv")],
+                             stdout=full, stderr=subprocess.PIPE, text=True, timeout=120)
+    assert ran.returncode == 3, ran.stderr
+    assert ran.stderr.splitlines() == [f"{tmp_path / 'example'}: writing the output: No space left on device"]
+    ok = subprocess.run([str(tmp_path / "example"), str(GENERATED / "controller" / "example_input.csv")],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0 and ok.stderr == "", ok.stderr
+
