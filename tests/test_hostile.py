@@ -484,3 +484,95 @@ def test_the_example_fails_when_its_output_cannot_be_written(tmp_path):
                         capture_output=True, text=True, timeout=120)
     assert ok.returncode == 0 and ok.stderr == "", ok.stderr
 
+
+# --------------------------------------------------------------------------- #
+# 13, 14: report and all
+# --------------------------------------------------------------------------- #
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Fail the test if the derivation starts or an FMU is built."""
+    import omr_codegen.fmu
+    import omr_codegen.model
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("work started before the outputs were checked")
+
+    for module, name in ((omr_codegen.model, "derive"), (omr_codegen.fmu, "compile_fmus"),
+                         (omr_codegen.fmu, "build_fmus")):
+        monkeypatch.setattr(module, name, refuse)
+
+
+def test_report_refuses_a_users_report_md_before_any_work(cli, tmp_path, no_work):
+    """Item 13: ``report`` refused a user's ``report/report.md`` only after all the work
+    (31 s for the paper robot, about 10 minutes for a five-wheel one)."""
+    out = tmp_path / "report"
+    out.mkdir()
+    (out / "report.md").write_text("my notes\n")
+    line = one_error_line(cli("report", "--out", str(out)))
+    assert line == (f"omr-codegen: error: {out / 'report.md'}: this file was not written by omr-codegen; refusing "
+                    "to overwrite it (pass --force to overwrite it anyway)")
+    assert (out / "report.md").read_text() == "my notes\n"
+
+
+@pytest.mark.parametrize("where", ["report/report.md", "report/circle_pofc.csv", "build/fmu/omr_rac.fmu",
+                                   "build/controller/example"])
+def test_all_refuses_a_users_file_among_its_outputs_before_any_stage(cli, tmp_path, no_work, where):
+    """Item 13: ``all`` too, for every output whose name is known before rendering."""
+    (tmp_path / where).parent.mkdir(parents=True)
+    (tmp_path / where).write_text("mine\n")
+    line = one_error_line(cli("all", "--out", str(tmp_path)))
+    assert line.startswith(f"omr-codegen: error: {tmp_path / where}: this file was not written by omr-codegen")
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file()) == [where]
+
+
+def test_the_outputs_checked_up_front_are_the_ones_compile_publishes(tmp_path):
+    """The names ``all`` checks for ``compile`` are what it builds."""
+    from omr_codegen.cli import COMPILE_OUTPUTS
+
+    proc = compile_into(tmp_path / "out")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().endswith(": " + ", ".join(COMPILE_OUTPUTS)), proc.stdout
+
+
+def test_report_proves_the_models_passivity_once_for_both_controllers(cli, tmp_path, monkeypatch):
+    """Item 14: ``report`` re-proved the model's passivity for its K_d = 0 run (27 s
+    again for a five-wheel robot); the proof does not depend on the gains. It is made
+    once; the gain-dependent checks are still made for each controller. (The FMU
+    builds and the co-simulations are stubbed: this test is about the certificates.)"""
+    from types import SimpleNamespace
+
+    import omr_codegen.certificate
+    import omr_codegen.fmu
+    import omr_codegen.passivity
+    import omr_codegen.report
+
+    proofs, certificates = [], []
+    real_certify, real_pipeline = omr_codegen.passivity.certify, omr_codegen.certificate.certify_pipeline
+
+    def certify(*args, **kwargs):
+        proofs.append(args)
+        return real_certify(*args, **kwargs)
+
+    def certify_pipeline(lowered, *args, **kwargs):
+        cert = real_pipeline(lowered, *args, **kwargs)
+        certificates.append((lowered.controller.pofc.K_d, cert))
+        return cert
+
+    monkeypatch.setattr(omr_codegen.passivity, "certify", certify)
+    monkeypatch.setattr(omr_codegen.certificate, "certify", certify)
+    monkeypatch.setattr(omr_codegen.certificate, "certify_pipeline", certify_pipeline)
+    fake = {name: tmp_path / f"{name}.fmu" for name in ("omr_plant", "omr_pofc", "omr_rac")}
+    monkeypatch.setattr(omr_codegen.fmu, "compile_fmus", lambda *args, **kwargs: dict(fake))
+    monkeypatch.setattr(omr_codegen.report, "make_report", lambda *args, **kwargs: SimpleNamespace(
+        root=tmp_path / "report", files=["report.md"]))
+    res = cli("report", "--out", str(tmp_path / "report"))
+    assert res.code == 0, res.err
+    assert len(proofs) == 1, f"the passivity proof was made {len(proofs)} times"
+    assert [kd for kd, _ in certificates] == [(1.0, 1.0, 1.0), (0.0, 0.0, 0.0)]
+    full, kd0 = (cert for _, cert in certificates)
+    assert [c.name for c in kd0.checks] == [c.name for c in full.checks] and kd0.holds and full.holds
+    passivity = real_certify(*proofs[0])
+    assert kd0.checks[:len(passivity.checks)] == passivity.checks  # the proof itself, in both
+

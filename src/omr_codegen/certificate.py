@@ -16,15 +16,19 @@ from omr_codegen.spec import ControllerSpec, RobotSpec
 __all__ = ["certify_pipeline", "certify_inputs"]
 
 
-def certify_pipeline(lowered: Lowered) -> Certificate:
+def certify_pipeline(lowered: Lowered, passivity: Certificate | None = None) -> Certificate:
     """Every check the pipeline relies on: the passivity of the model, the observer's
     error polynomial per channel, and the numerical health of the lowered functions
     (their model, robot and controller are ``lowered``'s).
 
-    Returns a :class:`Certificate`; it holds only when every check holds.
+    ``passivity`` is :func:`~omr_codegen.passivity.certify` of ``lowered``'s model and
+    robot when the caller has it already: it depends on the model and the robot, not
+    on the gains, so one proof serves every controller of the robot (the report's
+    K_d = 0 run); the gain-dependent checks are made here for each. Returns a
+    :class:`Certificate`; it holds only when every check holds.
     """
     controller = lowered.controller
-    cert = certify(lowered.model, lowered.robot)
+    cert = certify(lowered.model, lowered.robot) if passivity is None else passivity
     for channel, omega in zip(("x", "y", "theta"), controller.pofc.omega_o):
         cert = cert + verify_observer(controller.pofc.order, omega, channel=channel)
     return cert + numerical_health(lowered)

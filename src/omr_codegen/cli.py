@@ -28,6 +28,9 @@ PROG = "omr-codegen"
 #: Where `compile` builds by default.
 DEFAULT_BUILD = "build/controller"
 
+#: What `compile` builds there (the generated Makefile's `all`).
+COMPILE_OUTPUTS = ("example", "example.o", "libomr_controller.a", "omr_pofc.o", "omr_rac.o")
+
 
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (no usage dump), exit status 2."""
@@ -109,7 +112,7 @@ class _Inputs:
         self.robot = load_robot(getattr(args, "robot", None))
         self.controller = load_controller(getattr(args, "controller_config", None))
         self.precision = getattr(args, "precision", "double")
-        self._model = self._lowered = self._certificate = None
+        self._model = self._lowered = self._certificate = self._passivity = None
 
     @property
     def model(self):
@@ -128,11 +131,20 @@ class _Inputs:
         return self._lowered
 
     @property
+    def passivity(self):
+        """The model's passivity proof: gain-independent, so made once for every controller."""
+        from omr_codegen.passivity import certify
+
+        if self._passivity is None:
+            self._passivity = certify(self.model, self.robot)
+        return self._passivity
+
+    @property
     def certificate(self):
         from omr_codegen.certificate import certify_pipeline
 
         if self._certificate is None:
-            self._certificate = certify_pipeline(self.lowered)
+            self._certificate = certify_pipeline(self.lowered, self.passivity)
         return self._certificate
 
     def lowered_for(self, controller):
@@ -359,13 +371,17 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
     def progress(line: str) -> None:
         print(f"  {line}", file=sys.stderr, flush=True)
 
+    from omr_codegen.fsutil import check_outputs
+    from omr_codegen.report import report_outputs
+
     inputs = inputs or _Inputs(args)
     out = output_dir(args.out, DEFAULT_REPORT_DIR)
     studies = load_studies(getattr(args, "study", None) or [], inputs.robot)  # before anything is built
+    check_outputs(report_outputs(studies), out, stage="report", force=args.force)
     with scratch_directory("report") as scratch:
         fmus = fmus or _fmus_for(inputs, args, scratch)
         kd0 = inputs.lowered_for(inputs.controller.with_pofc(K_d=(0.0, 0.0, 0.0)))
-        kd0_cert = certify_pipeline(kd0)
+        kd0_cert = certify_pipeline(kd0, inputs.passivity)  # the same model: its proof is not made again
         require_certificate(kd0_cert, args.allow_uncertified)
         kd0_fmu = compile_fmus(kd0, make_stamp(inputs.robot, kd0.controller, kd0_cert, kd0.precision),
                                Path(scratch) / "kd0",
@@ -415,8 +431,19 @@ def cmd_all(args: argparse.Namespace) -> int:
     import io
     from pathlib import Path
 
+    from omr_codegen.fmu import fmu_specs
+    from omr_codegen.fsutil import check_outputs
+    from omr_codegen.report import report_outputs
+
     root = output_dir(args.out, ".")
     inputs = _Inputs(args)
+    # Before any stage runs, the outputs whose names are known without rendering them:
+    # a user's report/report.md must not cost the whole pipeline first.
+    for sub, stage, names in (("build/controller", "compile", COMPILE_OUTPUTS),
+                              ("build/fmu", "fmu", [f"{s.identifier}.fmu" for s in fmu_specs(inputs.robot,
+                                                                                             inputs.controller)]),
+                              ("report", "report", report_outputs())):
+        check_outputs(names, root / sub, stage=stage, force=args.force)
     built: dict[str, Any] = {}
 
     def fmu_stage() -> int:

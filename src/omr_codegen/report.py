@@ -70,6 +70,21 @@ RUNS = (
 )
 
 
+#: The report's figures (:func:`plot_figures`), by file name.
+FIGURES = ("fig4_circle.png", "fig6_lemniscate_rac.png", "fig7_lemniscate_pofc.png", "fig_kd0_circle.png")
+
+
+def report_outputs(studies: Sequence[FinishedStudy] = ()) -> list[str]:
+    """The files :func:`make_report` publishes, sorted: a CSV per run of :data:`RUNS`,
+    the :data:`FIGURES`, ``report.md`` and each embedded study's figures under its
+    :func:`study_folders` folder. Known before any run, so a verb checks them first
+    (:func:`omr_codegen.fsutil.check_outputs`)."""
+    names = [f"{spec.key}.csv" for spec in RUNS] + [*FIGURES, "report.md"]
+    for study, folder in zip(studies, study_folders(studies)):
+        names += [f"{folder}/{name}" for name, _, _ in study.figures]
+    return sorted(names)
+
+
 @dataclass
 class ReportResult:
     """What :func:`make_report` wrote and measured."""
@@ -146,7 +161,10 @@ def make_report(model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
                                  "inputs_sha256": inputs_digest(robot, controller)}
         if studies:
             about["studies"] = {folder: study.study_sha256 for study, folder in zip(studies, folders)}
-        published = publish(read_tree(tmp), out_dir, stage="report", force=force, prune=True, about=about)
+        files = read_tree(tmp)
+        if sorted(files) != report_outputs(studies):  # the list checked up front is the one published
+            raise RuntimeError(f"report_outputs() is out of date: the report wrote {sorted(files)}")
+        published = publish(files, out_dir, stage="report", force=force, prune=True, about=about)
         result.root, result.files = published.root, list(published.files)
     return result
 
