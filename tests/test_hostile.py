@@ -576,3 +576,91 @@ def test_report_proves_the_models_passivity_once_for_both_controllers(cli, tmp_p
     passivity = real_certify(*proofs[0])
     assert kd0.checks[:len(passivity.checks)] == passivity.checks  # the proof itself, in both
 
+
+# --------------------------------------------------------------------------- #
+# 6: spline references
+# --------------------------------------------------------------------------- #
+
+SPLINE_SCENARIO = """duration = 10.0
+[reference]
+{reference}
+[initial]
+x0 = 0.0
+y0 = 0.0
+theta0 = 0.0
+[plant]
+tau_coulomb = 0.0
+omega_coulomb = 1.0
+c_roll = 0.0
+v_roll = 0.001
+u_deadband = 0.0
+"""
+
+
+def spline_scenario(tmp_path: Path, rows: str) -> Path:
+    (tmp_path / "ref.csv").write_text("t,x,y,theta\n" + rows)
+    path = tmp_path / "s.toml"
+    path.write_text(SPLINE_SCENARIO.format(reference='csv = "ref.csv"'))
+    return path
+
+
+@pytest.mark.parametrize("controller", ["pofc", "rac"])
+def test_a_spline_that_swings_beyond_the_input_limits_is_bad_input(cli, tmp_path, controller, no_work):
+    """Item 6: rows 0,0,0,0 / 0.001,1,0,0 / 10,0,0,0 make CubicSpline reach x_d = 2222 m
+    at 3e6 m/s^2: POFC exited 0 with MAE_xy 2221 m, RAC 3 with "refused its inputs".
+    It is bad input (exit 2, before any build), naming the CSV, what reaches what and why."""
+    scenario = spline_scenario(tmp_path, "0,0,0,0\n0.001,1,0,0\n10,0,0,0\n")
+    line = one_error_line(cli("simulate", "--scenario", str(scenario), "--controller", controller))
+    assert line == (f"omr-codegen: error: {scenario}: reference.csv = '{tmp_path / 'ref.csv'}': expected poses "
+                    "whose spline stays within the controllers' input limit of 1e+06: its x_d acceleration reaches "
+                    "3e+06 m/s^2 (the poses' times are 0.001 s apart at the closest and 10 s at the farthest: add "
+                    "poses between distant ones or space them evenly)")
+
+
+def test_poses_too_close_for_double_precision_are_bad_input_without_scipy_warnings(cli, tmp_path, no_work):
+    """Item 6: rows at 0, 1e-300 and 10 printed SciPy RuntimeWarnings and exited 3
+    ("input x_d = -nan"); bad input is exit 2 naming the CSV."""
+    import warnings
+
+    scenario = spline_scenario(tmp_path, "0,0,0,0\n1e-300,1,0,0\n10,0,0,0\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        line = one_error_line(cli("simulate", "--scenario", str(scenario), "--controller", "pofc"))
+    assert f"reference.csv = '{tmp_path / 'ref.csv'}': expected poses a cubic spline can pass through in double " \
+           "precision: its x_d value is not finite (the poses' times are 1e-300 s apart" in line
+
+
+def test_an_overshoot_within_the_limits_is_warned_about(tmp_path):
+    """Item 6: an overshoot the controllers accept (x_d reaches 4.76 m through poses
+    from 0 to 1 m) is a warning naming the coordinate and its reach; the spline's
+    extremes are exact (a cubic's are at its ends or its derivative's roots), equal
+    to those of a fine sampling."""
+    import numpy as np
+
+    from omr_codegen.scenarios import load_scenario
+
+    scenario = load_scenario(spline_scenario(tmp_path, "0,0,0,0\n0.5,1,0,0\n10,0,0,0\n"))
+    assert len(scenario.warnings) == 1 and "the spline's x_d swings 3.756 m beyond its poses' range (0 to 1 m): " \
+        "it reaches -3.109e-15 to 4.756 m" in scenario.warnings[0], scenario.warnings
+    low, high, rate, acceleration = scenario.reference.extremes()
+    t = np.linspace(0.0, 10.0, 400001)
+    q, dq, ddq = scenario.reference(t)
+    assert np.allclose(high, q.max(axis=1), atol=1e-6) and np.allclose(low, q.min(axis=1), atol=1e-6)
+    assert np.allclose(rate, np.abs(dq).max(axis=1), atol=1e-6)
+    assert np.allclose(acceleration, np.abs(ddq).max(axis=1), atol=1e-6)
+
+
+def test_well_spaced_poses_are_not_warned_about(tmp_path):
+    """The guard beside it: test_sensing's six poses and a circle through eight, with
+    either end condition, swing by a few per cent only."""
+    import math
+
+    from omr_codegen.scenarios import SplineReference, check_spline
+
+    poses = [(0.0, 0.5, 0.0, 0.0), (1.5, 0.3, 0.4, 0.5), (3.0, -0.1, 0.5, 1.2), (4.0, -0.3, 0.1, 2.9),
+             (5.5, 0.0, -0.3, -2.9), (7.0, 0.4, -0.2, -2.0)]
+    circle = [(t, math.cos(t * math.pi / 4), math.sin(t * math.pi / 4), 0.0) for t in range(9)]
+    for rows in (poses, circle):
+        for ends in ("clamped", "natural"):
+            spline = SplineReference(tuple(r[0] for r in rows), tuple(r[1:] for r in rows), ends)
+            assert check_spline(spline, "reference.waypoints", "", "s.toml") == []

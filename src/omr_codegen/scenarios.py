@@ -77,14 +77,51 @@ class SplineReference:
     poses: tuple[tuple[float, float, float], ...]
     ends: str = "clamped"
     source: str = field(default="", compare=False)
+    warnings: tuple[str, ...] = field(default=(), compare=False)
 
     @cached_property
     def _spline(self):
+        import warnings
+
         from scipy.interpolate import CubicSpline
 
         q = np.array(self.poses, dtype=float)
         q[:, 2] = np.unwrap(q[:, 2])
-        return CubicSpline(np.array(self.times), q, axis=0, bc_type=self.ends)
+        # Poses 1e-300 s apart overflow the solve: that spline is refused by
+        # :func:`spline_extremes`'s caller with a reason, not with SciPy's warnings.
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return CubicSpline(np.array(self.times), q, axis=0, bc_type=self.ends)
+
+    def extremes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The spline's exact extremes between the first and the last pose, per
+        coordinate (x, y, theta): ``(low, high, rate, acceleration)``, the least and
+        the greatest value, and the largest magnitude of the first and the second
+        derivative, each an array of 3 (non-finite where the spline is). Each piece
+        is a cubic: its extremes lie at the piece's ends or where its derivative is
+        zero, so they are found exactly, not by sampling."""
+        c = self._spline.c  # (4, pieces, 3): coefficients of s^3, s^2, s, 1 on [0, h]
+        h = np.diff(np.array(self.times))[:, None] * np.ones((1, 3))
+        with np.errstate(all="ignore"):
+            a, b, v, q0 = c
+            ends = [q0, ((a * h + b) * h + v) * h + q0]
+            candidates = list(ends)
+            disc = b * b - 3 * a * v  # roots of 3a s^2 + 2b s + v
+            root = np.sqrt(np.where(disc >= 0, disc, np.nan))
+            for sign in (1.0, -1.0):
+                s = np.where(a != 0, (-b + sign * root) / (3 * a), np.where(b != 0, -v / (2 * b), np.nan))
+                inside = (s > 0) & (s < h)
+                candidates.append(np.where(inside, ((a * s + b) * s + v) * s + q0, q0))
+            vals = np.stack(candidates)
+            rates = [v, (3 * a * h + 2 * b) * h + v]
+            s = np.where(a != 0, -b / (3 * a), np.nan)
+            rates.append(np.where((s > 0) & (s < h), (3 * a * s + 2 * b) * s + v, v))
+            accelerations = np.stack([2 * b, 6 * a * h + 2 * b])
+            low, high = vals.min(axis=(0, 1)), vals.max(axis=(0, 1))
+            rate = np.abs(np.stack(rates)).max(axis=(0, 1))
+            acceleration = np.abs(accelerations).max(axis=(0, 1))
+        finite = np.isfinite(c).all(axis=(0, 1))
+        return tuple(np.where(finite, x, np.nan) for x in (low, high, rate, acceleration))  # type: ignore[return-value]
 
     def __call__(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q_d, dq_d, ddq_d)`` at time(s) ``t``; each has a leading axis of 3."""
@@ -206,6 +243,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                         "the payload never applies")
     if spline is not None:
         reference: Reference | SplineReference = spline
+        warnings.extend(spline.warnings)
         if spline.times[-1] < duration:
             warnings.append(f"{where}: the reference ends at t = {spline.times[-1]:g} s < duration = {duration:g} s: "
                             "its last pose is held after that")
@@ -273,7 +311,58 @@ def _spline_reference(ref: dict[str, Any], where: str, base: Path | None) -> Spl
                               where)
         times.append(row[0])
         poses.append((row[1], row[2], row[3]))
-    return SplineReference(tuple(times), tuple(poses), ends, source=str(ref.get("csv", "")))
+    spline = SplineReference(tuple(times), tuple(poses), ends, source=str(ref.get("csv", "")))
+    check_spline(spline, "reference.csv" if "csv" in ref else "reference.waypoints",
+                 str(path) if "csv" in ref else f"{len(times)} poses", where)
+    return spline
+
+
+#: How far beyond its poses' range (a share of that range) a spline may swing before
+#: the scenario warns: a cubic through well-spaced poses swings a few per cent.
+OVERSHOOT = 0.5
+
+_UNITS = (("x_d", "m"), ("y_d", "m"), ("theta_d", "rad"))
+
+
+def check_spline(spline: SplineReference, key: str, value: Any, where: str) -> list[str]:
+    """Refuse a spline reference the controllers would refuse at run time, and say
+    where it swings far beyond its poses.
+
+    The pose, rate and acceleration of every coordinate must stay finite and within
+    the controllers' input limit (:data:`MAX_MAGNITUDE`, OMR_INPUT_LIMIT): else
+    :class:`ConfigError` naming ``key`` (``reference.csv`` or ``reference.waypoints``)
+    and ``value`` says which quantity reaches what. Returns warning lines (also
+    stored on the spline as ``warnings``) for a coordinate that leaves its poses'
+    range by more than :data:`OVERSHOOT` of that range: poses close in time between
+    distant ones make a cubic swing (three poses at 0, 0.001 and 10 s reach 2222 m).
+    """
+    low, high, rate, acceleration = spline.extremes()
+    times = np.array(spline.times)
+    gaps = np.diff(times)
+    hint = (f" (the poses' times are {gaps.min():.3g} s apart at the closest and {gaps.max():.3g} s at the "
+            "farthest: add poses between distant ones or space them evenly)")
+    for j, (name, unit) in enumerate(_UNITS):
+        for what, extreme, per in (("value", max(abs(low[j]), abs(high[j])), ""), ("rate", rate[j], "/s"),
+                                   ("acceleration", acceleration[j], "/s^2")):
+            if not np.isfinite(extreme):
+                raise ConfigError(key, value, f"poses a cubic spline can pass through in double precision: its "
+                                  f"{name} {what} is not finite" + hint, where)
+            if extreme > MAX_MAGNITUDE:
+                raise ConfigError(key, value, f"poses whose spline stays within the controllers' input limit of "
+                                  f"{MAX_MAGNITUDE:g}: its {name} {what} reaches {extreme:.4g} {unit}{per}" + hint,
+                                  where)
+    poses = np.array(spline.poses, dtype=float)
+    poses[:, 2] = np.unwrap(poses[:, 2])
+    lines = []
+    for j, (name, unit) in enumerate(_UNITS):
+        span = poses[:, j].max() - poses[:, j].min()
+        beyond = max(poses[:, j].min() - low[j], high[j] - poses[:, j].max())
+        if beyond > OVERSHOOT * span + 1e-9 * (1 + np.abs(poses[:, j]).max()):
+            lines.append(f"{where}: {key}: the spline's {name} swings {beyond:.4g} {unit} beyond its poses' range "
+                         f"({poses[:, j].min():.4g} to {poses[:, j].max():.4g} {unit}): it reaches {low[j]:.4g} to "
+                         f"{high[j]:.4g} {unit}" + hint)
+    object.__setattr__(spline, "warnings", tuple(lines))
+    return lines
 
 
 def check_sampling(scenario: Scenario, T_s: float) -> None:
