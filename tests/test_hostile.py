@@ -664,3 +664,87 @@ def test_well_spaced_poses_are_not_warned_about(tmp_path):
         for ends in ("clamped", "natural"):
             spline = SplineReference(tuple(r[0] for r in rows), tuple(r[1:] for r in rows), ends)
             assert check_spline(spline, "reference.waypoints", "", "s.toml") == []
+
+
+# --------------------------------------------------------------------------- #
+# 12: simulate --out
+# --------------------------------------------------------------------------- #
+
+
+@pytest.fixture(scope="module")
+def paper_fmus(tmp_path_factory):
+    """The paper robot's FMUs, built once by `omr-codegen fmu`, for ``--fmus``."""
+    out = tmp_path_factory.mktemp("fmus") / "fmu"
+    proc = subprocess.run([sys.executable, "-m", "omr_codegen", "fmu", "--out", str(out)],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def short_circle(path: Path, ax: float = 0.8) -> Path:
+    """The shipped circle, 2 s long (no windows), of x amplitude ``ax``, at ``path``."""
+    from omr_codegen.spec import read_toml
+
+    _, text, _ = read_toml(None, "scenarios/circle.toml")
+    text = text.replace("duration = 30.0", "duration = 2.0").replace("ax = 0.8 ", f"ax = {ax!r} ")
+    text = text[:text.index("[windows]")]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path
+
+
+def test_simulate_never_silently_replaces_a_csv_of_other_inputs(cli, tmp_path, paper_fmus, monkeypatch):
+    """Item 12: ``simulate --out R`` silently replaced an earlier ``circle_pofc.csv``
+    written from another scenario file of the same name, or another robot, and the CSV
+    recorded neither. The manifest records each CSV's inputs; a run of other inputs
+    into that name is refused before it co-simulates (--force replaces), the same
+    inputs rewrite it."""
+    import json
+
+    import omr_codegen.cosim
+    from omr_codegen.fsutil import MANIFEST
+
+    runs = tmp_path / "R"
+    a, b = short_circle(tmp_path / "a" / "circle.toml"), short_circle(tmp_path / "b" / "circle.toml", ax=0.7)
+    sim = ["simulate", "--controller", "pofc", "--fmus", str(paper_fmus), "--out", str(runs)]
+    assert cli(*sim, "--scenario", str(a)).code == 0
+    first = (runs / "circle_pofc.csv").read_bytes()
+    record = json.loads((runs / MANIFEST).read_text())["stages"]["simulate"]["runs"]["circle_pofc.csv"]
+    assert record["scenario"] == str(a) and record["robot"] == "<built-in robot.toml>" and record["payload"] is False
+
+    real = omr_codegen.cosim.simulate
+    monkeypatch.setattr(omr_codegen.cosim, "simulate", lambda *args, **kwargs: pytest.fail("co-simulated"))
+    line = one_error_line(cli(*sim, "--scenario", str(b)))
+    assert line == (f"omr-codegen: error: {runs / 'circle_pofc.csv'}: this file was written by `omr-codegen "
+                    f"simulate` from other inputs: another scenario (it is of {str(a)!r}); refusing to overwrite it "
+                    "(pass --force to overwrite it anyway)")
+    from omr_codegen.spec import robot_text
+
+    heavier = tmp_path / "heavier.toml"
+    heavier.write_text(robot_text().replace("m = 35.0 ", "m = 36.0 "))
+    line = one_error_line(cli(*sim, "--scenario", str(a), "--robot", str(heavier)))
+    assert "from other inputs: another robot (it is of '<built-in robot.toml>')" in line, line
+    assert (runs / "circle_pofc.csv").read_bytes() == first
+
+    monkeypatch.setattr(omr_codegen.cosim, "simulate", real)
+    assert cli(*sim, "--scenario", str(a.parent / ".." / "a" / "circle.toml")).code == 0  # the same inputs
+    assert (runs / "circle_pofc.csv").read_bytes() == first
+    assert cli(*sim, "--scenario", str(b), "--force").code == 0
+    assert (runs / "circle_pofc.csv").read_bytes() != first
+    record = json.loads((runs / MANIFEST).read_text())["stages"]["simulate"]["runs"]["circle_pofc.csv"]
+    assert record["scenario"] == str(b)
+
+
+def test_simulate_keeps_the_record_of_every_csv_it_added(cli, tmp_path, paper_fmus):
+    """The record is per CSV: a run of another controller adds its own and keeps the first's."""
+    import json
+
+    from omr_codegen.fsutil import MANIFEST
+
+    runs, a = tmp_path / "R", short_circle(tmp_path / "circle.toml")
+    for controller in ("pofc", "rac"):
+        assert cli("simulate", "--scenario", str(a), "--controller", controller, "--fmus", str(paper_fmus),
+                   "--out", str(runs)).code == 0
+    recorded = json.loads((runs / MANIFEST).read_text())["stages"]["simulate"]["runs"]
+    assert sorted(recorded) == ["circle_pofc.csv", "circle_rac.csv"]
+    assert recorded["circle_rac.csv"]["controller"] == "rac"

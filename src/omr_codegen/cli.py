@@ -323,7 +323,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from omr_codegen.cosim import check_controller, sample_count, simulate
     from omr_codegen.fsutil import publish
     from omr_codegen.metrics import run_indices
-    from omr_codegen.report import run_csv
+    from omr_codegen.fsutil import stage_record
+    from omr_codegen.report import check_run_record, run_csv, run_record
     from omr_codegen.scenarios import check_sampling, load_scenario
 
     check_controller(args.controller)  # before anything is built
@@ -338,13 +339,23 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     check_sampling(scenario, inputs.controller.T_s)
     for line in scenario.warnings:
         _warn(line)
+    record = run_record(scenario, args.controller, bool(args.payload and scenario.payload), inputs.robot,
+                        args.robot or "<built-in robot.toml>", inputs.controller,
+                        args.controller_config or "<built-in controller.toml>", inputs.precision)
+    if out is not None and not args.force:  # a CSV of other inputs there is refused before the run
+        check_run_record(out / name, stage_record(out, "simulate"), record)
     with scratch_directory("simulate") as scratch:
         fmus = _fmus_for(inputs, args, scratch)
         run = simulate(scenario, args.controller, fmus, payload=args.payload)
     windows = run_indices(run.data, scenario.all_windows())
     if out is not None:
-        publish({name: run_csv(run)}, out, stage="simulate", force=args.force, prune=False,
-                about={"generator": f"{PROG} {__version__}"})
+        def about(previous: dict[str, Any] | None) -> dict[str, Any]:  # under the directory's lock
+            if not args.force:
+                check_run_record(out / name, previous, record)
+            runs = previous.get("runs") if previous and isinstance(previous.get("runs"), dict) else {}
+            return {"generator": f"{PROG} {__version__}", "runs": {**runs, name: record}}
+
+        publish({name: run_csv(run)}, out, stage="simulate", force=args.force, prune=False, about=about)
     if args.json:
         _print_json({"scenario": scenario.name, "controller": args.controller,
                      "payload": bool(args.payload and scenario.payload),

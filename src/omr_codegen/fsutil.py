@@ -44,7 +44,7 @@ import stat
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from omr_codegen.errors import ConfigError
 
@@ -411,14 +411,18 @@ def check_outputs(names: list[str] | tuple[str, ...], out_dir: str | Path, *, st
 
 
 def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, stage: str, force: bool = False,
-            prune: bool = True, about: Mapping[str, Any] | None = None, option: str = "--out") -> Published:
+            prune: bool = True, about: Mapping[str, Any] | Callable[[dict[str, Any] | None], Mapping[str, Any]] | None = None,
+            option: str = "--out") -> Published:
     """Put ``files`` (relative path -> source file, bytes or text) into ``out_dir``.
 
     ``stage`` names the verb writing (its files are pruned only by itself);
     ``force`` lets the tool overwrite files it does not own or that were edited;
     ``prune`` removes the files this stage owned and no longer produces; ``about``
     is recorded in the manifest under the stage (the generator, the inputs' digest,
-    the certificate). ``option`` is the CLI flag that named ``out_dir``. A source
+    the certificate), or is a function of the stage's previous record (None if
+    none) returning the new one, called under the lock (a stage that adds files,
+    ``simulate``, keeps its record of each; the function may refuse by raising).
+    ``option`` is the CLI flag that named ``out_dir``. A source
     file's permission bits are kept (an executable stays executable). Returns a
     :class:`Published` record. Raises :class:`OwnershipError`, :class:`BusyError`
     or :class:`ConfigError` before anything in ``out_dir`` changed, and ``OSError``
@@ -443,7 +447,9 @@ def publish(files: Mapping[str, Path | bytes | str], out_dir: str | Path, *, sta
                 old_digest[name] = _sha256(target)
         stale = [n for n, o in previous.items() if n not in files and o.stage == stage] if prune else []
         old_stages = dict(data.get("stages", {})) if data and isinstance(data.get("stages"), dict) else {}
-        new_stages = {**old_stages, stage: dict(about or {})}
+        record = about(old_stages.get(stage) if isinstance(old_stages.get(stage), dict) else None) \
+            if callable(about) else about
+        new_stages = {**old_stages, stage: dict(record or {})}
         head = {"generator": f"omr-codegen {__version__}", "schema": MANIFEST_SCHEMA}
         kept = {n: o for n, o in previous.items() if n not in files and n not in stale}
         # Only what the outputs and the manifest name is looked at, never the rest of the

@@ -96,6 +96,49 @@ class ReportResult:
     robot_time: dict[str, float] = field(default_factory=dict)
 
 
+def run_record(scenario: Scenario, controller_name: str, payload: bool, robot: RobotSpec, robot_where: str,
+               controller: ControllerSpec, controller_where: str, precision: str) -> dict[str, Any]:
+    """What ``simulate`` records in its manifest about one CSV it writes: the inputs
+    that shaped it, each named (where it was read) and by digest, so a later run of
+    other inputs into the same name is refused, not silently taken for this one."""
+    return {"scenario": scenario.where, "scenario_sha256": scenario.digest(), "robot": robot_where,
+            "robot_sha256": robot.digest(), "controller_config": controller_where,
+            "controller_sha256": controller.digest(), "controller": controller_name, "payload": bool(payload),
+            "precision": precision}
+
+
+#: The fields of a :func:`run_record` that decide whether two runs are the same, and
+#: how the refusal names a difference.
+_RUN_FIELDS = (("scenario_sha256", "scenario", "another scenario"), ("robot_sha256", "robot", "another robot"),
+               ("controller_sha256", "controller_config", "another controller file"),
+               ("controller", "controller", "another controller"), ("payload", "payload", "the payload switched"),
+               ("precision", "precision", "another precision"))
+
+
+def check_run_record(path: Path, previous: Mapping[str, Any] | None, record: Mapping[str, Any]) -> None:
+    """Refuse (:class:`~omr_codegen.fsutil.OwnershipError`, which ``--force`` overrides)
+    to replace the CSV ``path`` that ``simulate`` wrote from other inputs than
+    ``record``: ``previous`` is the simulate stage's manifest record (None if none).
+    A CSV it holds no record of (written by an older version) is refused too: what
+    it was a run of is not known. A CSV not written by simulate is left to
+    :func:`~omr_codegen.fsutil.publish`'s own checks."""
+    from omr_codegen.fsutil import OwnershipError, owned_files
+
+    owner = owned_files(path.parent).get(path.name)
+    if not (path.exists() or path.is_symlink()) or owner is None or owner.stage != "simulate":
+        return
+    runs = (previous or {}).get("runs")
+    old = runs.get(path.name) if isinstance(runs, dict) else None
+    if not isinstance(old, dict):
+        raise OwnershipError(path, reason="was written by `omr-codegen simulate` without a record of its inputs "
+                             "(an older version wrote it), so it may be a run of others")
+    differ = [f"{what} (it is of {old.get(shown)!r})" if shown != "payload" else what
+              for key, shown, what in _RUN_FIELDS if old.get(key) != record[key]]
+    if differ:
+        raise OwnershipError(path, reason=f"was written by `omr-codegen simulate` from other inputs: "
+                             f"{', '.join(differ)}")
+
+
 def run_csv(run: Run) -> str:
     """Every recorded signal at every sample, one column each, as CSV text."""
     columns = list(run.data.dtype.names)

@@ -161,6 +161,23 @@ class Scenario:
         """The whole run first, then the scenario's named windows."""
         return [("whole run", 0.0, self.duration), *self.windows]
 
+    def digest(self) -> str:
+        """SHA-256 of everything that shapes a run of this scenario, as loaded (so the
+        same experiment written in two files, or through two paths, has one digest, and
+        an edit to a spline's CSV changes it): not where it was read from."""
+        import dataclasses
+        import hashlib
+        import json
+
+        content = dataclasses.asdict(self)
+        for key in ("where", "warnings"):
+            content.pop(key)
+        if isinstance(self.reference, SplineReference):
+            content["reference"] = {"times": self.reference.times, "poses": self.reference.poses,
+                                    "ends": self.reference.ends}
+        blob = json.dumps(content, sort_keys=True, separators=(",", ":"), default=repr)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
 
 SHIPPED = ("circle", "lemniscate")
 
