@@ -748,3 +748,120 @@ def test_simulate_keeps_the_record_of_every_csv_it_added(cli, tmp_path, paper_fm
     recorded = json.loads((runs / MANIFEST).read_text())["stages"]["simulate"]["runs"]
     assert sorted(recorded) == ["circle_pofc.csv", "circle_rac.csv"]
     assert recorded["circle_rac.csv"]["controller"] == "rac"
+
+
+# --------------------------------------------------------------------------- #
+# 19: an in-range plant that diverges
+# --------------------------------------------------------------------------- #
+
+
+@pytest.fixture
+def no_build(monkeypatch):
+    """Fail the test if an FMU is built (the derivation may run)."""
+    import omr_codegen.fmu
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("an FMU was built before the plant was checked")
+
+    monkeypatch.setattr(omr_codegen.fmu, "compile_fmus", refuse)
+    monkeypatch.setattr(omr_codegen.fmu, "build_fmus", refuse)
+
+
+def robot_with(tmp_path: Path, **values: float) -> Path:
+    from omr_codegen.spec import robot_text
+
+    text = robot_text()
+    for key, value in values.items():
+        text = "\n".join(f"{key} = {value!r}" if line.startswith(f"{key} ") else line for line in text.splitlines())
+    path = tmp_path / "robot.toml"
+    path.write_text(text + "\n")
+    return path
+
+
+def test_a_plant_no_step_can_integrate_is_refused_before_any_build(cli, tmp_path, no_build):
+    """Item 19: ``R_a = 1e-12`` certifies 23 of 23, then ``simulate`` exited 3 with a
+    non-finite plant state after building the FMUs, and the README's advice (lower
+    h_max) could not be followed. Its fastest mode needs 9e10 RK4 substeps per sample:
+    no h_max can, so the robot is refused up front, saying why."""
+    robot = robot_with(tmp_path, R_a=1e-12)
+    line = one_error_line(cli("simulate", "--robot", str(robot), "--scenario", "circle", "--controller", "pofc"))
+    assert line.startswith(f"omr-codegen: error: {robot}: the plant's fastest mode = 2.59e+13 1/s: expected a plant "
+                           "the co-simulation can integrate: "), line
+    assert "beyond the plant FMU's 1,000,000; no h_max can, so this robot cannot be co-simulated" in line
+    assert cli("verify", "--robot", str(robot)).code == 0  # it certifies: the plant, not the robot, is the problem
+
+
+def test_a_stiff_plant_gets_advice_it_can_follow(cli, tmp_path, paper_fmus):
+    """Item 19: where a smaller step works (``R_a = 0.005``: a mode at 5.3e3 1/s, unstable
+    at the 1 ms default), ``simulate`` names ``plant.h_max`` and the value to set; the
+    scenario key it names exists, and with it the run completes and stays finite.
+    (Before: exit 3 from the FMU, and ``h_max`` an unknown scenario key.)"""
+    import math
+
+    from omr_codegen.spec import read_toml
+
+    robot = robot_with(tmp_path, R_a=0.005)
+    line = one_error_line(cli("simulate", "--robot", str(robot), "--scenario", "circle", "--controller", "pofc"))
+    assert line == ("omr-codegen: error: <built-in scenarios/circle.toml>: plant.h_max = 0.001: expected a step of at "
+                    "most 0.000526 s for this robot: the plant's fastest mode at rest decays at 5.29e+03 1/s (eq. 1's "
+                    "damping, and this scenario's friction slopes at rest), and fixed-step RK4 diverges for steps "
+                    "above 2.785 / that = 0.000526 s; set h_max = 0.0002 under [plant] in the scenario (copy the "
+                    "shipped scenario into a file to set it) (50 RK4 substeps per T_s = 0.01 s)")
+    _, text, _ = read_toml(None, "scenarios/circle.toml")
+    scenario = tmp_path / "circle.toml"
+    scenario.write_text(text.replace("[plant]\n", "[plant]\nh_max = 0.0002\n").replace("duration = 30.0",
+                                                                                       "duration = 3.0")
+                        .replace("steady = [15.0, 30.0]", "steady = [1.0, 3.0]"))
+    res = cli("simulate", "--robot", str(robot), "--scenario", str(scenario), "--controller", "pofc", "--json")
+    assert res.code == 0, res.err
+    windows = res.json()["windows"]
+    assert all(math.isfinite(v) for w in windows for k, v in w.items() if isinstance(v, float))
+    line = one_error_line(cli("report", "--robot", str(robot), "--out", str(tmp_path / "report"),
+                              "--fmus", str(paper_fmus)))
+    assert "plant.h_max = 0.001: expected a step of at most 0.000526 s" in line
+    assert "the report runs the shipped scenarios at the plant FMU's default step, so this robot cannot be " \
+           "reported; co-simulate it with `simulate --scenario FILE`" in line
+
+
+@pytest.mark.parametrize("value", ["0.002", "0.0", "-1e-4", '"small"'])
+def test_the_scenario_h_max_is_checked_like_every_key(tmp_path, value):
+    from omr_codegen.errors import ConfigError
+    from omr_codegen.scenarios import load_scenario
+    from omr_codegen.spec import read_toml
+
+    _, text, _ = read_toml(None, "scenarios/circle.toml")
+    scenario = tmp_path / "circle.toml"
+    scenario.write_text(text.replace("[plant]\n", f"[plant]\nh_max = {value}\n"))
+    with pytest.raises(ConfigError) as info:
+        load_scenario(scenario)
+    assert info.value.field == "plant.h_max"
+
+
+@pytest.mark.parametrize("robot_file", [None, "examples/mecanum.toml"])
+def test_the_plants_decay_rate_is_its_kernels_jacobian_at_rest(robot_file):
+    """plant_decay_rate (eq. 1 linearised with the friction slopes, cheap) equals the
+    spectral radius of the plant kernel's own Jacobian at rest (CasADi), with no
+    friction, the circle's, and friction steep enough to dominate."""
+    import casadi as ca
+    import numpy as np
+
+    from omr_codegen.fmu.spec import plant_spec
+    from omr_codegen.lower import plant_parameters, plant_rhs, plant_start_values, plant_state_size
+    from omr_codegen.model import derive
+    from omr_codegen.scenarios import plant_decay_rate
+    from omr_codegen.spec import load_robot
+
+    robot = load_robot(None if robot_file is None else ROOT / "src" / "omr_codegen" / "data" / robot_file)
+    model = derive(robot)
+    rhs, n = plant_rhs(model), robot.wheel_count
+    starts = {v.name: v.start for v in plant_spec(robot).variables}
+    x = ca.SX.sym("x", plant_state_size(n))
+    for plant in ({}, {"tau_coulomb": 0.003, "omega_coulomb": 1.0, "c_roll": 0.02, "v_roll": 0.001},
+                  {"tau_coulomb": 5.0, "omega_coulomb": 1e-3, "c_roll": 0.5, "v_roll": 1e-5}):
+        values = {**starts, **plant_start_values(robot), **plant}
+        p = ca.DM([float(values[k]) for k in plant_parameters(n)])
+        jacobian = ca.Function("J", [x], [ca.jacobian(rhs(x, ca.DM.zeros(n), p, 0), x)])
+        rest = np.zeros(plant_state_size(n))
+        rest[:3] = (0.8, -0.2, 0.3)
+        expected = np.max(np.abs(np.linalg.eigvals(np.array(jacobian(rest)))))
+        assert plant_decay_rate(model, robot, plant) == pytest.approx(expected, rel=1e-9), plant

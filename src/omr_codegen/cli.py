@@ -154,6 +154,23 @@ class _Inputs:
         return lower(self.model, self.robot, controller, self.precision)
 
 
+def _check_plant(inputs: _Inputs, scenarios: list[Any], args: argparse.Namespace, fixed: str = "") -> None:
+    """Refuse a robot whose plant the FMU's fixed-step RK4 cannot integrate in one of
+    ``scenarios`` (:func:`omr_codegen.scenarios.check_plant_step`), before any build;
+    ``fixed`` is the advice where the scenarios are not the user's to edit."""
+    from omr_codegen.scenarios import check_plant_step
+
+    robot_where = getattr(args, "robot", None) or "<built-in robot.toml>"
+    for scenario in scenarios:
+        check_plant_step(scenario, inputs.model, inputs.robot, inputs.controller.T_s, robot_where, fixed)
+
+
+#: What the report says when its (shipped) scenarios need a smaller plant step.
+_REPORT_STEP = ("the report runs the shipped scenarios at the plant FMU's default step, so this robot cannot be "
+                "reported; co-simulate it with `simulate --scenario FILE`, a copy of the scenario that sets h_max "
+                "under [plant]")
+
+
 def _fmus_for(inputs: _Inputs, args: argparse.Namespace, scratch: str) -> dict[str, Any]:
     """The FMUs a co-simulating verb uses: ``--fmus DIR`` (checked to be built from these
     inputs) or, by default, built afresh in the command's scratch directory."""
@@ -344,6 +361,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                         args.controller_config or "<built-in controller.toml>", inputs.precision)
     if out is not None and not args.force:  # a CSV of other inputs there is refused before the run
         check_run_record(out / name, stage_record(out, "simulate"), record)
+    if args.fmus is None:  # the FMUs are built from the derivation: check its plant can be integrated first
+        _check_plant(inputs, [scenario], args)
     with scratch_directory("simulate") as scratch:
         fmus = _fmus_for(inputs, args, scratch)
         run = simulate(scenario, args.controller, fmus, payload=args.payload)
@@ -384,11 +403,13 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
 
     from omr_codegen.fsutil import check_outputs
     from omr_codegen.report import report_outputs
+    from omr_codegen.scenarios import load_scenario
 
     inputs = inputs or _Inputs(args)
     out = output_dir(args.out, DEFAULT_REPORT_DIR)
     studies = load_studies(getattr(args, "study", None) or [], inputs.robot)  # before anything is built
     check_outputs(report_outputs(studies), out, stage="report", force=args.force)
+    _check_plant(inputs, [load_scenario(name) for name in ("circle", "lemniscate")], args, _REPORT_STEP)
     with scratch_directory("report") as scratch:
         fmus = fmus or _fmus_for(inputs, args, scratch)
         kd0 = inputs.lowered_for(inputs.controller.with_pofc(K_d=(0.0, 0.0, 0.0)))
@@ -445,6 +466,7 @@ def cmd_all(args: argparse.Namespace) -> int:
     from omr_codegen.fmu import fmu_specs
     from omr_codegen.fsutil import check_outputs
     from omr_codegen.report import report_outputs
+    from omr_codegen.scenarios import load_scenario
 
     root = output_dir(args.out, ".")
     inputs = _Inputs(args)
@@ -469,7 +491,8 @@ def cmd_all(args: argparse.Namespace) -> int:
 
     ns = lambda **kw: argparse.Namespace(**{**vars(args), "json": False, **kw})  # noqa: E731
     stages: list[tuple[str, Callable[[], int]]] = [
-        ("derive", lambda: 0 if inputs.model is not None else 1),
+        ("derive", lambda: _check_plant(inputs, [load_scenario("circle"), load_scenario("lemniscate")], args,
+                                        _REPORT_STEP) or 0),
         ("verify", verify_stage),
         ("generate", lambda: cmd_generate(ns(out=str(root / "generated")), inputs)),
         ("compile", lambda: cmd_compile(ns(generated=str(root / "generated"), out=str(root / "build" / "controller")))),

@@ -18,13 +18,13 @@ import re
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
 from omr_codegen.errors import ConfigError
 from omr_codegen.sensing import PERFECT, Sensing, load_sensing
-from omr_codegen.spec import number, read_input_text, read_toml, refuse_unknown
+from omr_codegen.spec import Written, number, read_input_text, read_toml, refuse_unknown
 
 
 @dataclass(frozen=True)
@@ -190,10 +190,17 @@ MAX_MAGNITUDE = 1e6
 
 _SPLINE_KEYS = {"csv", "waypoints", "ends"}
 
+#: Keys a scenario may leave out: ``[plant] h_max``, the plant's largest RK4 step (s;
+#: the plant FMU's default, 1 ms, when absent), for a stiff robot (:func:`check_plant_step`).
+_OPTIONAL = {"h_max"}
+
+#: The largest ``h_max`` the plant FMU accepts, s (its start value, and its maximum).
+H_MAX = 1e-3
+
 _SECTIONS = {
     "reference": {"ax", "x_period", "ay", "y_period", "t_rotate", "rate"},
     "initial": {"x0", "y0", "theta0"},
-    "plant": {"tau_coulomb", "omega_coulomb", "c_roll", "v_roll", "u_deadband"},
+    "plant": {"tau_coulomb", "omega_coulomb", "c_roll", "v_roll", "u_deadband", "h_max"},
     "payload": {"mass", "inertia", "time"},
 }
 
@@ -235,6 +242,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         refuse_unknown(sub, keys, where, f"{section}.")
         sections[section] = {}
         for key in sorted(keys):
+            if key in _OPTIONAL and key not in sub:
+                continue
+            if key == "h_max":
+                sections[section][key] = number(sub, key, where, prefix=f"{section}.", maximum=H_MAX)
+                continue
             signed = section == "initial" or key == "t_rotate" or key == "rate"
             positive = key in ("x_period", "y_period", "omega_coulomb", "v_roll", "ax", "ay")
             value = number(sub, key, where, minimum=-MAX_MAGNITUDE if signed else 0.0,
@@ -390,6 +402,93 @@ def check_sampling(scenario: Scenario, T_s: float) -> None:
         if first * T_s > b + 1e-9 * T_s:
             raise ConfigError(f"windows.{wname}", [a, b], f"a window holding at least one sample of T_s = {T_s:g} s",
                               scenario.where)
+
+
+#: Classical RK4's stability limit on the negative real axis: ``|R(z)| <= 1`` for real
+#: ``z = -h lambda`` down to -2.785 (R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24).
+RK4_STABILITY = 2.785
+
+
+def plant_decay_rate(model: Any, robot: Any, plant: Mapping[str, float], payload: Mapping[str, float] | None = None
+                     ) -> float:
+    """The fastest decay rate of the plant at rest, 1/s: the largest eigenvalue of
+    ``M(0)^-1 D_rest``, the plant FMU's equations linearized about rest, where they are
+    stiffest (the smooth Coulomb and rolling-resistance signs are steepest at zero
+    speed). ``D_rest`` is eq. 1's ``D`` plus the slopes of the scenario's ``plant``
+    effects at rest: Coulomb friction ``tau_coulomb / omega_coulomb`` at each motor
+    shaft (``W^T W``) and rolling resistance ``c_roll N / v_roll`` at each contact
+    point (``J_i^T J_i``), over ``p2`` as the plant scales them. With ``payload`` (the
+    scenario's table), the larger of the rates without it and with it."""
+    import dataclasses
+
+    import sympy as sp
+
+    from omr_codegen.lower import GRAVITY
+    from omr_codegen.model import Q, substitutions
+
+    def numeric(mat: Any, subs: Mapping[Any, float]) -> np.ndarray:
+        return np.array(sp.Matrix(mat).subs(Q[2], 0).subs(subs).evalf(30).tolist(), dtype=float)
+
+    rates = []
+    for extra in ({"mass": 0.0, "inertia": 0.0}, *([payload] if payload else [])):
+        heavier = dataclasses.replace(robot, m=robot.m + extra["mass"], I_v=robot.I_v + extra["inertia"])
+        subs = substitutions(heavier)
+        M, D = numeric(model.M, subs), numeric(model.D, subs)
+        W = numeric(model.wheel_map, subs)
+        p2 = float(sp.sympify(model.p2).subs(subs))
+        coulomb = plant.get("tau_coulomb", 0.0) / plant.get("omega_coulomb", 1.0)
+        rolling = plant.get("c_roll", 0.0) * heavier.m * GRAVITY / robot.wheel_count / plant.get("v_roll", 1e-3)
+        damping = D + coulomb * W.T @ W / p2
+        for J in model.contact_jacobians:
+            J0 = numeric(J, subs)
+            damping = damping + rolling * J0.T @ J0 / p2
+        rates.append(float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, damping))))))
+    return max(rates)
+
+
+def nice_step(bound: float) -> float:
+    """The largest step of the form 1, 2 or 5 times a power of ten that is at most ``bound``."""
+    exponent = math.floor(math.log10(bound))
+    for mantissa in (5.0, 2.0, 1.0):
+        if mantissa * 10.0**exponent <= bound:
+            return float(f"{mantissa * 10.0**exponent:.1g}")
+    return float(f"{10.0 ** (exponent - 1) * 5:.1g}")
+
+
+def check_plant_step(scenario: Scenario, model: Any, robot: Any, T_s: float, robot_where: str,
+                     fixed: str = "") -> float:
+    """Refuse, before any build, a co-simulation whose plant the fixed-step RK4 would
+    integrate into a non-finite state: one whose fastest mode at rest
+    (:func:`plant_decay_rate`) times the plant's step ``h_max`` (the scenario's
+    ``[plant] h_max``, else the FMU's 1 ms) exceeds :data:`RK4_STABILITY`.
+
+    Where a smaller step works (at most the plant FMU's cap of substeps per
+    communication step ``T_s``), :class:`ConfigError` names ``plant.h_max`` and the
+    value to set in the scenario (``fixed``, when the caller's scenarios cannot be
+    edited, says so and what to do instead); where none does, it names the robot
+    (``robot_where``): the plant cannot be co-simulated. Returns the decay rate, 1/s.
+    """
+    from omr_codegen.fmu.spec import MAX_STEPS_PER_CALL
+
+    rate = plant_decay_rate(model, robot, scenario.plant, scenario.payload)
+    h_max = scenario.plant.get("h_max", H_MAX)
+    stable = RK4_STABILITY / rate if rate > 0 else math.inf
+    if h_max <= stable:
+        return rate
+    why = (f"the plant's fastest mode at rest decays at {rate:.3g} 1/s (eq. 1's damping, and this scenario's "
+           f"friction slopes at rest), and fixed-step RK4 diverges for steps above {RK4_STABILITY:g} / that = "
+           f"{stable:.3g} s")
+    substeps = math.ceil(T_s / nice_step(stable / 2))
+    if substeps <= MAX_STEPS_PER_CALL:
+        shipped = " (copy the shipped scenario into a file to set it)" if scenario.where.startswith("<built-in") else ""
+        advice = fixed or f"set h_max = {nice_step(stable / 2):g} under [plant] in the scenario{shipped}"
+        raise ConfigError("plant.h_max", h_max, f"a step of at most {stable:.3g} s for this robot: {why}; {advice} "
+                          f"({substeps:,} RK4 substeps per T_s = {T_s:g} s)", scenario.where)
+    raise ConfigError("the plant's fastest mode", Written(f"{rate:.3g} 1/s"), f"a plant the co-simulation can "
+                      f"integrate: {why}, which needs {T_s / stable:.3g} RK4 substeps per T_s = {T_s:g} s, beyond "
+                      f"the plant FMU's {MAX_STEPS_PER_CALL:,}; no h_max can, so this robot cannot be co-simulated "
+                      "(its motors' electrical damping, k_t k_b n^2 / (R_a r^2), or the friction slopes are too "
+                      "large for its inertia)", robot_where)
 
 
 def example_recording(T_s: float, duration: float = 10.0, lag: float = 0.1) -> str:
