@@ -338,9 +338,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from omr_codegen.cosim import check_controller, sample_count, simulate
-    from omr_codegen.fsutil import publish
+    from omr_codegen.fsutil import publish, stage_record
     from omr_codegen.metrics import run_indices
-    from omr_codegen.fsutil import stage_record
     from omr_codegen.report import check_run_record, run_csv, run_record
     from omr_codegen.scenarios import check_sampling, load_scenario
 
@@ -656,7 +655,8 @@ def _one_line(text: str) -> str:
     def shown(ch: str) -> str:
         if unicodedata.category(ch) not in ("Cc", "Cf", "Zl", "Zp"):
             return ch
-        return repr(ch)[1:-1] if ch.isascii() or ord(ch) < 0x100 else f"\\u{ord(ch):04x}"
+        code = ord(ch)
+        return repr(ch)[1:-1] if code < 0x100 else f"\\u{code:04x}" if code < 0x10000 else f"\\U{code:08x}"
 
     return "".join(map(shown, text))
 
