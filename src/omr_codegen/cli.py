@@ -13,6 +13,7 @@ import argparse
 import json
 import math
 import os
+import re
 import signal
 import sys
 import time
@@ -27,6 +28,9 @@ PROG = "omr-codegen"
 #: Where `compile` builds by default.
 DEFAULT_BUILD = "build/controller"
 
+#: What `compile` builds there (the generated Makefile's `all`).
+COMPILE_OUTPUTS = ("example", "example.o", "libomr_controller.a", "omr_pofc.o", "omr_rac.o")
+
 
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (no usage dump), exit status 2."""
@@ -35,8 +39,19 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message, self.prog)
 
 
+#: A number as the options take it: ASCII digits, an optional sign, point and exponent.
+#: Python's own float() and int() also take other scripts' digits (``٣``) and
+#: underscores (``1_0``), which no user means as a number.
+_DECIMAL = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_INTEGER = re.compile(r"[+-]?[0-9]+")
+
+
 def _positive_float(name: str, text: str) -> float:
-    """A CLI option as a finite, positive, normal (not subnormal) double."""
+    """A CLI option as a finite, positive, normal (not subnormal) double, written in
+    ASCII decimal (``10``, ``2.5``, ``1e3``)."""
+    if not _DECIMAL.fullmatch(text):
+        raise ConfigError(name, text[:40] + ("..." if len(text) > 40 else ""), "a finite number > 0, written in "
+                          "decimal digits 0-9 (such as 10, 2.5 or 1e3)")
     try:
         value = float(text)
     except ValueError:
@@ -53,6 +68,8 @@ def _bounded_int(name: str, text: str, maximum: int, minimum: int = 1, note: str
     error line adds, e.g. what 0 means)."""
     shown = text if len(text) <= 40 else text[:40] + "..."
     try:
+        if not _INTEGER.fullmatch(text):
+            raise ValueError(text)
         value = int(text)
     except ValueError:
         raise ConfigError(name, shown, f"an integer from {minimum} to {maximum}{note}") from None
@@ -106,7 +123,7 @@ class _Inputs:
                                   "--design` prints them)" if self._design else
                                   "the paper's gains (the built-in controller file, for the paper's robot)")
         self.precision = getattr(args, "precision", "double")
-        self._model = self._controller = self._lowered = self._certificate = None
+        self._model = self._controller = self._lowered = self._certificate = self._passivity = None
 
     @property
     def model(self):
@@ -141,11 +158,20 @@ class _Inputs:
         return self._lowered
 
     @property
+    def passivity(self):
+        """The model's passivity proof: gain-independent, so made once for every controller."""
+        from omr_codegen.passivity import certify
+
+        if self._passivity is None:
+            self._passivity = certify(self.model, self.robot)
+        return self._passivity
+
+    @property
     def certificate(self):
         from omr_codegen.certificate import certify_pipeline
 
         if self._certificate is None:
-            self._certificate = certify_pipeline(self.lowered)
+            self._certificate = certify_pipeline(self.lowered, self.passivity)
         return self._certificate
 
     def lowered_for(self, controller):
@@ -153,6 +179,23 @@ class _Inputs:
         from omr_codegen.lower import lower
 
         return lower(self.model, self.robot, controller, self.precision)
+
+
+def _check_plant(inputs: _Inputs, scenarios: list[Any], args: argparse.Namespace, fixed: str = "") -> None:
+    """Refuse a robot whose plant the FMU's fixed-step RK4 cannot integrate in one of
+    ``scenarios`` (:func:`omr_codegen.scenarios.check_plant_step`), before any build;
+    ``fixed`` is the advice where the scenarios are not the user's to edit."""
+    from omr_codegen.scenarios import check_plant_step
+
+    robot_where = getattr(args, "robot", None) or "<built-in robot.toml>"
+    for scenario in scenarios:
+        check_plant_step(scenario, inputs.model, inputs.robot, inputs.T_s, robot_where, fixed)
+
+
+#: What the report says when its (shipped) scenarios need a smaller plant step.
+_REPORT_STEP = ("the report runs the shipped scenarios at the plant FMU's default step, so this robot cannot be "
+                "reported; co-simulate it with `simulate --scenario FILE`, a copy of the scenario that sets h_max "
+                "under [plant]")
 
 
 def _fmus_for(inputs: _Inputs, args: argparse.Namespace, scratch: str) -> dict[str, Any]:
@@ -398,9 +441,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from omr_codegen.cosim import check_controller, sample_count, simulate
-    from omr_codegen.fsutil import publish
+    from omr_codegen.fsutil import publish, stage_record
     from omr_codegen.metrics import run_indices
-    from omr_codegen.report import run_csv
+    from omr_codegen.report import check_run_record, run_csv, run_record
     from omr_codegen.scenarios import check_sampling, load_scenario
 
     check_controller(args.controller)  # before anything is built
@@ -415,14 +458,26 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     check_sampling(scenario, inputs.T_s)
     for line in scenario.warnings:
         _warn(line)
+    record = run_record(scenario, args.controller, bool(args.payload and scenario.payload), inputs.robot,
+                        args.robot or "<built-in robot.toml>", inputs.controller,
+                        args.controller_config or "<built-in controller.toml>", inputs.precision)
+    if out is not None and not args.force:  # a CSV of other inputs there is refused before the run
+        check_run_record(out / name, stage_record(out, "simulate"), record)
+    if args.fmus is None:  # the FMUs are built from the derivation: check its plant can be integrated first
+        _check_plant(inputs, [scenario], args)
     headroom = _headroom(inputs, scenario, args.payload, args.allow_saturation)
     with scratch_directory("simulate") as scratch:
         fmus = _fmus_for(inputs, args, scratch)
         run = simulate(scenario, args.controller, fmus, payload=args.payload)
     windows = run_indices(run.data, scenario.all_windows())
     if out is not None:
-        publish({name: run_csv(run)}, out, stage="simulate", force=args.force, prune=False,
-                about={"generator": f"{PROG} {__version__}"})
+        def about(previous: dict[str, Any] | None) -> dict[str, Any]:  # under the directory's lock
+            if not args.force:
+                check_run_record(out / name, previous, record)
+            runs = previous.get("runs") if previous and isinstance(previous.get("runs"), dict) else {}
+            return {"generator": f"{PROG} {__version__}", "runs": {**runs, name: record}}
+
+        publish({name: run_csv(run)}, out, stage="simulate", force=args.force, prune=False, about=about)
     if args.json:
         _print_json({"scenario": scenario.name, "controller": args.controller,
                      "payload": bool(args.payload and scenario.payload), "headroom": headroom.as_dict(),
@@ -466,17 +521,21 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
     import dataclasses
 
     from omr_codegen.design import bandwidth_matched_rac
-    from omr_codegen.report import report_scenarios
+    from omr_codegen.fsutil import check_outputs
+    from omr_codegen.report import report_outputs, report_scenarios
 
     inputs = inputs or _Inputs(args)
     out = output_dir(args.out, DEFAULT_REPORT_DIR)
     studies = load_studies(getattr(args, "study", None) or [], inputs.robot)  # before anything is built
-    for scenario in report_scenarios():
+    check_outputs(report_outputs(studies), out, stage="report", force=args.force)
+    scenarios = report_scenarios()
+    _check_plant(inputs, scenarios, args, _REPORT_STEP)
+    for scenario in scenarios:
         _headroom(inputs, scenario, True, args.allow_saturation)
     with scratch_directory("report") as scratch:
         fmus = fmus or _fmus_for(inputs, args, scratch)
         kd0 = inputs.lowered_for(inputs.controller.with_pofc(K_d=(0.0, 0.0, 0.0)))
-        kd0_cert = certify_pipeline(kd0)
+        kd0_cert = certify_pipeline(kd0, inputs.passivity)  # the same model: its proof is not made again
         # the paper's K_d = 0 experiment: with nothing damping the sliding variable its linearised
         # loop is only marginally stable, which the report says; it is run, never emitted
         require_certificate(Certificate(tuple(c for c in kd0_cert.checks if c.name != CLOSED_LOOP_CHECKS[0])),
@@ -486,7 +545,7 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
                                only=("omr_pofc",))["omr_pofc"]
         matched = inputs.lowered_for(dataclasses.replace(inputs.controller,
                                                          rac=bandwidth_matched_rac(inputs.controller.pofc.Lambda)))
-        matched_cert = certify_pipeline(matched)
+        matched_cert = certify_pipeline(matched, inputs.passivity)
         require_certificate(matched_cert, args.allow_uncertified)
         matched_fmu = compile_fmus(matched, make_stamp(inputs.robot, matched.controller, matched_cert,
                                                        matched.precision), Path(scratch) / "rac_matched",
@@ -537,8 +596,20 @@ def cmd_all(args: argparse.Namespace) -> int:
     import io
     from pathlib import Path
 
+    from omr_codegen.fmu import fmu_specs
+    from omr_codegen.fsutil import check_outputs
+    from omr_codegen.report import report_outputs
+    from omr_codegen.scenarios import load_scenario
+
     root = output_dir(args.out, ".")
     inputs = _Inputs(args)
+    # Before any stage runs, the outputs whose names are known without rendering them:
+    # a user's report/report.md must not cost the whole pipeline first.
+    for sub, stage, names in (("build/controller", "compile", COMPILE_OUTPUTS),
+                              ("build/fmu", "fmu", [f"{s.identifier}.fmu" for s in fmu_specs(inputs.robot,
+                                                                                             inputs.controller)]),
+                              ("report", "report", report_outputs())):
+        check_outputs(names, root / sub, stage=stage, force=args.force)
     built: dict[str, Any] = {}
 
     def fmu_stage() -> int:
@@ -553,7 +624,8 @@ def cmd_all(args: argparse.Namespace) -> int:
 
     ns = lambda **kw: argparse.Namespace(**{**vars(args), "json": False, **kw})  # noqa: E731
     stages: list[tuple[str, Callable[[], int]]] = [
-        ("derive", lambda: 0 if inputs.model is not None else 1),
+        ("derive", lambda: _check_plant(inputs, [load_scenario("circle"), load_scenario("lemniscate")], args,
+                                        _REPORT_STEP) or 0),
         ("verify", verify_stage),
         ("generate", lambda: cmd_generate(ns(out=str(root / "generated")), inputs)),
         ("compile", lambda: cmd_compile(ns(generated=str(root / "generated"), out=str(root / "build" / "controller")))),
@@ -725,6 +797,21 @@ def _terminate(signum: int, frame: object) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+def _one_line(text: str) -> str:
+    """``text`` with every control, format and line-separator character escaped
+    (``\\n``, ``\\x1b``, ``\\u202e``): an error line naming a hostile key, value or path
+    stays one line and cannot restyle the terminal."""
+    import unicodedata
+
+    def shown(ch: str) -> str:
+        if unicodedata.category(ch) not in ("Cc", "Cf", "Zl", "Zp"):
+            return ch
+        code = ord(ch)
+        return repr(ch)[1:-1] if code < 0x100 else f"\\u{code:04x}" if code < 0x10000 else f"\\U{code:08x}"
+
+    return "".join(map(shown, text))
+
+
 def _os_error_line(exc: OSError) -> str:
     what = exc.strerror or exc.__class__.__name__
     if exc.filename is None:  # a write to stdout (`> /dev/full`) is the only unnamed one
@@ -757,12 +844,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.stdout.flush()
             return status
         except OmrError as exc:
-            print(f"{PROG}: error: {exc.line()}", file=sys.stderr)
+            print(f"{PROG}: error: {_one_line(exc.line())}", file=sys.stderr)
             return exc.exit_status
         except BrokenPipeError:
             return _stdout_closed()
         except OSError as exc:
-            print(f"{PROG}: error: {_os_error_line(exc)}", file=sys.stderr)
+            print(f"{PROG}: error: {_one_line(_os_error_line(exc))}", file=sys.stderr)
             return 2
         except RecursionError:
             print(f"{PROG}: error: input nested too deeply", file=sys.stderr)

@@ -18,13 +18,13 @@ import re
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
 from omr_codegen.errors import ConfigError
 from omr_codegen.sensing import PERFECT, Sensing, load_sensing
-from omr_codegen.spec import number, read_input_text, read_toml, refuse_unknown
+from omr_codegen.spec import Written, number, read_input_text, read_toml, refuse_unknown
 
 
 @dataclass(frozen=True)
@@ -77,14 +77,51 @@ class SplineReference:
     poses: tuple[tuple[float, float, float], ...]
     ends: str = "clamped"
     source: str = field(default="", compare=False)
+    warnings: tuple[str, ...] = field(default=(), compare=False)
 
     @cached_property
     def _spline(self):
+        import warnings
+
         from scipy.interpolate import CubicSpline
 
         q = np.array(self.poses, dtype=float)
         q[:, 2] = np.unwrap(q[:, 2])
-        return CubicSpline(np.array(self.times), q, axis=0, bc_type=self.ends)
+        # Poses 1e-300 s apart overflow the solve: that spline is refused by
+        # :func:`spline_extremes`'s caller with a reason, not with SciPy's warnings.
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return CubicSpline(np.array(self.times), q, axis=0, bc_type=self.ends)
+
+    def extremes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The spline's exact extremes between the first and the last pose, per
+        coordinate (x, y, theta): ``(low, high, rate, acceleration)``, the least and
+        the greatest value, and the largest magnitude of the first and the second
+        derivative, each an array of 3 (non-finite where the spline is). Each piece
+        is a cubic: its extremes lie at the piece's ends or where its derivative is
+        zero, so they are found exactly, not by sampling."""
+        c = self._spline.c  # (4, pieces, 3): coefficients of s^3, s^2, s, 1 on [0, h]
+        h = np.diff(np.array(self.times))[:, None] * np.ones((1, 3))
+        with np.errstate(all="ignore"):
+            a, b, v, q0 = c
+            ends = [q0, ((a * h + b) * h + v) * h + q0]
+            candidates = list(ends)
+            disc = b * b - 3 * a * v  # roots of 3a s^2 + 2b s + v
+            root = np.sqrt(np.where(disc >= 0, disc, np.nan))
+            for sign in (1.0, -1.0):
+                s = np.where(a != 0, (-b + sign * root) / (3 * a), np.where(b != 0, -v / (2 * b), np.nan))
+                inside = (s > 0) & (s < h)
+                candidates.append(np.where(inside, ((a * s + b) * s + v) * s + q0, q0))
+            vals = np.stack(candidates)
+            rates = [v, (3 * a * h + 2 * b) * h + v]
+            s = np.where(a != 0, -b / (3 * a), np.nan)
+            rates.append(np.where((s > 0) & (s < h), (3 * a * s + 2 * b) * s + v, v))
+            accelerations = np.stack([2 * b, 6 * a * h + 2 * b])
+            low, high = vals.min(axis=(0, 1)), vals.max(axis=(0, 1))
+            rate = np.abs(np.stack(rates)).max(axis=(0, 1))
+            acceleration = np.abs(accelerations).max(axis=(0, 1))
+        finite = np.isfinite(c).all(axis=(0, 1))
+        return tuple(np.where(finite, x, np.nan) for x in (low, high, rate, acceleration))  # type: ignore[return-value]
 
     def __call__(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q_d, dq_d, ddq_d)`` at time(s) ``t``; each has a leading axis of 3."""
@@ -124,6 +161,23 @@ class Scenario:
         """The whole run first, then the scenario's named windows."""
         return [("whole run", 0.0, self.duration), *self.windows]
 
+    def digest(self) -> str:
+        """SHA-256 of everything that shapes a run of this scenario, as loaded (so the
+        same experiment written in two files, or through two paths, has one digest, and
+        an edit to a spline's CSV changes it): not where it was read from."""
+        import dataclasses
+        import hashlib
+        import json
+
+        content = dataclasses.asdict(self)
+        for key in ("where", "warnings"):
+            content.pop(key)
+        if isinstance(self.reference, SplineReference):
+            content["reference"] = {"times": self.reference.times, "poses": self.reference.poses,
+                                    "ends": self.reference.ends}
+        blob = json.dumps(content, sort_keys=True, separators=(",", ":"), default=repr)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
 
 SHIPPED = ("circle", "lemniscate")
 
@@ -136,10 +190,17 @@ MAX_MAGNITUDE = 1e6
 
 _SPLINE_KEYS = {"csv", "waypoints", "ends"}
 
+#: Keys a scenario may leave out: ``[plant] h_max``, the plant's largest RK4 step (s;
+#: the plant FMU's default, 1 ms, when absent), for a stiff robot (:func:`check_plant_step`).
+_OPTIONAL = {"h_max"}
+
+#: The largest ``h_max`` the plant FMU accepts, s (its start value, and its maximum).
+H_MAX = 1e-3
+
 _SECTIONS = {
     "reference": {"ax", "x_period", "ay", "y_period", "t_rotate", "rate"},
     "initial": {"x0", "y0", "theta0"},
-    "plant": {"tau_coulomb", "omega_coulomb", "c_roll", "v_roll", "u_deadband"},
+    "plant": {"tau_coulomb", "omega_coulomb", "c_roll", "v_roll", "u_deadband", "h_max"},
     "payload": {"mass", "inertia", "time"},
 }
 
@@ -151,6 +212,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     non-finite or out of range.
     """
     text_name = str(name_or_path)
+    if text_name == "":
+        raise ConfigError("--scenario", "", f"one of {', '.join(SHIPPED)} or a TOML file name")
     if text_name in SHIPPED:
         table, _, where = read_toml(None, f"scenarios/{text_name}.toml")
         name = text_name
@@ -179,6 +242,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         refuse_unknown(sub, keys, where, f"{section}.")
         sections[section] = {}
         for key in sorted(keys):
+            if key in _OPTIONAL and key not in sub:
+                continue
+            if key == "h_max":
+                sections[section][key] = number(sub, key, where, prefix=f"{section}.", maximum=H_MAX)
+                continue
             signed = section == "initial" or key == "t_rotate" or key == "rate"
             positive = key in ("x_period", "y_period", "omega_coulomb", "v_roll", "ax", "ay")
             value = number(sub, key, where, minimum=-MAX_MAGNITUDE if signed else 0.0,
@@ -204,6 +272,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                         "the payload never applies")
     if spline is not None:
         reference: Reference | SplineReference = spline
+        warnings.extend(spline.warnings)
         if spline.times[-1] < duration:
             warnings.append(f"{where}: the reference ends at t = {spline.times[-1]:g} s < duration = {duration:g} s: "
                             "its last pose is held after that")
@@ -238,8 +307,9 @@ def _spline_reference(ref: dict[str, Any], where: str, base: Path | None) -> Spl
         lines = [(i, line.strip()) for i, line in enumerate(text.splitlines(), start=1)]
         lines = [(i, line) for i, line in lines if line and not line.startswith("#")]
         if not lines or [c.strip() for c in lines[0][1].split(",")] != ["t", "x", "y", "theta"]:
-            raise ConfigError("reference.csv", str(path), "a CSV file whose first line is the header t,x,y,theta",
-                              where)
+            found = f"{lines[0][1][:60]!r}" if lines else "nothing but comments"
+            raise ConfigError("reference.csv", str(path), "a CSV file whose first line is the header t,x,y,theta "
+                              f"(it is {found})", where)
         rows, keys = [], []
         for i, line in lines[1:]:
             cells = line.split(",")
@@ -270,7 +340,58 @@ def _spline_reference(ref: dict[str, Any], where: str, base: Path | None) -> Spl
                               where)
         times.append(row[0])
         poses.append((row[1], row[2], row[3]))
-    return SplineReference(tuple(times), tuple(poses), ends, source=str(ref.get("csv", "")))
+    spline = SplineReference(tuple(times), tuple(poses), ends, source=str(ref.get("csv", "")))
+    check_spline(spline, "reference.csv" if "csv" in ref else "reference.waypoints",
+                 str(path) if "csv" in ref else f"{len(times)} poses", where)
+    return spline
+
+
+#: How far beyond its poses' range (a share of that range) a spline may swing before
+#: the scenario warns: a cubic through well-spaced poses swings a few per cent.
+OVERSHOOT = 0.5
+
+_UNITS = (("x_d", "m"), ("y_d", "m"), ("theta_d", "rad"))
+
+
+def check_spline(spline: SplineReference, key: str, value: Any, where: str) -> list[str]:
+    """Refuse a spline reference the controllers would refuse at run time, and say
+    where it swings far beyond its poses.
+
+    The pose, rate and acceleration of every coordinate must stay finite and within
+    the controllers' input limit (:data:`MAX_MAGNITUDE`, OMR_INPUT_LIMIT): else
+    :class:`ConfigError` naming ``key`` (``reference.csv`` or ``reference.waypoints``)
+    and ``value`` says which quantity reaches what. Returns warning lines (also
+    stored on the spline as ``warnings``) for a coordinate that leaves its poses'
+    range by more than :data:`OVERSHOOT` of that range: poses close in time between
+    distant ones make a cubic swing (three poses at 0, 0.001 and 10 s reach 2222 m).
+    """
+    low, high, rate, acceleration = spline.extremes()
+    times = np.array(spline.times)
+    gaps = np.diff(times)
+    hint = (f" (the poses' times are {gaps.min():.3g} s apart at the closest and {gaps.max():.3g} s at the "
+            "farthest: add poses between distant ones or space them evenly)")
+    for j, (name, unit) in enumerate(_UNITS):
+        for what, extreme, per in (("value", max(abs(low[j]), abs(high[j])), ""), ("rate", rate[j], "/s"),
+                                   ("acceleration", acceleration[j], "/s^2")):
+            if not np.isfinite(extreme):
+                raise ConfigError(key, value, f"poses a cubic spline can pass through in double precision: its "
+                                  f"{name} {what} is not finite" + hint, where)
+            if extreme > MAX_MAGNITUDE:
+                raise ConfigError(key, value, f"poses whose spline stays within the controllers' input limit of "
+                                  f"{MAX_MAGNITUDE:g}: its {name} {what} reaches {extreme:.4g} {unit}{per}" + hint,
+                                  where)
+    poses = np.array(spline.poses, dtype=float)
+    poses[:, 2] = np.unwrap(poses[:, 2])
+    lines = []
+    for j, (name, unit) in enumerate(_UNITS):
+        span = poses[:, j].max() - poses[:, j].min()
+        beyond = max(poses[:, j].min() - low[j], high[j] - poses[:, j].max())
+        if beyond > OVERSHOOT * span + 1e-9 * (1 + np.abs(poses[:, j]).max()):
+            lines.append(f"{where}: {key}: the spline's {name} swings {beyond:.4g} {unit} beyond its poses' range "
+                         f"({poses[:, j].min():.4g} to {poses[:, j].max():.4g} {unit}): it reaches {low[j]:.4g} to "
+                         f"{high[j]:.4g} {unit}" + hint)
+    object.__setattr__(spline, "warnings", tuple(lines))
+    return lines
 
 
 def check_sampling(scenario: Scenario, T_s: float) -> None:
@@ -281,6 +402,93 @@ def check_sampling(scenario: Scenario, T_s: float) -> None:
         if first * T_s > b + 1e-9 * T_s:
             raise ConfigError(f"windows.{wname}", [a, b], f"a window holding at least one sample of T_s = {T_s:g} s",
                               scenario.where)
+
+
+#: Classical RK4's stability limit on the negative real axis: ``|R(z)| <= 1`` for real
+#: ``z = -h lambda`` down to -2.785 (R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24).
+RK4_STABILITY = 2.785
+
+
+def plant_decay_rate(model: Any, robot: Any, plant: Mapping[str, float], payload: Mapping[str, float] | None = None
+                     ) -> float:
+    """The fastest decay rate of the plant at rest, 1/s: the largest eigenvalue of
+    ``M(0)^-1 D_rest``, the plant FMU's equations linearized about rest, where they are
+    stiffest (the smooth Coulomb and rolling-resistance signs are steepest at zero
+    speed). ``D_rest`` is eq. 1's ``D`` plus the slopes of the scenario's ``plant``
+    effects at rest: Coulomb friction ``tau_coulomb / omega_coulomb`` at each motor
+    shaft (``W^T W``) and rolling resistance ``c_roll N / v_roll`` at each contact
+    point (``J_i^T J_i``), over ``p2`` as the plant scales them. With ``payload`` (the
+    scenario's table), the larger of the rates without it and with it."""
+    import dataclasses
+
+    import sympy as sp
+
+    from omr_codegen.lower import GRAVITY
+    from omr_codegen.model import Q, substitutions
+
+    def numeric(mat: Any, subs: Mapping[Any, float]) -> np.ndarray:
+        return np.array(sp.Matrix(mat).subs(Q[2], 0).subs(subs).evalf(30).tolist(), dtype=float)
+
+    rates = []
+    for extra in ({"mass": 0.0, "inertia": 0.0}, *([payload] if payload else [])):
+        heavier = dataclasses.replace(robot, m=robot.m + extra["mass"], I_v=robot.I_v + extra["inertia"])
+        subs = substitutions(heavier)
+        M, D = numeric(model.M, subs), numeric(model.D, subs)
+        W = numeric(model.wheel_map, subs)
+        p2 = float(sp.sympify(model.p2).subs(subs))
+        coulomb = plant.get("tau_coulomb", 0.0) / plant.get("omega_coulomb", 1.0)
+        rolling = plant.get("c_roll", 0.0) * heavier.m * GRAVITY / robot.wheel_count / plant.get("v_roll", 1e-3)
+        damping = D + coulomb * W.T @ W / p2
+        for J in model.contact_jacobians:
+            J0 = numeric(J, subs)
+            damping = damping + rolling * J0.T @ J0 / p2
+        rates.append(float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, damping))))))
+    return max(rates)
+
+
+def nice_step(bound: float) -> float:
+    """The largest step of the form 1, 2 or 5 times a power of ten that is at most ``bound``."""
+    exponent = math.floor(math.log10(bound))
+    for mantissa in (5.0, 2.0, 1.0):
+        if mantissa * 10.0**exponent <= bound:
+            return float(f"{mantissa * 10.0**exponent:.1g}")
+    return float(f"{10.0 ** (exponent - 1) * 5:.1g}")
+
+
+def check_plant_step(scenario: Scenario, model: Any, robot: Any, T_s: float, robot_where: str,
+                     fixed: str = "") -> float:
+    """Refuse, before any build, a co-simulation whose plant the fixed-step RK4 would
+    integrate into a non-finite state: one whose fastest mode at rest
+    (:func:`plant_decay_rate`) times the plant's step ``h_max`` (the scenario's
+    ``[plant] h_max``, else the FMU's 1 ms) exceeds :data:`RK4_STABILITY`.
+
+    Where a smaller step works (at most the plant FMU's cap of substeps per
+    communication step ``T_s``), :class:`ConfigError` names ``plant.h_max`` and the
+    value to set in the scenario (``fixed``, when the caller's scenarios cannot be
+    edited, says so and what to do instead); where none does, it names the robot
+    (``robot_where``): the plant cannot be co-simulated. Returns the decay rate, 1/s.
+    """
+    from omr_codegen.fmu.spec import MAX_STEPS_PER_CALL
+
+    rate = plant_decay_rate(model, robot, scenario.plant, scenario.payload)
+    h_max = scenario.plant.get("h_max", H_MAX)
+    stable = RK4_STABILITY / rate if rate > 0 else math.inf
+    if h_max <= stable:
+        return rate
+    why = (f"the plant's fastest mode at rest decays at {rate:.3g} 1/s (eq. 1's damping, and this scenario's "
+           f"friction slopes at rest), and fixed-step RK4 diverges for steps above {RK4_STABILITY:g} / that = "
+           f"{stable:.3g} s")
+    substeps = math.ceil(T_s / nice_step(stable / 2))
+    if substeps <= MAX_STEPS_PER_CALL:
+        shipped = " (copy the shipped scenario into a file to set it)" if scenario.where.startswith("<built-in") else ""
+        advice = fixed or f"set h_max = {nice_step(stable / 2):g} under [plant] in the scenario{shipped}"
+        raise ConfigError("plant.h_max", h_max, f"a step of at most {stable:.3g} s for this robot: {why}; {advice} "
+                          f"({substeps:,} RK4 substeps per T_s = {T_s:g} s)", scenario.where)
+    raise ConfigError("the plant's fastest mode", Written(f"{rate:.3g} 1/s"), f"a plant the co-simulation can "
+                      f"integrate: {why}, which needs {T_s / stable:.3g} RK4 substeps per T_s = {T_s:g} s, beyond "
+                      f"the plant FMU's {MAX_STEPS_PER_CALL:,}; no h_max can, so this robot cannot be co-simulated "
+                      "(its motors' electrical damping, k_t k_b n^2 / (R_a r^2), or the friction slopes are too "
+                      "large for its inertia)", robot_where)
 
 
 def example_recording(T_s: float, duration: float = 10.0, lag: float = 0.1) -> str:

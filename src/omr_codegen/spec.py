@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import sys
 import tomllib
 from decimal import Decimal
@@ -45,6 +46,8 @@ def read_toml(path: str | Path | None, default: str, field: str = "file", *,
     if path is None:
         text = resources.files("omr_codegen.data").joinpath(default).read_text("utf-8")
         where = f"<built-in {default}>"
+    elif str(path) == "":  # Path("") is ".", which would be reported as a directory
+        raise ConfigError(field, "", f"a file name (leave {field} out for the built-in one)")
     else:
         p = Path(path)
         where = str(p)
@@ -76,7 +79,8 @@ T_S_RANGE = (1e-6, 1.0)
 
 
 def read_input_text(p: Path, field: str, what: str = "file") -> str:
-    """The UTF-8 text of the regular file ``p``, at most :data:`MAX_INPUT_BYTES`.
+    """The UTF-8 text of the regular file ``p``, at most :data:`MAX_INPUT_BYTES`; a
+    leading byte-order mark (which Windows editors write) is dropped.
 
     Raises :class:`ConfigError` naming ``field`` and the path for anything else: a
     missing file, a directory, a device or FIFO, a file too large, no permission,
@@ -94,9 +98,34 @@ def read_input_text(p: Path, field: str, what: str = "file") -> str:
     if len(data) > MAX_INPUT_BYTES:
         raise ConfigError(field, str(p), f"a {what} of at most {MAX_INPUT_BYTES >> 20} MiB")
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError:
         raise ConfigError(field, str(p), f"a UTF-8 {what}") from None
+
+
+class Written(str):
+    """A number as the file wrote it (``1E-400``), for an error line: its ``repr`` is
+    the text itself, so the line shows the number, not a string or a rounded double."""
+
+    def __repr__(self) -> str:
+        return str(self)
+
+
+def as_written(raw: Any) -> Any:
+    """``raw`` as an error line should show it: a decimal that a double holds (to its
+    precision) as that double, one it does not (``1e1000``, ``1e-400``: a double would
+    say ``inf`` or ``0.0``) as written, an integer of more than 20 digits by its length;
+    anything else unchanged. Never builds an exact value, so it is cheap for any input."""
+    if isinstance(raw, Decimal):
+        if not raw.is_finite():
+            return Written(str(raw))
+        value = float(raw)
+        if math.isfinite(value) and (raw.is_zero() or abs(value) >= sys.float_info.min):
+            return value
+        return Written(str(raw))
+    if isinstance(raw, int) and not isinstance(raw, bool) and abs(raw) >= 10**20:
+        return Written(f"<an integer of {len(str(abs(raw)))} digits>")
+    return raw
 
 
 def number(table: Mapping[str, Any], key: str, where: str, *, minimum: float = 0.0,
@@ -108,6 +137,7 @@ def number(table: Mapping[str, Any], key: str, where: str, *, minimum: float = 0
     if key not in table:
         raise ConfigError(name, "<missing>", "a required key", where)
     raw = table[key]
+    shown = as_written(raw)
     if isinstance(raw, Decimal):
         raw = float(raw)
     if isinstance(raw, bool) or not isinstance(raw, (int, float)):
@@ -115,7 +145,6 @@ def number(table: Mapping[str, Any], key: str, where: str, *, minimum: float = 0
     bound = "" if minimum == -math.inf else (f" > {minimum:g}" if strict else f" >= {minimum:g}")
     if maximum != math.inf:
         bound += f" and <= {maximum:g}"
-    shown = float(raw) if isinstance(raw, float) or abs(raw) < 10**20 else f"<an integer of {len(str(abs(raw)))} digits>"
     try:
         value = float(raw)
     except OverflowError:
@@ -142,10 +171,22 @@ def _vector(table: Mapping[str, Any], key: str, where: str, *, strict: bool = Tr
     return tuple(number(items, f"{i}]", where, strict=strict, prefix=f"{name}[") for i in range(3))  # type: ignore[return-value]
 
 
+def toml_key(key: str) -> str:
+    """``key`` as TOML writes it: bare (``heading_deg``) when it is a bare key, else a
+    quoted basic string with every control character escaped (``"a\\nb"``), so an error
+    line naming a hostile key stays one line and shows what the file holds."""
+    if re.fullmatch(r"[A-Za-z0-9_-]+", key):
+        return key
+    return json.dumps(key)
+
+
 def refuse_unknown(table: Mapping[str, Any], known: set[str], where: str, prefix: str = "") -> None:
+    """Raise :class:`ConfigError` for the first key of ``table`` not in ``known``,
+    naming it (``prefix`` + the key as TOML writes it, :func:`toml_key`)."""
     for key in table:
         if key not in known:
-            raise ConfigError(prefix + key, table[key], f"one of the known keys ({', '.join(sorted(known))})", where)
+            raise ConfigError(prefix + toml_key(key), table[key], f"one of the known keys ({', '.join(sorted(known))})",
+                              where)
 
 
 def _digest(obj: Any) -> str:
@@ -174,11 +215,18 @@ WHEEL_RANGE = 1e6
 MAX_ROLLER_DEG = 80
 
 
+#: Decimal places a wheel-geometry number may be written with: its exact value is a
+#: fraction over at most 10^40 (1e-40 m or degree is far below any geometry).
+EXACT_PLACES = 40
+
+
 def exact_number(table: Mapping[str, Any], key: str, where: str, prefix: str, *,
                  low: float = -WHEEL_RANGE, high: float = WHEEL_RANGE, strict_low: bool = False,
                  strict_high: bool = False, expected: str = "") -> Fraction:
     """``table[key]`` as the exact rational it is written as (a decimal is its
-    rational), finite and within ``[low, high]`` (open ends where ``strict_*``)."""
+    rational), finite and within ``[low, high]`` (open ends where ``strict_*``), with
+    at most :data:`EXACT_PLACES` decimal places. Raises :class:`ConfigError` showing
+    the value as written (:func:`as_written`); the work is bounded for any input."""
     name = prefix + key
     if key not in table:
         raise ConfigError(name, "<missing>", "a required key", where)
@@ -186,13 +234,25 @@ def exact_number(table: Mapping[str, Any], key: str, where: str, prefix: str, *,
     if isinstance(raw, bool) or not isinstance(raw, (int, Decimal, float)):
         raise ConfigError(name, raw, "a number", where)
     what = expected or f"a finite number from {low:g} to {high:g}"
+    shown = as_written(raw)
     if isinstance(raw, Decimal) and not raw.is_finite():
-        raise ConfigError(name, str(raw), what, where)
+        raise ConfigError(name, shown, what, where)
     if isinstance(raw, int) and abs(raw) > 10**20:
-        raise ConfigError(name, f"<an integer of {len(str(abs(raw)))} digits>", what, where)
+        raise ConfigError(name, shown, what, where)
+    if isinstance(raw, Decimal) and not raw.is_zero():
+        # The exact value of 1e-999999999 is a fraction with a billion-digit
+        # denominator (and 1e999999999 a billion-digit integer): decide by the
+        # exponent first, and build the fraction only for a number of bounded size.
+        if raw.adjusted() > math.log10(max(abs(low), abs(high))) + 1:
+            raise ConfigError(name, shown, what, where)
+        if raw.as_tuple().exponent < -EXACT_PLACES:
+            rough = float(raw)  # decides the range but for a hair's breadth at its ends
+            inside = (rough > low if strict_low else rough >= low) and (rough < high if strict_high else rough <= high)
+            raise ConfigError(name, shown, f"{what}, written with at most {EXACT_PLACES} decimal places" if inside
+                              else what, where)
     value = Fraction(raw)
     if (value <= low if strict_low else value < low) or (value >= high if strict_high else value > high):
-        raise ConfigError(name, float(value), what, where)
+        raise ConfigError(name, shown, what, where)
     return value
 
 
