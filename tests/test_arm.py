@@ -181,3 +181,37 @@ def test_single_pofc_on_m4f_meets_the_targets(trees, tmp_path, circle):
     assert build.sizes["omr_pofc.o"][0] <= 3 * 1024
     assert api.stack <= 512
     assert api.instructions.max() <= 1.5 * bare.instructions.max()
+
+
+# --------------------------------------------------------------------------- #
+# Robots with more than three wheels, and the firmware on an emulated board
+# --------------------------------------------------------------------------- #
+
+EXAMPLES = ("ssl", "mecanum")
+
+
+@pytest.fixture(scope="module")
+def example_trees(tmp_path_factory):
+    """Single-precision trees of the example robots (four wheels each)."""
+    from importlib import resources
+
+    from omr_codegen.spec import EXAMPLE_ROBOTS
+
+    out = {}
+    for name in EXAMPLES:
+        root = tmp_path_factory.mktemp(f"arm-{name}")
+        robot = load_robot(resources.files("omr_codegen.data").joinpath(EXAMPLE_ROBOTS[name]))
+        generate_for(robot, load_controller(), root / "gen", precision="single")
+        out[name] = root / "gen" / "controller"
+    return out
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_firmware_of_a_four_wheel_robot_builds_warning_free(example_trees, tmp_path, name):
+    """main_systick.c holds one voltage per motor: with room for three, gcc refused the
+    four-wheel robots' firmware (-Werror=stringop-overflow: omr_pofc_step writes
+    OMR_POFC_NU voltages), and without -Werror it overflowed the stack."""
+    assert "#define OMR_POFC_NU 4" in (example_trees[name] / "omr_pofc.h").read_text()
+    build = target.cross_build(example_trees[name], tmp_path, "cortex-m4f")
+    assert "warning" not in build.output.lower(), build.output
+    assert build.elf.is_file()

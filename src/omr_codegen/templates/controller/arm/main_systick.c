@@ -62,7 +62,7 @@ int main(void) {
     OMR_SYST_CVR = 0u;
     OMR_SYST_CSR = 7u; /* processor clock, interrupt on, counter on */
     for (;;) {
-        omr_real q[3], q_d[3], u[3];
+        omr_real q[3], q_d[3], u[OMR_POFC_NU]; /* one voltage per motor */
         int status;
         while (ticks == seen) {
             __asm volatile("wfi");
