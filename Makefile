@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: all setup test bench studies regenerate hardening fuzz clean
+.PHONY: all setup test bench studies regenerate hardening fuzz arm-qemu clean
 
 all: $(STAMP)
 	$(BIN)/omr-codegen all
@@ -44,6 +44,12 @@ studies: $(STAMP)
 hardening: $(STAMP)
 	$(BIN)/python -m pytest -q tests/test_hardening.py tests/test_properties.py tests/test_interrupt.py
 	$(BIN)/python tests/hardening_summary.py
+
+# The bare-metal SysTick firmware (single precision) of the paper robot and every example
+# robot on QEMU's netduinoplus2 board, against the x86 build (also part of `make test`
+# where qemu-system-arm is installed; skipped with the reason otherwise).
+arm-qemu: $(STAMP)
+	$(BIN)/python -m pytest -q -rs tests/test_arm.py -k emulated_board
 
 # The same fuzzers with long budgets.
 fuzz: $(STAMP)

@@ -215,3 +215,66 @@ def test_firmware_of_a_four_wheel_robot_builds_warning_free(example_trees, tmp_p
     build = target.cross_build(example_trees[name], tmp_path, "cortex-m4f")
     assert "warning" not in build.output.lower(), build.output
     assert build.elf.is_file()
+
+
+_qemu_missing = target.qemu_missing()
+needs_qemu = pytest.mark.skipif(_qemu_missing is not None, reason=f"make arm-qemu: {_qemu_missing}")
+
+
+def _x86_run(tree: Path, out: Path) -> np.ndarray:
+    """``make run`` of the same single-precision tree on the host: the x86 reference."""
+    proc = subprocess.run(["make", "-s", "-C", str(tree), "run", f"O={out}"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return np.genfromtxt(proc.stdout.splitlines(), delimiter=",", names=True)
+
+
+def _elf_facts(elf: Path) -> tuple[dict[str, int], tuple[int, int]]:
+    """The image's symbols and the first two words of its .isr_vector section (the
+    initial stack pointer and the reset vector), with that section's address."""
+    from elftools.elf.elffile import ELFFile
+
+    with open(elf, "rb") as f:
+        image = ELFFile(f)
+        symbols = {s.name: s["st_value"] for s in image.get_section_by_name(".symtab").iter_symbols() if s.name}
+        vectors = image.get_section_by_name(".isr_vector")
+        sp0, reset = np.frombuffer(vectors.data()[:8], dtype="<u4")
+        symbols[".isr_vector"] = vectors["sh_addr"]
+    return symbols, (int(sp0), int(reset))
+
+
+@needs_qemu
+@pytest.mark.parametrize("name", ["paper", *EXAMPLES])
+def test_firmware_runs_on_the_emulated_board_like_the_x86_build(trees, example_trees, tmp_path, name):
+    """``make arm-qemu``: the bare-metal SysTick example on QEMU's netduinoplus2
+    (STM32F405, Cortex-M4F at 168 MHz) steps POFC through the tree's recorded
+    trajectory (example_input.csv, 10 s: 1001 samples). It boots from its own vector table
+    (VTOR 0, where the board aliases flash at 0x08000000: the stack pointer and reset
+    vector the core took are the image's, and .data was copied by its reset handler);
+    SysTick fires every T_s of emulated time (reload = 168 MHz x T_s, every sample
+    begins T_s after the one before, by TIM2); and the voltages it printed over
+    semihosting equal ``make run`` of the x86 single-precision build within 1e-4 u_max."""
+    tree = trees["single"] if name == "paper" else example_trees[name]
+    controller = load_controller()
+    run = target.run_on_board(tree, tmp_path / "board", tree / "example_input.csv")
+    x86 = _x86_run(tree, tmp_path / "x86")
+
+    symbols, (sp0, reset) = _elf_facts(run.elf)
+    assert symbols[".isr_vector"] == 0x08000000 and "_start" not in symbols  # our startup.c, not rdimon's crt0
+    assert run.boot["vtor"] == 0 and (run.boot["sp0"], run.boot["reset"]) == (sp0, reset)
+    assert sp0 == symbols["_estack"] and reset == symbols["Reset_Handler"] | 1
+    assert run.boot["data"] == 0x0DA7A0C5
+
+    assert run.boot["core_hz"] == target.QEMU_CORE_HZ
+    assert run.boot["systick_reload"] == round(target.QEMU_CORE_HZ * controller.T_s)
+    began = run.samples[:, run.columns.index("t_board_us")]
+    assert len(began) == len(x86) >= 1000
+    assert np.all(np.abs(np.diff(began) - 1e6 * controller.T_s) <= 1.0), np.unique(np.diff(began))
+
+    motors = [c for c in run.columns if c.startswith("u")]
+    assert len(motors) == (3 if name == "paper" else 4)
+    board = run.samples[:, [run.columns.index(c) for c in motors]]
+    host = np.stack([x86[c] for c in motors], axis=1)
+    assert np.array_equal(run.samples[:, 0], x86["t"])
+    assert np.all(run.samples[:, run.columns.index("status")] == x86["status"])
+    assert np.max(np.abs(board - host)) <= 1e-4 * controller.u_max
+    assert np.max(np.abs(host)) > 1.0, "the commands must not be trivially small"

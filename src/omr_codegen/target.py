@@ -11,6 +11,10 @@ target measured in an emulator.
   pyelftools for the ELF), calls a function with the AAPCS, counts the instructions
   it executes and measures its stack by painting. Instruction counts are a lower
   bound on cycles: no wait states, no pipeline or FPU latencies, no interrupts.
+- :func:`run_on_board` runs the generated Makefile's ``make arm-qemu``: the whole
+  bare-metal SysTick example, booted from its own vector table on QEMU's netduinoplus2
+  board (Debian's ``qemu-system-arm``), stepping POFC through a recorded trajectory;
+  it returns what the firmware printed over semihosting (:class:`BoardRun`).
 
 Unicorn and pyelftools are the ``test`` extra of the package; this module imports
 them only when an :class:`Emulator` is made.
@@ -30,8 +34,8 @@ import numpy as np
 from omr_codegen import precision as precisions
 from omr_codegen.errors import BuildError
 
-__all__ = ["TARGETS", "Target", "ArmBuild", "Emulator", "toolchain_missing", "cross_build", "baseline_object",
-           "object_sizes"]
+__all__ = ["TARGETS", "Target", "ArmBuild", "BoardRun", "Emulator", "toolchain_missing", "qemu_missing",
+           "cross_build", "baseline_object", "object_sizes", "run_on_board"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +65,9 @@ ARM_CFLAGS = ("-std=c99", "-Os", "-ffunction-sections", "-fdata-sections", "-Wal
 
 CC, SIZE = "arm-none-eabi-gcc", "arm-none-eabi-size"
 
+#: The emulator and board ``make arm-qemu`` uses, and the core clock its board model runs.
+QEMU, QEMU_BOARD, QEMU_CORE_HZ = "qemu-system-arm", "netduinoplus2", 168_000_000
+
 
 def toolchain_missing() -> str | None:
     """Why the cross builds cannot run here (None when they can)."""
@@ -71,6 +78,24 @@ def toolchain_missing() -> str | None:
                            text=True)
     if probe.returncode != 0 or not Path(probe.stdout.strip()).is_file():
         return "newlib for arm-none-eabi is not installed (Debian: apt-get install libnewlib-arm-none-eabi)"
+    return None
+
+
+def qemu_missing() -> str | None:
+    """Why ``make arm-qemu`` cannot run here (None when it can): the cross toolchain,
+    newlib's semihosting library (rdimon) and QEMU with the netduinoplus2 board."""
+    missing = toolchain_missing()
+    if missing:
+        return missing
+    if shutil.which(QEMU) is None:
+        return f"{QEMU} is not installed (Debian: apt-get install qemu-system-arm)"
+    probe = subprocess.run([CC, *TARGETS["cortex-m4f"].flags, "-print-file-name=librdimon.a"], capture_output=True,
+                           text=True)
+    if probe.returncode != 0 or not Path(probe.stdout.strip()).is_file():
+        return "newlib's semihosting library (librdimon) for arm-none-eabi is not installed"
+    boards = subprocess.run([QEMU, "-M", "help"], capture_output=True, text=True).stdout
+    if not any(line.split()[:1] == [QEMU_BOARD] for line in boards.splitlines()):
+        return f"this {QEMU} has no {QEMU_BOARD} board"
     return None
 
 
@@ -117,6 +142,46 @@ def cross_build(controller_dir: Path, out: Path, target: str, extra_objects: tup
     root = out / "arm" / t.name
     objects = {name: root / f"{name}.o" for name in ("omr_pofc", "omr_rac")}
     return ArmBuild(t, root / "omr_firmware.elf", objects, object_sizes(list(objects.values())), proc.stderr)
+
+
+@dataclass(frozen=True)
+class BoardRun:
+    """What the firmware printed on the emulated board (:func:`run_on_board`).
+
+    ``boot`` holds the "# boot" line's fields as integers (``vtor``, ``sp0``, ``reset``:
+    the vector table the core took its stack and reset vector from; ``data``: the
+    .data check word; ``systick_reload``: core clocks per sample; ``core_hz``);
+    ``samples`` one row per sample: t, u1 .. uN, status and the emulated time the
+    sample began (microseconds since the first). ``elf`` is the image that ran.
+    """
+
+    elf: Path
+    boot: dict[str, int]
+    columns: tuple[str, ...]
+    samples: np.ndarray
+    output: str
+
+
+def run_on_board(controller_dir: Path, out: Path, trajectory: Path, timeout: float = 600.0) -> BoardRun:
+    """``make arm-qemu`` in the generated ``controller_dir`` (objects into ``out``): the
+    firmware runs POFC through ``trajectory`` (the example program's CSV) on QEMU's
+    netduinoplus2 board. Raises :class:`BuildError` if the build or the run fails, or
+    the firmware stopped before the end of the file."""
+    cmd = ["make", "-s", "-C", str(controller_dir), "arm-qemu", f"O={out.resolve()}",
+           f"ARM_QEMU_INPUT={trajectory.resolve()}"]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise BuildError("make arm-qemu", str(controller_dir), f"a run that ends within {timeout:g} s") from None
+    lines = proc.stdout.splitlines()
+    if proc.returncode != 0 or not lines or not lines[-1].startswith("# end:"):
+        raise BuildError.from_output("make arm-qemu", str(controller_dir), proc.stderr + proc.stdout,
+                                     proc.returncode or 1)
+    boot = {k: int(v, 0) for k, v in (f.split("=") for f in lines[0].split()[2:])}
+    header = next(line for line in lines if line.startswith("t,"))
+    rows = [[float(x) for x in line.split(",")] for line in lines if line[:1].isdigit() or line[:1] == "-"]
+    return BoardRun(out / "arm" / QEMU_BOARD / "omr_firmware.elf", boot, tuple(header.split(",")),
+                    np.array(rows), proc.stdout)
 
 
 def baseline_source(fn: ca.Function, precision: str) -> str:

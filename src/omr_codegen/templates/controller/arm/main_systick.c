@@ -7,6 +7,11 @@
  * (weak, so your own definitions win): omr_board_read_pose (the measured pose),
  * omr_board_reference (the reference at sample k) and omr_board_write_voltages
  * (the motor drivers). The defaults hold the robot at the origin.
+ *
+ * The loop waits for the tick with WFI (the core sleeps until an interrupt). Built with
+ * OMR_WAIT_POLL it spins on the tick count instead: the QEMU build (`make arm-qemu`,
+ * arm/board_qemu.c) does, since QEMU 7.2 with -icount ...,sleep=off (deterministic
+ * emulated time) wakes a WFI only on every second SysTick.
  */
 #include <stdint.h>
 
@@ -22,6 +27,12 @@
 /* Core clocks per sample; SysTick's reload is 24 bits, so this must be at most 2^24
  * (at 168 MHz up to about 99 ms; use the external clock source beyond). */
 #define OMR_SYST_TICKS ((uint32_t)((double)OMR_CORE_HZ * OMR_POFC_TS + 0.5))
+
+#if defined(OMR_WAIT_POLL)
+#define OMR_WAIT_FOR_TICK() ((void)0)
+#else
+#define OMR_WAIT_FOR_TICK() __asm volatile("wfi")
+#endif
 
 static volatile uint32_t ticks;
 
@@ -65,7 +76,7 @@ int main(void) {
         omr_real q[3], q_d[3], u[OMR_POFC_NU]; /* one voltage per motor */
         int status;
         while (ticks == seen) {
-            __asm volatile("wfi");
+            OMR_WAIT_FOR_TICK();
         }
         seen = ticks;
         omr_board_read_pose(q);
