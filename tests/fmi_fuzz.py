@@ -36,7 +36,7 @@ from omr_codegen.fmu import MAX_STEPS_PER_CALL, fmu_specs
 from omr_codegen.spec import load_controller, load_robot
 
 OK, ERROR = 0, 3
-TIME_RTOL = 1e-9  # omr_fmu.h's OMR_TIME_RTOL
+TIME_ULPS, TIME_RTOL = 4.0, 1e-6  # omr_fmu.h's OMR_TIME_ULPS and OMR_TIME_RTOL
 INST, INIT, STEP, TERM, FAIL = "instantiated", "initialization", "step", "terminated", "error"
 LIMIT = 1e6
 
@@ -72,15 +72,22 @@ class Mirror:
         self.state, self.time, self.start = snap["state"], snap["time"], snap["start"]
         self.values, self.sample = dict(snap["values"]), snap["sample"]
 
+    def tol(self, t: float) -> float:
+        """omr_fmu.h's omr_time_tol at time t: 4 ulps, or 1e-6 of T_s (h_max for the plant)."""
+        unit = self.values["h_max" if self.spec.kind == "plant" else "T_s"]
+        return max(TIME_ULPS * math.ulp(max(abs(t), abs(self.start))), TIME_RTOL * unit)
+
     def time_cmp(self, a: float, b: float) -> int:
         """omr_fmu.h's omr_time_cmp: -1, 0 or +1 as a is before, at or after b."""
-        tol = TIME_RTOL * max(1.0, abs(self.start), abs(a), abs(b))
-        return -1 if a < b - tol else (1 if a > b + tol else 0)
+        tol = self.tol(max(abs(a), abs(b)))
+        da, db = a - self.start, b - self.start
+        return -1 if da < db - tol else (1 if da > db + tol else 0)
 
     def samples_in(self, t: float, h: float) -> int:
-        """How many controller samples a step over [t, t + h) executes."""
-        ts, k = self.values["T_s"], self.sample
-        while self.time_cmp(self.start + k * ts, t + h) < 0:
+        """How many controller samples a step over [t, t + h) executes (sample k at the
+        offset k T_s from the start, omr_sample_cmp)."""
+        ts, k, end = self.values["T_s"], self.sample, t + h
+        while end - self.start > k * ts + self.tol(end):
             k += 1
         return k - self.sample
 

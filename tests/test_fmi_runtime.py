@@ -356,3 +356,105 @@ def test_the_three_fmus_link_into_one_binary_and_run(fmus, fmi_headers, tmp_path
             plant.fmu.doStep(t, 0.01)
             ctrl.fmu.doStep(t, 0.01)
         assert np.max(np.abs(np.array(plant.get(["x", "y", "theta"])) - linked)) < 1e-9
+
+
+# --------------------------------------------------------------------------- #
+# Start and stop times (issue 19, fixes 1 and 3)
+# --------------------------------------------------------------------------- #
+
+T_S = 0.01  # the paper controller's sample time
+POFC_IN = ["x", "y", "theta", "x_d", "y_d", "theta_d"]
+
+
+@pytest.mark.parametrize("name", ["omr_pofc", "omr_rac"])
+@pytest.mark.parametrize("h", [T_S, 0.003, 0.0137])
+def test_a_start_at_1e9_samples_exactly_as_a_start_at_0(fmus, name, h):
+    """A master at t = t0 + k h from t0 = 1e9 s gets the commands of the same run from 0,
+    bit for bit: samples are counted from the start time (sample k at the offset k T_s)
+    and times compared within 4 ulps of t (4.8e-7 s at 1e9) or 1e-6 T_s. The old
+    tolerance, 1e-9 |t|, was 1 s at 1e9: every communication point was a sample."""
+    n = int(round(5.0 / h))
+    late = run_controller(fmus[name], 1e9, h, n, accumulate=False)
+    early = run_controller(fmus[name], 0.0, h, n, accumulate=False)
+    assert np.max(np.abs(early)) > 0.05 and np.any(np.diff(early[:50], axis=0) != 0.0)
+    worst = int(np.argmax(np.max(np.abs(late - early), axis=1)))
+    assert np.array_equal(late, early), f"step {worst}: u = {late[worst]} at 1e9, {early[worst]} at 0"
+
+
+def test_a_closed_loop_started_at_1e9_is_the_one_started_at_0(fmus):
+    """Plant + POFC with the robot 5 cm off the reference (issue 19 measured the command
+    3.9 V off from t0 = 1e7 s): from t0 = 1e9 s the poses and commands of 3 s equal those
+    from 0 bit for bit."""
+    runs = []
+    for t0 in (0.0, 1e9):
+        with Slave(fmus["omr_plant"]) as plant, Slave(fmus["omr_pofc"]) as ctrl:
+            plant.initialize({"x0": 0.05}, start_time=t0)
+            ctrl.initialize(start_time=t0)
+            rows = []
+            for k in range(300):
+                t = t0 + k * T_S
+                pose = plant.get(["x", "y", "theta"])
+                ctrl.set(dict(zip(POFC_IN, [*pose, 0.0, 0.0, 0.0])))
+                u = ctrl.get(["u1", "u2", "u3"])
+                plant.set(dict(zip(["u1", "u2", "u3"], u)))
+                plant.fmu.doStep(t, T_S)
+                ctrl.fmu.doStep(t, T_S)
+                rows.append(pose + u)
+            runs.append(np.array(rows))
+    assert np.max(np.abs(runs[0][:, 3:])) > 1.0 and np.max(np.abs(runs[0][:, 0] - 0.05)) > 0.01
+    assert np.array_equal(runs[0], runs[1])
+
+
+def time_limit(T_s: float) -> float:
+    """The first magnitude where 4 ulps of a double exceed 1e-4 T_s (a power of two)."""
+    return 2.0 ** (math.floor(math.log2(1e-4 * T_s / 4)) + 53)
+
+
+@pytest.mark.parametrize("name", ["omr_pofc", "omr_rac"])
+def test_start_and_stop_times_a_double_cannot_resolve_are_refused(fmus, name):
+    """At T_s = 10 ms a double resolves time to 1e-4 T_s (4 ulps) below 2^31 s: a start or
+    stop time there is accepted, one at 2^31 refused at fmi2SetupExperiment, and without a
+    stop time a step that would end there is refused."""
+    limit = time_limit(T_S)
+    assert limit == 2.0**31 and 4 * math.ulp(math.nextafter(limit, 0)) <= 1e-4 * T_S < 4 * math.ulp(limit)
+    with Slave(fmus[name]) as s:
+        for start, stop, field in ((limit, None, "startTime"), (-limit, None, "startTime"), (0.0, limit, "stopTime")):
+            with pytest.raises(FMICallException):
+                s.fmu.setupExperiment(startTime=start, stopTime=stop)
+            assert s.messages[-1][0] >= ERROR and f"{field} = " in s.messages[-1][1], s.messages[-1]
+        start = limit - 0.015
+        s.fmu.setupExperiment(startTime=start)
+        s.fmu.enterInitializationMode()
+        s.fmu.exitInitializationMode()
+        s.fmu.doStep(start, 0.01)
+        _refused(s, start + 0.01, 0.01, "ends beyond")
+    with Slave(fmus[name]) as s:
+        s.fmu.setupExperiment(startTime=0.0, stopTime=math.nextafter(limit, 0))
+
+
+def test_the_plant_has_no_sample_grid_and_takes_any_start_time(fmus):
+    with Slave(fmus["omr_plant"]) as s:
+        s.initialize({"x0": 0.1}, start_time=1e12)
+        s.set({"u1": 5.0})
+        s.fmu.doStep(1e12, 0.01)
+        assert s.get(["x"])[0] != 0.1
+
+
+@pytest.mark.parametrize("name", ["omr_plant", "omr_pofc", "omr_rac"])
+def test_a_step_past_a_defined_stop_time_is_refused_and_has_no_effect(fmus, name):
+    """FMI 2.0: stepping beyond a defined stopTime is fmi2Error (it was fmi2OK). An
+    accumulating master ends an ulp past it (0.1 added three times): the same instant."""
+    with Slave(fmus[name]) as s:
+        s.fmu.setupExperiment(startTime=0.0, stopTime=0.3)
+        s.fmu.enterInitializationMode()
+        s.fmu.exitInitializationMode()
+        t = 0.0
+        for _ in range(3):
+            s.fmu.doStep(t, 0.1)
+            t += 0.1
+        assert t > 0.3
+        names = [v.name for v in s.md.modelVariables]
+        state = s.get(names)
+        _refused(s, t, 0.01, "stopTime")
+        _refused(s, t, 1e-6, "stopTime")
+        assert s.get(names) == state

@@ -151,13 +151,27 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
     OMR_BEGIN(OMR_INSTANTIATED)
     (void)toleranceDefined;
     (void)tolerance;
-    if (!isfinite(startTime) || (stopTimeDefined && !(stopTime >= startTime))) {
-        omr_log(m, fmi2Error, "fmi2SetupExperiment: startTime = %g, stopTime = %g: expected finite, start <= stop",
-                startTime, stopTime);
+    if (!isfinite(startTime) || (stopTimeDefined && !(isfinite(stopTime) && stopTime >= startTime))) {
+        omr_log(m, fmi2Error, "fmi2SetupExperiment: startTime = %.17g, stopTime = %.17g: expected finite times, "
+                "start <= stop", startTime, stopTime);
         return fmi2Error;
     }
+#if defined(OMR_SAMPLED)
+    {
+        double limit = omr_time_limit(m);
+        if (!(fabs(startTime) < limit) || (stopTimeDefined && !(fabs(stopTime) < limit))) {
+            omr_log(m, fmi2Error, "fmi2SetupExperiment: %s = %.17g: expected a magnitude below %.17g s (beyond, a "
+                    "double resolves time more coarsely than 1e-4 T_s = %g s, and samples would move)",
+                    fabs(startTime) < limit ? "stopTime" : "startTime", fabs(startTime) < limit ? stopTime : startTime,
+                    limit, OMR_TIME_MAX_RTOL * m->r[OMR_VR_T_s]);
+            return fmi2Error;
+        }
+    }
+#endif
     m->start_time = startTime;
     m->time = startTime;
+    m->stop_defined = stopTimeDefined ? fmi2True : fmi2False;
+    m->stop_time = stopTimeDefined ? stopTime : 0.0;
     return fmi2OK;
 }
 
@@ -216,6 +230,8 @@ fmi2Status fmi2Reset(fmi2Component c) {
     m->state = OMR_INSTANTIATED;
     m->start_time = 0.0;
     m->time = 0.0;
+    m->stop_defined = fmi2False;
+    m->stop_time = 0.0;
     omr_set_start_values(m);
     return fmi2OK;
 }
@@ -475,6 +491,19 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
                 communicationStepSize, currentCommunicationPoint);
         return fmi2Error;
     }
+    if (m->stop_defined && omr_time_cmp(m, currentCommunicationPoint + communicationStepSize, m->stop_time) > 0) {
+        omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g from %.17g ends after stopTime = %.17g",
+                communicationStepSize, currentCommunicationPoint, m->stop_time);
+        return fmi2Error;
+    }
+#if defined(OMR_SAMPLED)
+    if (!(fabs(currentCommunicationPoint + communicationStepSize) < omr_time_limit(m))) {
+        omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g from %.17g ends beyond %.17g s, where a double "
+                "resolves time more coarsely than 1e-4 T_s = %g s", communicationStepSize,
+                currentCommunicationPoint, omr_time_limit(m), OMR_TIME_MAX_RTOL * m->r[OMR_VR_T_s]);
+        return fmi2Error;
+    }
+#endif
     /* A refused step has no effect; a failed one leaves the instance in error state. */
     if (omr_model_check_step(m, currentCommunicationPoint, communicationStepSize) != fmi2OK) {
         return fmi2Error;

@@ -67,6 +67,8 @@ typedef struct omr_instance {
     omr_state state;
     double start_time;
     double time;
+    fmi2Boolean stop_defined;
+    double stop_time;
     double r[OMR_NVR];              /* every Real variable, indexed by value reference */
     omr_model_data data;
 } omr_instance;
@@ -74,40 +76,80 @@ typedef struct omr_instance {
 /* Log through the environment's logger: errors always, the rest when logging is on. */
 void omr_log(const omr_instance *m, fmi2Status status, const char *fmt, ...);
 
-/* Time: every comparison of two times (the controllers' samples, the plant's payload
- * switch, doStep's communication point) goes through omr_time_cmp. Two times are the
- * same instant when they differ by at most OMR_TIME_RTOL of the largest magnitude in
- * play (the two times, the start time, and 1 s): a master that accumulates
- * t += h is off by up to half an ulp per step, i.e. 1.1e-16 of the magnitude, so the
- * tolerance absorbs 1e7 accumulated steps; at 1e5 s it is 0.1 ms. */
-#define OMR_TIME_RTOL 1e-9
-
-/* -1, 0 or +1 as a is before, at or after b. */
-static inline int omr_time_cmp(const omr_instance *m, double a, double b) {
-    double scale = fmax(1.0, fmax(fabs(m->start_time), fmax(fabs(a), fabs(b))));
-    double tol = OMR_TIME_RTOL * scale;
-    return a < b - tol ? -1 : (a > b + tol ? 1 : 0);
-}
+/* Time. Every comparison of two times (the controllers' samples, the plant's payload
+ * switch, fmi2DoStep's communication point and the stop time) goes through
+ * omr_time_cmp, relative to the start time: two times are the same instant when they
+ * differ by at most
+ *     tol = max(OMR_TIME_ULPS ulps of the largest time in play, OMR_TIME_RTOL x unit),
+ * unit = T_s (controllers) or h_max (plant). The first term is the master's rounding of
+ * a communication point (t0 + k h or t + h: one rounding each); the second the drift of
+ * a master that accumulates t += h (half an ulp per step at most: 1e-8 s at T_s = 10 ms
+ * is 500 steps at 1e5 s). Sample k is at the offset k T_s from the start (counted as an
+ * integer, never accumulated), so a late start samples exactly as a start at 0 does.
+ * The controllers refuse start and stop times (and steps without a stop time ending at
+ * times) where the first term would exceed OMR_TIME_MAX_RTOL T_s: at T_s = 10 ms, beyond
+ * 2^31 s, a double no longer resolves a sample instant to 1e-4 T_s. */
+#define OMR_TIME_ULPS 4.0
+#define OMR_TIME_RTOL 1e-6
+#define OMR_TIME_MAX_RTOL 1e-4
 
 #if defined(OMR_MODEL_POFC) || defined(OMR_MODEL_RAC)
-/* Sampled controllers: sample k is at start_time + k T_s; data.sample is the next one. */
-static inline double omr_sample_time(const omr_instance *m, long k) {
-    return m->start_time + (double)k * m->r[OMR_VR_T_s];
+#define OMR_SAMPLED 1
+#define OMR_TIME_UNIT(m) ((m)->r[OMR_VR_T_s])
+#else
+#define OMR_TIME_UNIT(m) ((m)->r[OMR_VR_h_max])
+#endif
+
+/* The spacing of doubles at |t| (finite t). */
+static inline double omr_ulp(double t) {
+    double a = fabs(t);
+    return nextafter(a, HUGE_VAL) - a;
+}
+
+/* How finely a double resolves times around t (and the start time): OMR_TIME_ULPS ulps. */
+static inline double omr_time_resolution(const omr_instance *m, double t) {
+    return OMR_TIME_ULPS * omr_ulp(fmax(fabs(t), fabs(m->start_time)));
+}
+
+/* The tolerance of a comparison at time t (the larger magnitude of the two). */
+static inline double omr_time_tol(const omr_instance *m, double t) {
+    return fmax(omr_time_resolution(m, t), OMR_TIME_RTOL * OMR_TIME_UNIT(m));
+}
+
+/* -1, 0 or +1 as the offsets from the start time a - t0 and b - t0 are before, at or
+ * after each other. */
+static inline int omr_time_cmp(const omr_instance *m, double a, double b) {
+    double tol = omr_time_tol(m, fmax(fabs(a), fabs(b)));
+    double da = a - m->start_time, db = b - m->start_time;
+    return da < db - tol ? -1 : (da > db + tol ? 1 : 0);
+}
+
+#if defined(OMR_SAMPLED)
+/* The first magnitude of time at which a double resolves it more coarsely than
+ * OMR_TIME_MAX_RTOL T_s (a power of two): start, stop and step end times stay below. */
+static inline double omr_time_limit(const omr_instance *m) {
+    return ldexp(1.0, ilogb(OMR_TIME_MAX_RTOL * m->r[OMR_VR_T_s] / OMR_TIME_ULPS) + 53);
+}
+
+/* -1, 0 or +1 as time t is before, at or after sample k (at the offset k T_s). */
+static inline int omr_sample_cmp(const omr_instance *m, double t, long k) {
+    double d = t - m->start_time, s = (double)k * m->r[OMR_VR_T_s], tol = omr_time_tol(m, t);
+    return d < s - tol ? -1 : (d > s + tol ? 1 : 0);
 }
 
 /* Is the FMU's time the instant of the next sample? */
 static inline int omr_at_sample(const omr_instance *m) {
-    return omr_time_cmp(m, m->time, omr_sample_time(m, m->data.sample)) == 0;
+    return omr_sample_cmp(m, m->time, m->data.sample) == 0;
 }
 
 /* Is the next sample due before t_end (not at it)? */
 static inline int omr_sample_due(const omr_instance *m, double t_end) {
-    return omr_time_cmp(m, omr_sample_time(m, m->data.sample), t_end) < 0;
+    return omr_sample_cmp(m, t_end, m->data.sample) > 0;
 }
 
 /* May a step of h from t be taken? Not beyond OMR_MAX_STEPS_PER_CALL samples (logged). */
 static inline fmi2Status omr_sampled_check_step(omr_instance *m, double t, double h) {
-    double due = (t + h - omr_sample_time(m, m->data.sample)) / m->r[OMR_VR_T_s];
+    double due = ((t + h - m->start_time) - (double)m->data.sample * m->r[OMR_VR_T_s]) / m->r[OMR_VR_T_s];
     if (!(due <= (double)OMR_MAX_STEPS_PER_CALL)) {
         omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g spans %.3g samples of T_s = %g s; "
                 "at most %ld are executed in one step", h, due, m->r[OMR_VR_T_s], OMR_MAX_STEPS_PER_CALL);
