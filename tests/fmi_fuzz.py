@@ -38,7 +38,6 @@ from omr_codegen.spec import load_controller, load_robot
 OK, ERROR = 0, 3
 TIME_ULPS, TIME_RTOL = 4.0, 1e-6  # omr_fmu.h's OMR_TIME_ULPS and OMR_TIME_RTOL
 INST, INIT, STEP, TERM, FAIL = "instantiated", "initialization", "step", "terminated", "error"
-LIMIT = 1e6
 
 #: The calls a sequence draws from, and how often (state restores are rare so that most
 #: sequences can be replayed).
@@ -106,8 +105,12 @@ class Mirror:
                 return False
         return True
 
-    def inputs_in_range(self) -> bool:
-        return all(abs(self.values[v.name]) <= LIMIT for v in self.spec.variables if v.causality == "input")
+
+def in_bounds(var, x: float) -> bool:
+    """Finite and within the variable's declared (inclusive) bounds."""
+    lo = -math.inf if var.minimum is None else var.minimum
+    hi = math.inf if var.maximum is None else var.maximum
+    return math.isfinite(x) and lo <= x <= hi
 
 
 def call(slave: Slave, fn, *args) -> int:
@@ -168,7 +171,7 @@ def one_sequence(fmu: Path, spec, rng: random.Random, length: int, donor_snapsho
                     vr = names.index(var.name)
                 value = random_value(rng, var) if var else 1.0
                 legal = mirror.state in (INST, INIT, STEP) and var is not None and (
-                    (var.causality == "input" and math.isfinite(value)) or
+                    (var.causality == "input" and in_bounds(var, value)) or
                     (var.causality == "parameter" and mirror.state in (INST, INIT)))
                 expect = OK if legal else ERROR
                 got = call(s, s.fmu.setReal, [vr], [value])
@@ -179,7 +182,7 @@ def one_sequence(fmu: Path, spec, rng: random.Random, length: int, donor_snapsho
                 vrs = [rng.randrange(len(names)) for _ in range(rng.randint(1, 4))]
                 if rng.random() < 0.1:
                     vrs.append(len(names) + 7)
-                legal = mirror.state in (INIT, STEP, TERM) and all(v < len(names) for v in vrs)
+                legal = mirror.state in (INIT, STEP, TERM, FAIL) and all(v < len(names) for v in vrs)
                 expect = OK if legal else ERROR
                 got = call(s, s.fmu.getReal, vrs)
                 args = (vrs,)
@@ -189,8 +192,8 @@ def one_sequence(fmu: Path, spec, rng: random.Random, length: int, donor_snapsho
                 legal = mirror.state == STEP and math.isfinite(h) and h > 0 and mirror.time_cmp(t, mirror.time) == 0
                 legal = legal and not mirror.too_many_substeps(h)  # refused, no effect
                 samples = mirror.samples_in(t, h) if legal and spec.kind != "plant" else 0
-                fails = samples > 0 and not mirror.inputs_in_range()
-                expect = OK if legal and not fails else ERROR
+                fails = False  # inputs beyond a controller's range are refused when set
+                expect = OK if legal else ERROR
                 got = call(s, s.fmu.doStep, t, h)
                 if legal and spec.kind == "plant" and got == ERROR and "non-finite" in s.messages[-1][1]:
                     # Valid but extreme parameters can make the fixed-step RK4 diverge:
@@ -205,7 +208,7 @@ def one_sequence(fmu: Path, spec, rng: random.Random, length: int, donor_snapsho
                     used_states = True  # this refusal changed the state: not replayable
                 args = (t, h)
             elif op == "terminate":
-                expect = OK if mirror.state in (INIT, STEP) else ERROR
+                expect = OK if mirror.state == STEP else ERROR
                 got = call(s, s.fmu.terminate)
                 if got == OK:
                     mirror.state = TERM

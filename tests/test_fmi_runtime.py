@@ -458,3 +458,73 @@ def test_a_step_past_a_defined_stop_time_is_refused_and_has_no_effect(fmus, name
         _refused(s, t, 0.01, "stopTime")
         _refused(s, t, 1e-6, "stopTime")
         assert s.get(names) == state
+
+
+# --------------------------------------------------------------------------- #
+# The error state, input limits, terminate (issue 19, fixes 4 and 6)
+# --------------------------------------------------------------------------- #
+
+
+def test_values_can_be_read_in_the_error_state(fmus):
+    """FMI 2.0 allows fmi2GetReal in the error state, for debugging: after a step fails
+    (viscous friction too stiff for the fixed-step RK4, which diverges), the values of
+    before the failed step are read with fmi2OK; stepping stays refused."""
+    with Slave(fmus["omr_plant"]) as s:
+        s.initialize({"b_0": 1e6})
+        s.set({"u1": 5.0, "u2": -5.0})
+        t, before = 0.0, None
+        with pytest.raises(FMICallException):
+            for _ in range(100):
+                before = s.get(["x", "y", "theta", "vx", "vy", "omega"])
+                s.fmu.doStep(t, 0.01)
+                t += 0.01
+        assert "non-finite" in s.last_error()
+        assert s.get(["x", "y", "theta", "vx", "vy", "omega"]) == before
+        with pytest.raises(FMICallException):
+            s.fmu.doStep(t, 0.01)
+
+
+@pytest.mark.parametrize("name", ["omr_pofc", "omr_rac"])
+def test_an_input_beyond_the_controllers_limit_is_refused_when_set(fmus, name):
+    """The generated C refuses inputs beyond +-OMR_INPUT_LIMIT (1e6); the FMU declares
+    that range on every input and refuses a value beyond it at fmi2SetReal (it read
+    u = 0 with fmi2OK, and the next step failed). The limit itself is a valid input."""
+    with Slave(fmus[name]) as s:
+        for v in s.md.modelVariables:
+            if v.causality == "input":
+                assert (float(v.min), float(v.max)) == (-1e6, 1e6), v.name
+        s.initialize()
+        s.set({"x": 0.1})
+        before = s.get(["u1", "u2", "u3"])
+        for value in (2e6, -1e6 * (1 + 1e-15)):
+            with pytest.raises(FMICallException):
+                s.set({"x": value})
+            assert s.messages[-1][0] >= ERROR and "input x = " in s.messages[-1][1], s.messages[-1]
+        assert "expected a finite value from -1e+06 to 1e+06" in s.messages[-1][1]
+        assert s.get(["u1", "u2", "u3"]) == before
+        s.set({"x": 1e6})
+        s.fmu.doStep(0.0, 0.01)
+
+
+@pytest.mark.parametrize("name", ["omr_plant", "omr_pofc", "omr_rac"])
+def test_terminate_is_refused_in_initialization_mode(fmus, name):
+    with Slave(fmus[name]) as s:
+        s.fmu.setupExperiment(startTime=0.0)
+        s.fmu.enterInitializationMode()
+        with pytest.raises(FMICallException):
+            s.fmu.terminate()
+        assert "fmi2Terminate: not allowed" in s.messages[-1][1]
+        s.fmu.exitInitializationMode()
+        s.fmu.terminate()
+
+
+def test_log_messages_carry_the_whole_instance_name(fmus):
+    """A 300-character instance name reaches the logger whole (it was cut at 127, so a
+    master that routes messages by name, as Slave does, lost them)."""
+    name = "robot-" + "x" * 300
+    with Slave(fmus["omr_pofc"], name) as s:
+        assert s.instance_name == name
+        s.initialize()
+        with pytest.raises(FMICallException):
+            s.set({"x": float("nan")})
+        assert any("input x = nan" in text for _, text in s.messages), s.messages

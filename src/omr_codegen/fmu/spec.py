@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from omr_codegen.health import INPUT_LIMIT
 from omr_codegen.lower import plant_start_values
 from omr_codegen.spec import ControllerSpec, RobotSpec
 
@@ -170,9 +171,15 @@ def plant_spec(robot: RobotSpec) -> FmuSpec:
                    "plant", tuple(variables), ("fmi2_glue.c", "model_plant.c"))
 
 
+def _input(name: str, description: str, unit: str) -> Variable:
+    """A controller input, bounded by the generated C's input limit (OMR_INPUT_LIMIT): a
+    value beyond it is refused when it is set, not at the step."""
+    return Variable(name, "input", description, unit, 0.0, minimum=-INPUT_LIMIT, maximum=INPUT_LIMIT)
+
+
 def _pose_inputs(suffix: str, what: str) -> list[Variable]:
     units = ("m", "m", "rad")
-    return [Variable(f"{n}{suffix}", "input", f"{what} {n}", u, 0.0) for n, u in zip(("x", "y", "theta"), units)]
+    return [_input(f"{n}{suffix}", f"{what} {n}", u) for n, u in zip(("x", "y", "theta"), units)]
 
 
 def pofc_spec(controller: ControllerSpec, count: int = 3) -> FmuSpec:
@@ -194,11 +201,11 @@ def pofc_spec(controller: ControllerSpec, count: int = 3) -> FmuSpec:
 def rac_spec(controller: ControllerSpec, count: int = 3) -> FmuSpec:
     """The RAC baseline controller FMU (state feedback) for ``count`` motors."""
     variables = _pose_inputs("", "measured")
-    variables += [Variable(n, "input", d, u, 0.0) for n, u, d in (
+    variables += [_input(n, d, u) for n, u, d in (
         ("vx", "m/s", "measured x velocity"), ("vy", "m/s", "measured y velocity"),
         ("omega", "rad/s", "measured angular rate"))]
     variables += _pose_inputs("_d", "reference")
-    variables += [Variable(n, "input", d, u, 0.0) for n, u, d in (
+    variables += [_input(n, d, u) for n, u, d in (
         ("vx_d", "m/s", "reference x velocity"), ("vy_d", "m/s", "reference y velocity"),
         ("omega_d", "rad/s", "reference angular rate"), ("ax_d", "m/s2", "reference x acceleration"),
         ("ay_d", "m/s2", "reference y acceleration"), ("alpha_d", "rad/s2", "reference angular acceleration"))]

@@ -123,14 +123,14 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                           "fmi2Instantiate: GUID %s does not match %s", fmuGUID ? fmuGUID : "(null)", OMR_MODEL_GUID);
         return NULL;
     }
-    m = (omr_instance *)calloc(1, sizeof *m);
+    m = (omr_instance *)calloc(1, sizeof *m + strlen(instanceName) + 1);
     if (!m) {
         functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
                           "fmi2Instantiate: out of memory");
         return NULL;
     }
     m->magic = OMR_MODEL_MAGIC;
-    strncpy(m->name, instanceName, sizeof m->name - 1);
+    m->name = strcpy((char *)(m + 1), instanceName);
     m->callbacks = *functions;
     m->logging_on = loggingOn;
     m->state = OMR_INSTANTIATED;
@@ -219,7 +219,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
-    OMR_BEGIN(OMR_INITIALIZATION | OMR_STEP_COMPLETE)
+    OMR_BEGIN(OMR_STEP_COMPLETE)
     omr_model_outputs(m);
     m->state = OMR_TERMINATED;
     return fmi2OK;
@@ -257,7 +257,7 @@ static fmi2Status omr_check_vrs(omr_instance *m, const fmi2ValueReference vr[], 
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
     size_t i;
-    OMR_BEGIN(OMR_INITIALIZATION | OMR_STEP_COMPLETE | OMR_TERMINATED)
+    OMR_BEGIN(OMR_INITIALIZATION | OMR_STEP_COMPLETE | OMR_TERMINATED | OMR_ERROR)
     if (omr_check_vrs(m, vr, nvr, __func__) != fmi2OK) {
         return fmi2Error;
     }
@@ -265,7 +265,8 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         OMR_NOT_NULL(value)
     }
     /* Outputs are a function of the state and the inputs, computed on every read;
-     * after fmi2Terminate they keep the values they had then. */
+     * after fmi2Terminate they keep the values they had then, in the error state (for
+     * debugging, as FMI 2.0 allows) those of the last read before the error. */
     if (m->state & (OMR_INITIALIZATION | OMR_STEP_COMPLETE)) {
         omr_model_outputs(m);
     }
@@ -287,8 +288,13 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     for (i = 0; i < nvr; ++i) {
         const omr_var *v = &omr_vars[vr[i]];
         if (v->causality == OMR_INPUT) {
-            if (!isfinite(value[i])) {
-                omr_log(m, fmi2Error, "fmi2SetReal: input %s = %g: expected a finite value", v->name, value[i]);
+            if (!isfinite(value[i]) || value[i] < v->min || value[i] > v->max) {
+                if (isfinite(v->min) || isfinite(v->max)) {
+                    omr_log(m, fmi2Error, "fmi2SetReal: input %s = %g: expected a finite value from %g to %g", v->name,
+                            value[i], v->min, v->max);
+                } else {
+                    omr_log(m, fmi2Error, "fmi2SetReal: input %s = %g: expected a finite value", v->name, value[i]);
+                }
                 return fmi2Error;
             }
         } else if (v->causality == OMR_PARAMETER) {
@@ -381,7 +387,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     /* The instance keeps its own identity; everything else comes from the snapshot. */
     keep = *m;
     *m = s->copy;
-    memcpy(m->name, keep.name, sizeof m->name);
+    m->name = keep.name;
     m->callbacks = keep.callbacks;
     m->logging_on = keep.logging_on;
     return fmi2OK;

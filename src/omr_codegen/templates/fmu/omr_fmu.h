@@ -60,8 +60,8 @@ typedef enum {
 } omr_state;
 
 typedef struct omr_instance {
-    unsigned long magic;            /* OMR_MODEL_MAGIC: guards against foreign pointers */
-    char name[128];                 /* instance name (truncated copy) */
+    unsigned long magic;            /* OMR_MODEL_MAGIC: tells this model's instances from another's */
+    const char *name;               /* instance name, allocated with the instance (whole) */
     fmi2CallbackFunctions callbacks;
     fmi2Boolean logging_on;
     omr_state state;
