@@ -98,12 +98,26 @@ class Mirror:
         for v in self.spec.variables:
             if v.causality != "parameter":
                 continue
-            x = self.values[v.name]
-            lo = -math.inf if v.minimum is None else v.minimum
-            hi = math.inf if v.maximum is None else v.maximum
-            if not math.isfinite(x) or (x <= lo if v.strict else x < lo) or x > hi:
+            if not in_bounds(v, self.values[v.name]):
                 return False
-        return True
+        return self.spec.kind != "plant" or self.layout_drivable()
+
+    def layout_drivable(self) -> bool:
+        """model_plant.c's layout check (spec.check_layout's): the normalised wheel
+        Jacobian of the geometry parameters has rank 3."""
+        import numpy as np
+
+        count = len(self.spec.motors)
+        wheels = [[self.values[f"wheel{i}_{k}"] for k in ("x", "y", "heading", "roller")] for i in range(1, count + 1)]
+        reach = max(math.hypot(x, y) for x, y, _, _ in wheels) or 1.0
+        rows = []
+        for x, y, heading, roller in wheels:
+            tx = math.cos(heading) - math.tan(roller) * math.sin(heading)
+            ty = math.sin(heading) + math.tan(roller) * math.cos(heading)
+            row = np.array([tx, ty, (tx * -y + ty * x) / reach])
+            rows.append(row / np.linalg.norm(row))
+        sv = np.linalg.svd(np.array(rows), compute_uv=False)
+        return int((sv > 1e-9 * sv[0]).sum()) == 3
 
 
 def in_bounds(var, x: float) -> bool:

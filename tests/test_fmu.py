@@ -249,3 +249,90 @@ def test_fmpy_rebuilds_the_binary_from_sources(fmus, name, tmp_path):
     build_platform_binary(str(tmp_path.resolve()))
     assert binary.is_file()
     assert validate_fmu(str(tmp_path)) == []
+
+
+
+# --------------------------------------------------------------------------- #
+# Parameters the FMU refuses (issue 19, fixes 2 and 6)
+# --------------------------------------------------------------------------- #
+
+
+def _layout(s):
+    """The plant's wheel geometry parameters as the FMU starts with them (their declared
+    start values), per wheel."""
+    start = {v.name: float(v.start) for v in s.md.modelVariables if v.name.startswith("wheel")}
+    return [[start[f"wheel{i}_{k}"] for k in ("x", "y", "heading", "roller")] for i in (1, 2, 3)]
+
+
+@pytest.mark.parametrize("layout, why", [
+    ("parallel", "every wheel drives along one direction"),
+    ("radial", "every wheel's rolling direction passes through the centre"),
+    ("centre", "every wheel's rolling direction passes through the centre"),
+])
+def test_a_degenerate_wheel_layout_fails_exit_initialization(fmus, layout, why):
+    """The robot file refuses a layout that cannot drive the body (spec.check_layout); the
+    plant FMU refuses it through its geometry parameters too, at
+    fmi2ExitInitializationMode with a log line (it simulated an under-actuated robot):
+    all wheels parallel, all rolling directions through the centre, all wheels at it."""
+    with Slave(fmus["omr_plant"]) as s:
+        s.fmu.setupExperiment(startTime=0.0)
+        values = {}
+        for i, (x, y, heading, roller) in enumerate(_layout(s), start=1):
+            if layout == "parallel":
+                values[f"wheel{i}_heading"] = 0.25
+            elif layout == "radial":
+                values[f"wheel{i}_heading"] = math.atan2(y, x) + (math.pi if i == 2 else 0.0)
+            else:
+                values.update({f"wheel{i}_x": 0.0, f"wheel{i}_y": 0.0})
+        s.set(values)
+        s.fmu.enterInitializationMode()
+        with pytest.raises(FMICallException):
+            s.fmu.exitInitializationMode()
+        assert s.messages[-1][0] >= 3 and "wheel Jacobian has rank" in s.messages[-1][1], s.messages
+        assert why in s.messages[-1][1]
+
+
+def test_another_drivable_layout_is_accepted_and_drives(fmus):
+    """The same check lets a valid layout through: the paper's wheels turned by 0.3 rad
+    about the centre, one of them a 45-degree roller."""
+    with Slave(fmus["omr_plant"]) as s:
+        c, si = math.cos(0.3), math.sin(0.3)
+        values = {}
+        for i, (x, y, heading, roller) in enumerate(_layout(s), start=1):
+            values.update({f"wheel{i}_x": c * x - si * y, f"wheel{i}_y": si * x + c * y,
+                           f"wheel{i}_heading": heading + 0.3, f"wheel{i}_roller": math.pi / 4 if i == 1 else 0.0})
+        s.initialize(values)
+        s.set({"u1": 5.0, "u2": -3.0, "u3": 1.0})
+        s.fmu.doStep(0.0, 0.1)
+        assert speed(s.get(OUT)) > 0.0
+
+
+def test_every_declared_parameter_bound_is_valid_and_the_next_double_beyond_it_is_not(fmus):
+    """FMI's min and max are inclusive: each parameter at a declared bound initializes, the
+    next double beyond it fails fmi2ExitInitializationMode naming it. Strictly positive
+    parameters declare the robot file's own range, 1e-12 to 1e12 (they declared min 0,
+    which the FMU refused)."""
+    checked = 0
+    with Slave(fmus["omr_plant"]) as s:
+        for v in s.md.modelVariables:
+            if v.causality != "parameter":
+                continue
+            for bound, outward in ((v.min, -math.inf), (v.max, math.inf)):
+                if bound is None:
+                    continue
+                for value, valid in ((float(bound), True), (math.nextafter(float(bound), outward), False)):
+                    s.fmu.reset()
+                    s.fmu.setupExperiment(startTime=0.0)
+                    s.set({v.name: value})
+                    s.fmu.enterInitializationMode()
+                    if valid:
+                        s.fmu.exitInitializationMode()
+                    else:
+                        with pytest.raises(FMICallException):
+                            s.fmu.exitInitializationMode()
+                        assert f"parameter {v.name} = " in s.messages[-1][1], s.messages[-1]
+                    checked += 1
+        positive = [v for v in s.md.modelVariables if v.name in ("m", "r", "h_max", "u_max", "v_roll")]
+        assert all(float(v.min) == 1e-12 for v in positive)
+        assert all(float(v.max) == (1e-3 if v.name == "h_max" else 1e12) for v in positive)
+    assert checked > 60

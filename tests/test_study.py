@@ -301,7 +301,7 @@ BAD_SAMPLED = [  # (tables, the key refused, what the line says)
     (_table("k_b", 'same_as = "I_v"') + _table("I_v", 'same_as = "k_b"'), "parameters.k_b.same_as", "do not chain"),
     (_table("k_b", 'same_as = "m"') + _table("R_a", 'same_as = "k_b"'), "parameters.R_a.same_as", "do not chain"),
     (_table("k_b", 'same_as = "m"\n' + UNIFORM), "parameters.k_b.distribution", "nothing beside same_as"),
-    (_table("b_0", 'same_as = "tau_coulomb"'), "parameters.b_0.same_as", "keeps b_0 > 0"),  # tau_coulomb reaches 0
+    (_table("b_0", 'same_as = "tau_coulomb"'), "parameters.b_0.same_as", "keeps b_0 >= 1e-12 and <= 1e+12"),  # tau_coulomb reaches 0
 ]
 
 

@@ -136,7 +136,7 @@ def plant_parameter_ranges(robot: RobotSpec) -> dict[str, ParameterRange]:
     ``modelDescription.xml``), with the range the FMU accepts, by name."""
     from omr_codegen.fmu import plant_spec
 
-    return {v.name: ParameterRange(v.minimum, v.strict, v.maximum)
+    return {v.name: ParameterRange(v.minimum, False, v.maximum)
             for v in plant_spec(robot).variables if v.causality == "parameter"}
 
 

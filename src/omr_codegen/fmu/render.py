@@ -43,7 +43,7 @@ def _context(spec: FmuSpec, guid: str, digest: str, template: str) -> dict[str, 
             "min": None if v.minimum is None else repr(float(v.minimum)),
             "max": None if v.maximum is None else repr(float(v.maximum)),
             "c_start": _c_double(v.start, "0.0"), "c_min": _c_double(v.minimum, "-HUGE_VAL"),
-            "c_max": _c_double(v.maximum, "HUGE_VAL"), "c_strict": int(v.strict),
+            "c_max": _c_double(v.maximum, "HUGE_VAL"),
             "c_causality": "OMR_" + v.causality.upper(),
         })
     index = {v.name: i + 1 for i, v in enumerate(spec.variables)}
@@ -61,6 +61,8 @@ def _context(spec: FmuSpec, guid: str, digest: str, template: str) -> dict[str, 
         "plant_param_vrs": [spec.vr(n) for n in plant_parameters(len(spec.motors))] if spec.kind == "plant" else [],
         "plant_nx": plant_state_size(len(spec.motors)) if spec.kind == "plant" else 0,
         "shaft_vrs": [spec.vr(n) for n in shaft_names(len(spec.motors))] if spec.kind == "plant" else [],
+        "wheel_vrs": [[spec.vr(f"wheel{i}_{k}") for k in ("x", "y", "heading", "roller")]
+                      for i in range(1, len(spec.motors) + 1)] if spec.kind == "plant" else [],
         "magic": int(guid.strip("{}").replace("-", "")[:8], 16),
     }
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from omr_codegen.health import INPUT_LIMIT
 from omr_codegen.lower import plant_start_values
-from omr_codegen.spec import ControllerSpec, RobotSpec
+from omr_codegen.spec import ROBOT_RANGE, ControllerSpec, RobotSpec
 
 #: The port names the co-simulation connects (the variables below carry them).
 POSE = ["x", "y", "theta"]
@@ -39,7 +39,8 @@ ROBOT_UNITS = {"m": "kg", "I_v": "kg.m2", "r": "m", "I_0": "kg.m2", "k_t": "N.m/
 
 @dataclass(frozen=True)
 class Variable:
-    """One FMI scalar variable (all are Real). ``minimum`` is exclusive when ``strict``.
+    """One FMI scalar variable (all are Real). ``minimum`` and ``maximum`` are inclusive
+    (FMI's ``min`` and ``max``; None: unbounded).
 
     For an output, ``depends`` names the inputs it depends on directly at a communication
     point, and ``initial_depends`` the inputs and parameters it depends on in
@@ -52,7 +53,6 @@ class Variable:
     unit: str = ""
     start: float | None = None
     minimum: float | None = None
-    strict: bool = False
     maximum: float | None = None
     variability: str = "continuous"
     depends: tuple[str, ...] = ()
@@ -99,9 +99,16 @@ class FmuSpec:
         return any(v.depends for v in self.variables)
 
 
+#: Bounds of a strictly positive parameter: the robot file's own range (FMI bounds are
+#: inclusive, so ``min="0.0"`` would admit the zero the FMU refuses).
+POSITIVE = ROBOT_RANGE
+
+
 def _param(name: str, start: float, unit: str, description: str, minimum: float | None = 0.0,
-           strict: bool = False, maximum: float | None = None) -> Variable:
-    return Variable(name, "parameter", description, unit, start, minimum, strict, maximum, "fixed")
+           maximum: float | None = None, positive: bool = False) -> Variable:
+    if positive:
+        minimum, maximum = POSITIVE[0], POSITIVE[1] if maximum is None else maximum
+    return Variable(name, "parameter", description, unit, start, minimum, maximum, "fixed")
 
 
 def is_motor(name: str) -> bool:
@@ -139,7 +146,7 @@ def plant_spec(robot: RobotSpec) -> FmuSpec:
     start = plant_start_values(robot)
     docs = {f.name: f.metadata["doc"] for f in fields(RobotSpec)}
     for name in RobotSpec.shared_names():
-        variables.append(_param(name, start[name], ROBOT_UNITS[name], docs[name], strict=True))
+        variables.append(_param(name, start[name], ROBOT_UNITS[name], docs[name], positive=True))
     for i in range(1, count + 1):
         variables += [
             _param(f"wheel{i}_x", start[f"wheel{i}_x"], "m", f"wheel {i}'s contact point, body x", None),
@@ -155,17 +162,19 @@ def plant_spec(robot: RobotSpec) -> FmuSpec:
         _param("theta0", 0.0, "rad", "initial heading", None),
         _param("tau_coulomb", 0.0, "N.m", "Coulomb friction torque at each motor shaft, "
                "-tau_coulomb phidot/sqrt(phidot^2 + omega_coulomb^2)"),
-        _param("omega_coulomb", 1.0, "rad/s", "motor-shaft speed that regularises the Coulomb friction sign", strict=True),
+        _param("omega_coulomb", 1.0, "rad/s", "motor-shaft speed that regularises the Coulomb friction sign",
+               positive=True),
         _param("c_roll", 0.0, "", "roller-floor rolling-resistance coefficient: force per normal load at each "
                "contact, opposing the contact point's velocity"),
-        _param("v_roll", 1e-3, "m/s", "contact speed that regularises the rolling-resistance direction", strict=True),
+        _param("v_roll", 1e-3, "m/s", "contact speed that regularises the rolling-resistance direction",
+               positive=True),
         _param("payload_mass", 0.0, "kg", "payload mass added at payload_time"),
         _param("payload_inertia", 0.0, "kg.m2", "payload moment of inertia about the centre, added at payload_time"),
         _param("payload_time", 0.0, "s", "time at which the payload is added", None),
-        _param("u_max", 24.0, "V", "motor voltage saturation", strict=True),
+        _param("u_max", 24.0, "V", "motor voltage saturation", positive=True),
         _param("u_deadband", 0.0, "V", "symmetric dead band of the motor drivers"),
         _param("h_max", 1e-3, "s", f"largest internal RK4 step; a communication step needing more than "
-               f"{MAX_STEPS_PER_CALL} of them is refused", strict=True, maximum=1e-3),
+               f"{MAX_STEPS_PER_CALL} of them is refused", maximum=1e-3, positive=True),
     ]
     return FmuSpec("omr_plant", f"{count}-wheeled omnidirectional robot, eq. 1 plus unmodeled effects (RK4)",
                    "plant", tuple(variables), ("fmi2_glue.c", "model_plant.c"))

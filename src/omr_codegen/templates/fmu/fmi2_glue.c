@@ -187,17 +187,17 @@ static fmi2Status omr_validate_parameters(omr_instance *m) {
     for (i = 0; i < OMR_NVR; ++i) {
         const omr_var *v = &omr_vars[i];
         double x = m->r[i];
-        int below = v->strict ? !(x > v->min) : !(x >= v->min);
         if (v->causality != OMR_PARAMETER) {
             continue;
         }
-        if (!isfinite(x) || below || x > v->max) {
-            if (isfinite(v->max)) {
-                omr_log(m, fmi2Error, "parameter %s = %g: expected a finite value %s %g and <= %g", v->name, x,
-                        v->strict ? ">" : ">=", v->min, v->max);
+        if (!isfinite(x) || x < v->min || x > v->max) {
+            if (isfinite(v->min) && isfinite(v->max)) {
+                omr_log(m, fmi2Error, "parameter %s = %g: expected a finite value from %g to %g", v->name, x, v->min,
+                        v->max);
+            } else if (isfinite(v->min)) {
+                omr_log(m, fmi2Error, "parameter %s = %g: expected a finite value >= %g", v->name, x, v->min);
             } else {
-                omr_log(m, fmi2Error, "parameter %s = %g: expected a finite value %s %g", v->name, x,
-                        v->strict ? ">" : ">=", v->min);
+                omr_log(m, fmi2Error, "parameter %s = %g: expected a finite value", v->name, x);
             }
             return fmi2Error;
         }

@@ -32,8 +32,123 @@ void omr_model_reset(omr_instance *m) {
     }
 }
 
+/* The singular values of the n x c matrix a (c <= 3 of its columns), largest first:
+ * one-sided Jacobi rotations, which resolve small ones to the rounding of the entries. */
+static void omr_singular_values(double a[][3], int n, int c, double sv[3]) {
+    int sweep, i, j, k;
+    for (sweep = 0; sweep < 64; ++sweep) {
+        int rotated = 0;
+        for (i = 0; i < c - 1; ++i) {
+            for (j = i + 1; j < c; ++j) {
+                double alpha = 0.0, beta = 0.0, gamma = 0.0, zeta, t, cs, sn;
+                for (k = 0; k < n; ++k) {
+                    alpha += a[k][i] * a[k][i];
+                    beta += a[k][j] * a[k][j];
+                    gamma += a[k][i] * a[k][j];
+                }
+                if (alpha == 0.0 || beta == 0.0 || fabs(gamma) <= 1e-15 * sqrt(alpha * beta)) {
+                    continue;
+                }
+                rotated = 1;
+                zeta = (beta - alpha) / (2.0 * gamma);
+                t = (zeta >= 0.0 ? 1.0 : -1.0) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
+                cs = 1.0 / sqrt(1.0 + t * t);
+                sn = cs * t;
+                for (k = 0; k < n; ++k) {
+                    double x = a[k][i], y = a[k][j];
+                    a[k][i] = cs * x - sn * y;
+                    a[k][j] = sn * x + cs * y;
+                }
+            }
+        }
+        if (!rotated) {
+            break;
+        }
+    }
+    for (i = 0; i < c; ++i) {
+        double sum = 0.0;
+        for (k = 0; k < n; ++k) {
+            sum += a[k][i] * a[k][i];
+        }
+        sv[i] = sqrt(sum);
+    }
+    for (i = 0; i < c; ++i) { /* sort, largest first */
+        for (j = i + 1; j < c; ++j) {
+            if (sv[j] > sv[i]) {
+                double keep = sv[i];
+                sv[i] = sv[j];
+                sv[j] = keep;
+            }
+        }
+    }
+}
+
+/* How many of the c singular values of a exceed rtol times the largest (rtol < 0: an
+ * absolute bound of -rtol). a is overwritten. */
+static int omr_rank(double a[][3], int n, int c, double rtol) {
+    double sv[3] = {0.0, 0.0, 0.0};
+    int i, rank = 0;
+    omr_singular_values(a, n, c, sv);
+    for (i = 0; i < c; ++i) {
+        rank += sv[i] > (rtol < 0.0 ? -rtol : rtol * sv[0]);
+    }
+    return rank;
+}
+
+/* The wheel geometry parameters must give a drivable robot, as the robot file's layout
+ * must (spec.check_layout, the same test): the body-frame wheel Jacobian
+ * J_i = t_i^T [I, (-y_i, x_i)], each row scaled to unit length and the moment arm to the
+ * largest contact distance, of rank 3 (singular values above 1e-9 of the largest).
+ * Logs which motion is undriven and returns fmi2Error otherwise. */
+static fmi2Status omr_plant_check_layout(omr_instance *m) {
+    double J[OMR_NU][3], A[OMR_NU][3], reach = 0.0, arm = 0.0;
+    const char *why;
+    int i, j, rank;
+    for (i = 0; i < OMR_NU; ++i) {
+        reach = fmax(reach, hypot(m->r[omr_wheel_vr[i][0]], m->r[omr_wheel_vr[i][1]]));
+    }
+    reach = reach > 0.0 ? reach : 1.0;
+    for (i = 0; i < OMR_NU; ++i) {
+        double x = m->r[omr_wheel_vr[i][0]], y = m->r[omr_wheel_vr[i][1]];
+        double heading = m->r[omr_wheel_vr[i][2]], roller = tan(m->r[omr_wheel_vr[i][3]]);
+        double tx = cos(heading) - roller * sin(heading), ty = sin(heading) + roller * cos(heading);
+        double norm;
+        J[i][0] = tx;
+        J[i][1] = ty;
+        J[i][2] = (tx * -y + ty * x) / reach;
+        norm = sqrt(J[i][0] * J[i][0] + J[i][1] * J[i][1] + J[i][2] * J[i][2]);
+        for (j = 0; j < 3; ++j) {
+            J[i][j] /= norm;
+            A[i][j] = J[i][j];
+        }
+        arm = fmax(arm, fabs(J[i][2]));
+    }
+    rank = omr_rank(A, OMR_NU, 3, 1e-9);
+    if (rank == 3) {
+        return fmi2OK;
+    }
+    for (i = 0; i < OMR_NU; ++i) {
+        for (j = 0; j < 3; ++j) {
+            A[i][j] = J[i][j];
+        }
+    }
+    if (omr_rank(A, OMR_NU, 2, -1e-9) < 2) {
+        why = "every wheel drives along one direction, so the robot cannot move across it";
+    } else if (arm <= 1e-9) {
+        why = "every wheel's rolling direction passes through the centre, so the robot cannot turn";
+    } else {
+        why = "the wheels' constraints leave one motion of the body undriven";
+    }
+    omr_log(m, fmi2Error, "parameters wheel1_x .. wheel%d_roller: the wheel Jacobian has rank %d: expected rank 3 "
+            "(%s)", OMR_NU, rank, why);
+    return fmi2Error;
+}
+
 fmi2Status omr_model_start(omr_instance *m) {
     int i;
+    if (omr_plant_check_layout(m) != fmi2OK) {
+        return fmi2Error;
+    }
     m->data.x[0] = m->r[OMR_VR_x0];
     m->data.x[1] = m->r[OMR_VR_y0];
     m->data.x[2] = m->r[OMR_VR_theta0];
