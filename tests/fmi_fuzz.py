@@ -1,8 +1,9 @@
 """Random FMI 2.0 call sequences against the FMUs, legal and illegal (issue 6).
 
 Each sequence drives one instance with calls drawn at random: in and out of order,
-unknown value references, NaN and huge inputs, zero, negative and NaN step sizes,
-parameters out of their bounds, FMU states taken from a second instance, reset
+unknown value references, NaN and huge inputs (beyond a controller's declared input
+range), zero, negative and NaN step sizes, parameters out of their bounds, FMU states
+taken from a second instance (refused: an instance accepts only its own), reset
 mid-run, unknown log categories, Model Exchange and serialisation calls. A Python
 mirror of the FMI 2.0 state machine (built from the same FmuSpec the C is rendered
 from) says which calls must succeed. Properties:
@@ -251,7 +252,7 @@ def one_sequence(fmu: Path, spec, rng: random.Random, length: int, donor_snapsho
                     continue
                 if state is None:
                     continue
-                expect = OK
+                expect = ERROR if op == "setdonor" else OK
                 got = call(s, s.fmu.setFMUstate, state)
                 if got == OK:
                     mirror.restore(snap)

@@ -528,3 +528,57 @@ def test_log_messages_carry_the_whole_instance_name(fmus):
         with pytest.raises(FMICallException):
             s.set({"x": float("nan")})
         assert any("input x = nan" in text for _, text in s.messages), s.messages
+
+
+# --------------------------------------------------------------------------- #
+# FMU states (issue 19, fix 5)
+# --------------------------------------------------------------------------- #
+
+
+def test_a_freed_or_foreign_fmu_state_is_refused_without_being_touched(fmus):
+    """An instance accepts only the live states it took: a state freed already (a second
+    free through a copy of the pointer) or one of another instance is fmi2Error with a
+    log line, checked against the instance's own list before the pointer is used."""
+    from fmpy.fmi2 import fmi2FMUstate
+
+    with Slave(fmus["omr_plant"], "a") as a, Slave(fmus["omr_plant"], "b") as b:
+        a.initialize()
+        b.initialize()
+        state = a.fmu.getFMUstate()
+        stale = fmi2FMUstate(state.value)
+        a.fmu.freeFMUstate(state)
+        for call in (a.fmu.freeFMUstate, a.fmu.setFMUstate):
+            with pytest.raises(FMICallException):
+                call(stale)
+            assert "not a live state of this instance" in a.messages[-1][1]
+        theirs = b.fmu.getFMUstate()
+        with pytest.raises(FMICallException):
+            a.fmu.setFMUstate(theirs)
+        with pytest.raises(FMICallException):
+            a.fmu.freeFMUstate(theirs)
+        b.fmu.setFMUstate(theirs)
+        b.fmu.freeFMUstate(theirs)
+        kept = a.fmu.getFMUstate()  # left live: fmi2FreeInstance frees it
+        assert kept.value
+
+
+@pytest.mark.skipif(not __import__("shutil").which("valgrind"), reason="valgrind is not installed")
+def test_fmu_state_misuse_is_refused_under_valgrind(fmus, tmp_path):
+    """tests/c/fmu_states.c frees a state twice (through a copy of the pointer), sets and
+    refills a freed one, uses another instance's, and frees an instance with a state
+    still live. Each misuse returns fmi2Error with a log line; memcheck sees no invalid
+    read, no double free and no leak (the old guard was a magic number inside the freed
+    block, whose clearing gcc -O2 removes: a real double free)."""
+    root = _extract(fmus["omr_plant"], tmp_path / "plant")
+    with Slave(fmus["omr_plant"]) as s:
+        guid = s.md.guid
+    exe = tmp_path / "fmu_states"
+    subprocess.run(["gcc", "-std=c99", "-O1", "-g", "-Wall", "-Wextra", "-Werror", f"-I{FMI_HEADERS}", "-o", str(exe),
+                    str(C_DIR / "fmu_states.c"), "-ldl"], check=True, capture_output=True, text=True)
+    so = root / "binaries" / "linux64" / f"{Path(fmus['omr_plant']).stem}.so"
+    proc = subprocess.run(["valgrind", "--leak-check=full", "--errors-for-leak-kinds=definite,indirect",
+                           "--error-exitcode=3", str(exe), str(so), guid], capture_output=True, text=True, timeout=600)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-3000:]
+    assert "misuses refused: 5, log lines: 5" in out
+    assert "ERROR SUMMARY: 0 errors" in out

@@ -4,8 +4,17 @@
  * Model Exchange entry points (refused: these FMUs are Co-Simulation only).
  * Copied unchanged into every FMU's sources/; the model-specific part is model_<kind>.c.
  *
- * Memory: fmi2Instantiate allocates the instance; fmi2GetFMUstate allocates a snapshot
- * when given none (the standard's design), fmi2FreeFMUstate releases it.
+ * Memory: fmi2Instantiate allocates the instance (with its name); fmi2GetFMUstate
+ * allocates a snapshot when given none (the standard's design), fmi2FreeFMUstate
+ * releases it. The instance keeps a list of the snapshots it took and accepts only
+ * those, checked before a snapshot is touched: a snapshot freed already, or taken by
+ * another instance, is refused with fmi2Error and a log line, and fmi2FreeInstance
+ * frees the ones still live. A freed instance is gone: calling any function with it
+ * (fmi2FreeInstance too) is the caller's error, as FMI 2.0 has it. No guard inside
+ * freed memory can catch that (the check would read freed memory; gcc even drops a
+ * store there before free), and a process-wide registry of instances would need a lock
+ * on every call of every instance, which FMI lets masters call from several threads.
+ * The magic number only tells this model's instances from another model's.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -19,7 +28,7 @@
 
 
 typedef struct omr_snapshot {
-    unsigned long magic;
+    struct omr_snapshot *next; /* the instance's next live snapshot */
     omr_instance copy;
 } omr_snapshot;
 
@@ -141,7 +150,11 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 void fmi2FreeInstance(fmi2Component c) {
     omr_instance *m = (omr_instance *)c;
     if (m && m->magic == OMR_MODEL_MAGIC) {
-        m->magic = 0;
+        while (m->snapshots) {
+            omr_snapshot *next = m->snapshots->next;
+            free(m->snapshots);
+            m->snapshots = next;
+        }
         free(m);
     }
 }
@@ -353,13 +366,25 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 /* FMU state                                                                            */
 /* ------------------------------------------------------------------------------------ */
 
+/* Is s one of the live snapshots m took? Checked before s is touched. */
+static int omr_owns(const omr_instance *m, const omr_snapshot *s) {
+    const omr_snapshot *p;
+    for (p = m->snapshots; p; p = p->next) {
+        if (p == s) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     omr_snapshot *s;
     OMR_BEGIN(OMR_ANY_STATE)
     OMR_NOT_NULL(FMUstate)
     s = (omr_snapshot *)*FMUstate;
-    if (s && s->magic != OMR_MODEL_MAGIC) {
-        omr_log(m, fmi2Error, "fmi2GetFMUstate: *FMUstate is not a state of %s", OMR_MODEL_IDENTIFIER);
+    if (s && !omr_owns(m, s)) {
+        omr_log(m, fmi2Error, "fmi2GetFMUstate: *FMUstate is not a live state of this instance (freed, or "
+                "taken by another)");
         return fmi2Error;
     }
     if (!s) {
@@ -368,7 +393,8 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
             omr_log(m, fmi2Error, "fmi2GetFMUstate: out of memory");
             return fmi2Error;
         }
-        s->magic = OMR_MODEL_MAGIC;
+        s->next = m->snapshots;
+        m->snapshots = s;
     }
     s->copy = *m;
     *FMUstate = s;
@@ -380,32 +406,38 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     omr_instance keep;
     OMR_BEGIN(OMR_ANY_STATE)
     OMR_NOT_NULL(FMUstate)
-    if (s->magic != OMR_MODEL_MAGIC) {
-        omr_log(m, fmi2Error, "fmi2SetFMUstate: not a state of %s", OMR_MODEL_IDENTIFIER);
+    if (!omr_owns(m, s)) {
+        omr_log(m, fmi2Error, "fmi2SetFMUstate: FMUstate is not a live state of this instance (freed, or "
+                "taken by another)");
         return fmi2Error;
     }
-    /* The instance keeps its own identity; everything else comes from the snapshot. */
+    /* The instance keeps its own identity and snapshots; the rest comes from the snapshot. */
     keep = *m;
     *m = s->copy;
     m->name = keep.name;
     m->callbacks = keep.callbacks;
     m->logging_on = keep.logging_on;
+    m->snapshots = keep.snapshots;
     return fmi2OK;
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    omr_snapshot *s;
+    omr_snapshot *s, **link;
     OMR_BEGIN(OMR_ANY_STATE)
     OMR_NOT_NULL(FMUstate)
     s = (omr_snapshot *)*FMUstate;
-    if (s) {
-        if (s->magic != OMR_MODEL_MAGIC) {
-            omr_log(m, fmi2Error, "fmi2FreeFMUstate: not a state of %s", OMR_MODEL_IDENTIFIER);
-            return fmi2Error;
-        }
-        s->magic = 0;
-        free(s);
+    if (!s) {
+        return fmi2OK;
     }
+    for (link = &m->snapshots; *link && *link != s; link = &(*link)->next) {
+    }
+    if (!*link) {
+        omr_log(m, fmi2Error, "fmi2FreeFMUstate: *FMUstate is not a live state of this instance (freed already, "
+                "or taken by another)");
+        return fmi2Error;
+    }
+    *link = s->next;
+    free(s);
     *FMUstate = NULL;
     return fmi2OK;
 }

@@ -59,6 +59,8 @@ typedef enum {
     OMR_ERROR = 1 << 4
 } omr_state;
 
+struct omr_snapshot;
+
 typedef struct omr_instance {
     unsigned long magic;            /* OMR_MODEL_MAGIC: tells this model's instances from another's */
     const char *name;               /* instance name, allocated with the instance (whole) */
@@ -69,6 +71,7 @@ typedef struct omr_instance {
     double time;
     fmi2Boolean stop_defined;
     double stop_time;
+    struct omr_snapshot *snapshots; /* the live FMU states this instance took (fmi2GetFMUstate) */
     double r[OMR_NVR];              /* every Real variable, indexed by value reference */
     omr_model_data data;
 } omr_instance;
