@@ -363,10 +363,10 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args(argv)
     rng = random.Random(args.seed)
-    specs = {s.identifier: s for s in fmu_specs(load_robot(), load_controller())}
+    specs = {s.role: s for s in fmu_specs(load_robot(), load_controller())}
     summary = {"sequences": 0, "calls": 0, "refused": 0, "diverged": 0, "replays": 0, "cycles": 0}
     for identifier, spec in specs.items():
-        fmu = Path(args.build_dir) / f"{identifier}.fmu"
+        fmu = Path(args.build_dir) / f"{spec.identifier}.fmu"
         names = [v.name for v in spec.variables]
         host, state, snap = donor(fmu)
         snap["values"] = {v.name: v.start for v in spec.variables if v.start is not None}

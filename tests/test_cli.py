@@ -165,6 +165,9 @@ def test_all_runs_every_stage_from_a_clean_directory(tmp_path):
     assert [line.split()[0] for line in stage_lines] == ["derive", "verify", "generate", "compile", "fmu", "report"]
     assert all(" ok " in line for line in stage_lines)
     assert last.startswith(f"outputs under {tmp_path}")
-    for path in ("generated/.omr-manifest.json", "build/controller/libomr_controller.a", "build/fmu/omr_plant.fmu",
-                 "report/report.md"):
+    from omr_codegen.fmu import model_identifier
+    from omr_codegen.spec import load_robot
+
+    plant = f"build/fmu/{model_identifier('plant', load_robot())}.fmu"
+    for path in ("generated/.omr-manifest.json", "build/controller/libomr_controller.a", plant, "report/report.md"):
         assert (tmp_path / path).is_file(), path

@@ -9,6 +9,7 @@ output dependencies, ask for absurd steps, and link several FMUs into one binary
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import math
 import random
 import subprocess
@@ -256,6 +257,11 @@ def test_a_step_near_the_cap_integrates_like_many_small_steps(fmus):
 # --------------------------------------------------------------------------- #
 
 
+def identifier(fmu: Path) -> str:
+    """An FMU's modelIdentifier: its file is named after it."""
+    return Path(fmu).stem
+
+
 def _extract(fmu: Path, into: Path) -> Path:
     with zipfile.ZipFile(fmu) as zf:
         zf.extractall(into)
@@ -271,7 +277,7 @@ def _defined_globals(path: Path, dynamic: bool = False) -> list[str]:
 @pytest.mark.parametrize("name", ["omr_plant", "omr_pofc", "omr_rac"])
 def test_the_shared_object_exports_fmi2_functions_only(fmus, name, tmp_path):
     root = _extract(fmus[name], tmp_path)
-    exported = _defined_globals(root / "binaries" / "linux64" / f"{name}.so", dynamic=True)
+    exported = _defined_globals(root / "binaries" / "linux64" / f"{identifier(fmus[name])}.so", dynamic=True)
     assert exported and all(s.startswith("fmi2") for s in exported), [s for s in exported if not s.startswith("fmi2")]
 
 
@@ -320,11 +326,12 @@ def test_the_three_fmus_link_into_one_binary_and_run(fmus, fmi_headers, tmp_path
     through FMPy and the shared objects."""
     objects = []
     for name in ("omr_plant", "omr_pofc", "omr_rac"):
+        ident = identifier(fmus[name])
         root = _extract(fmus[name], tmp_path / name)
-        objs = _compile_objects(root, name, fmi_headers, tmp_path)
+        objs = _compile_objects(root, ident, fmi_headers, tmp_path)
         for obj in objs:
-            foreign = [s for s in _defined_globals(obj) if not s.startswith(function_prefix(name))]
-            assert not foreign, f"{obj.name} defines symbols without the prefix {function_prefix(name)}: {foreign}"
+            foreign = [s for s in _defined_globals(obj) if not s.startswith(function_prefix(ident))]
+            assert not foreign, f"{obj.name} defines symbols without the prefix {function_prefix(ident)}: {foreign}"
         objects += objs
     exe = tmp_path / "two_fmus"
     guids = {n: Slave(fmus[n]) for n in ("omr_plant", "omr_pofc")}
@@ -337,6 +344,8 @@ def test_the_three_fmus_link_into_one_binary_and_run(fmus, fmi_headers, tmp_path
         for s in guids.values():
             s.close()
     defines += [f"-DVR_{k}={v}" for k, v in vr.items()]
+    defines += [f"-DPLANT_PREFIX={function_prefix(identifier(fmus['omr_plant']))}",
+                f"-DPOFC_PREFIX={function_prefix(identifier(fmus['omr_pofc']))}"]
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", f"-I{fmi_headers}", *defines, "-o", str(exe),
                     str(C_DIR / "two_fmus.c"), *map(str, objects), "-lm"], check=True, capture_output=True,
                    text=True)
@@ -562,6 +571,75 @@ def test_a_freed_or_foreign_fmu_state_is_refused_without_being_touched(fmus):
         assert kept.value
 
 
+# --------------------------------------------------------------------------- #
+# Model identifiers (issue 19, fix 6)
+# --------------------------------------------------------------------------- #
+
+
+def test_identifiers_tell_robots_controllers_and_precisions_apart():
+    """Every FMU's modelIdentifier is a C identifier naming its kind, a controller's
+    precision (f64, f32) and a digest of what it is built from: two robots, two gain sets
+    or two precisions never share one; the plant (double either way, no gains) is the same
+    FMU for every controller file and precision of one robot."""
+    import re
+
+    from omr_codegen.fmu import fmu_specs
+    from omr_codegen.spec import load_controller, load_robot
+
+    robot, controller = load_robot(), load_controller()
+    ids = {}
+    for key, r, c, p in (("base", robot, controller, "double"), ("single", robot, controller, "single"),
+                         ("robot", dataclasses.replace(robot, m=20.0), controller, "double"),
+                         ("gains", robot, controller.with_pofc(K_d=(0.0, 0.0, 0.0)), "double")):
+        ids[key] = {s.role: s.identifier for s in fmu_specs(r, c, p)}
+    assert all(re.fullmatch(r"omr_(plant|pofc_f64|pofc_f32|rac_f64|rac_f32)_[0-9a-f]{8}", i)
+               for d in ids.values() for i in d.values()), ids
+    assert ids["base"]["omr_pofc"].startswith("omr_pofc_f64_") and ids["single"]["omr_pofc"].startswith("omr_pofc_f32_")
+    assert ids["base"]["omr_plant"] == ids["single"]["omr_plant"] == ids["gains"]["omr_plant"]
+    assert ids["robot"]["omr_plant"] != ids["base"]["omr_plant"]
+    for role in ("omr_pofc", "omr_rac"):
+        assert len({d[role] for d in ids.values()}) == 4, role
+
+
+@pytest.fixture(scope="module")
+def other_robot_fmus(tmp_path_factory):
+    """The FMUs of a second robot (L_0 = 0.25 m, m = 20 kg)."""
+    from omr_codegen.pipeline import build_fmus_for
+    from omr_codegen.spec import load_controller, load_robot
+
+    robot = dataclasses.replace(load_robot(), L_0=0.25, m=20.0)
+    return build_fmus_for(robot, load_controller(), tmp_path_factory.mktemp("other-fmu")).fmus
+
+
+def test_two_robots_plants_link_into_one_binary_and_run(fmus, other_robot_fmus, tmp_path):
+    """Two robots' plants, each compiled from its sources with its own prefix, link into
+    one program (they shared the identifier omr_plant: 50 duplicate symbols) and each
+    runs with its own parameters."""
+    a, b = fmus["omr_plant"], other_robot_fmus["omr_plant"]
+    assert identifier(a) != identifier(b)
+    objects = []
+    for i, fmu in enumerate((a, b)):
+        (tmp_path / f"objects{i}").mkdir()
+        root = _extract(fmu, tmp_path / f"fmu{i}")
+        objects += _compile_objects(root, identifier(fmu), FMI_HEADERS, tmp_path / f"objects{i}")
+    with Slave(a) as sa, Slave(b) as sb:
+        assert sa.vr == sb.vr
+        vr, guids = sa.vr, (sa.md.guid, sb.md.guid)
+    defines = [f"-DA_PREFIX={function_prefix(identifier(a))}", f"-DB_PREFIX={function_prefix(identifier(b))}",
+               f"-DA_GUID=\"{guids[0]}\"", f"-DB_GUID=\"{guids[1]}\"",
+               *(f"-DVR_{k}={vr[k]}" for k in ("m", "x", "u1", "u2", "u3"))]
+    exe = tmp_path / "two_plants"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", f"-I{FMI_HEADERS}", *defines, "-o", str(exe),
+                    str(C_DIR / "two_plants.c"), *map(str, objects), "-lm"], check=True, capture_output=True, text=True)
+    proc = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    (m_a, x_a), (m_b, x_b) = (map(float, line.split()) for line in proc.stdout.split("\n")[:2])
+    from omr_codegen.spec import load_robot
+
+    assert (m_a, m_b) == (load_robot().m, 20.0)
+    assert x_a != x_b and x_a != 0.0
+
+
 @pytest.mark.skipif(not __import__("shutil").which("valgrind"), reason="valgrind is not installed")
 def test_fmu_state_misuse_is_refused_under_valgrind(fmus, tmp_path):
     """tests/c/fmu_states.c frees a state twice (through a copy of the pointer), sets and
@@ -575,7 +653,7 @@ def test_fmu_state_misuse_is_refused_under_valgrind(fmus, tmp_path):
     exe = tmp_path / "fmu_states"
     subprocess.run(["gcc", "-std=c99", "-O1", "-g", "-Wall", "-Wextra", "-Werror", f"-I{FMI_HEADERS}", "-o", str(exe),
                     str(C_DIR / "fmu_states.c"), "-ldl"], check=True, capture_output=True, text=True)
-    so = root / "binaries" / "linux64" / f"{Path(fmus['omr_plant']).stem}.so"
+    so = root / "binaries" / "linux64" / f"{identifier(fmus['omr_plant'])}.so"
     proc = subprocess.run(["valgrind", "--leak-check=full", "--errors-for-leak-kinds=definite,indirect",
                            "--error-exitcode=3", str(exe), str(so), guid], capture_output=True, text=True, timeout=600)
     out = proc.stdout + proc.stderr

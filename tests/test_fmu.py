@@ -221,12 +221,23 @@ def test_closed_loop_smoke_pofc_drives_the_plant_around_the_circle(fmus):
     assert np.sum(np.hypot(np.diff(run["x"]), np.diff(run["y"]))) > 1.8
 
 
+def fmus_of_the_paper_robot():
+    from omr_codegen.fmu import fmu_specs
+
+    return [Path(f"{s.identifier}.fmu") for s in fmu_specs(load_robot(), load_controller())]
+
+
 def test_another_robot_gets_its_own_fmus(tmp_path):
     """L_0 = 0.25: the plant's wheel geometry parameters start at that layout (wheel 1
     at 30 degrees, wheel 3 at 270), and its mass at the robot's."""
+    from omr_codegen.fmu import fmu_specs
+
     robot = dataclasses.replace(load_robot(), L_0=0.25, m=20.0)
     built = build_fmus_for(robot, load_controller(), tmp_path / "fmu")
-    assert sorted(p.name for p in (tmp_path / "fmu").iterdir()) == [".omr-manifest.json", "omr_plant.fmu", "omr_pofc.fmu", "omr_rac.fmu"]
+    names = {s.role: f"{s.identifier}.fmu" for s in fmu_specs(robot, load_controller())}
+    assert {role: p.name for role, p in built.fmus.items()} == names
+    assert sorted(p.name for p in (tmp_path / "fmu").iterdir()) == sorted([".omr-manifest.json", *names.values()])
+    assert not set(names.values()) & {p.name for p in fmus_of_the_paper_robot()}
     with Slave(built.fmus["omr_plant"]) as s:
         s.initialize()
         x1, y1, y3, m = s.get(["wheel1_x", "wheel1_y", "wheel3_y", "m"])
@@ -244,12 +255,11 @@ def test_fmpy_rebuilds_the_binary_from_sources(fmus, name, tmp_path):
 
     with zipfile.ZipFile(fmus[name]) as zf:
         zf.extractall(tmp_path)
-    binary = tmp_path / "binaries" / "linux64" / f"{name}.so"
+    binary = tmp_path / "binaries" / "linux64" / f"{Path(fmus[name]).stem}.so"  # the file is named by its identifier
     binary.unlink()
     build_platform_binary(str(tmp_path.resolve()))
     assert binary.is_file()
     assert validate_fmu(str(tmp_path)) == []
-
 
 
 # --------------------------------------------------------------------------- #

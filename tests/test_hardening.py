@@ -157,7 +157,7 @@ def test_random_fmi_call_sequences(fmus, tmp_path):
 
 @pytest.mark.skipif(not have("valgrind"), reason="valgrind not installed")
 def test_no_leaks_over_cosimulation_and_1000_instantiate_free_cycles(fmus, tmp_path):
-    specs = {s.identifier: s for s in fmu_specs(load_robot(), load_controller())}
+    specs = {s.role: s for s in fmu_specs(load_robot(), load_controller())}
     plant, pofc = specs["omr_plant"], specs["omr_pofc"]
     # The driver's value references, checked against the spec they come from.
     assert [plant.vr(n) for n in ("u1", "u2", "u3", "x", "y", "theta")] == [0, 1, 2, 3, 4, 5]
@@ -167,7 +167,7 @@ def test_no_leaks_over_cosimulation_and_1000_instantiate_free_cycles(fmus, tmp_p
         with zipfile.ZipFile(fmus[name]) as zf:
             zf.extractall(tmp_path / name)
             guid = re.search(r'guid="([^"]+)"', zf.read("modelDescription.xml").decode()).group(1)
-        args += [str(tmp_path / name / "binaries" / "linux64" / f"{name}.so"), guid]
+        args += [str(tmp_path / name / "binaries" / "linux64" / f"{specs[name].identifier}.so"), guid]
     exe = tmp_path / "leakcheck"
     subprocess.run(["gcc", "-std=c99", "-D_GNU_SOURCE", "-O1", "-g", "-Wall", "-Wextra", "-Werror", f"-I{FMI_HEADERS}",
                     "-o", str(exe), str(ROOT / "tests" / "c" / "fmu_leakcheck.c"), "-ldl", "-lm"], check=True)
@@ -254,7 +254,7 @@ def impossible_configurations(source: Path) -> list[str]:
     defines its own kind's). Each configuration re-analyses the whole file, the plant's
     CasADi kernels included: seven configurations for the plant, of which two remain."""
     flags = [f"-U{macro}" for macro in PRAGMA_ONLY]
-    kind = source.parent.parent.name.removeprefix("omr_") if source.parent.name == "sources" else None
+    kind = source.parent.parent.name.split("_")[1] if source.parent.name == "sources" else None  # omr_<kind>_...
     if kind in MODEL_KINDS:
         flags += [f"-UOMR_MODEL_{other.upper()}" for other in MODEL_KINDS if other != kind]
     return flags

@@ -59,5 +59,9 @@ def test_a_wheel_installed_into_a_fresh_venv_generates(tmp_path):
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     # The installed generator produces exactly the checked-in tree.
-    for rel in ("controller/omr_pofc.h", "controller/omr_pofc.c", "fmu/omr_plant/sources/fmi2_glue.c"):
+    from omr_codegen.fmu import model_identifier
+    from omr_codegen.spec import load_robot
+
+    plant = model_identifier("plant", load_robot())
+    for rel in ("controller/omr_pofc.h", "controller/omr_pofc.c", f"fmu/{plant}/sources/fmi2_glue.c"):
         assert (work / "out" / rel).read_bytes() == (ROOT / "generated" / rel).read_bytes(), rel

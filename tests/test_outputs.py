@@ -31,6 +31,14 @@ def one_line(res) -> str:
     return lines[0]
 
 
+def fmu_name(role: str) -> str:
+    """The file `omr-codegen fmu` names the paper robot's ``role`` FMU: its modelIdentifier."""
+    from omr_codegen.fmu import fmu_specs
+    from omr_codegen.spec import load_controller, load_robot
+
+    return next(f"{s.identifier}.fmu" for s in fmu_specs(load_robot(), load_controller()) if s.role == role)
+
+
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
     """FMUs built once by `omr-codegen fmu`, for the simulate tests."""
@@ -412,7 +420,7 @@ def test_an_fmu_error_is_one_line_naming_the_fmu_the_time_and_its_log(fmus):
     with pytest.raises(FmuError) as info:
         simulate(bad, "pofc", load_fmus(fmus, load_robot(), load_controller()))
     line = info.value.line()
-    assert line.startswith("omr_plant.fmu: fmi2ExitInitializationMode failed") and "t = 0 s" in line, line
+    assert line.startswith(f"{fmu_name('omr_plant')}: fmi2ExitInitializationMode failed") and "t = 0 s" in line, line
     assert line.endswith("parameter tau_coulomb = -1: expected a finite value >= 0"), line
     assert info.value.exit_status == 3 and "\n" not in line
 
@@ -561,12 +569,13 @@ def test_fmus_replaced_in_their_directory_are_refused(cli, tmp_path, fmus):
 
     swapped = tmp_path / "fmus"
     shutil.copytree(fmus, swapped)
-    (swapped / "omr_pofc.fmu").write_bytes((swapped / "omr_rac.fmu").read_bytes())
+    pofc, rac = fmu_name("omr_pofc"), fmu_name("omr_rac")
+    (swapped / pofc).write_bytes((swapped / rac).read_bytes())
     res = cli("simulate", "--scenario", "circle", "--controller", "pofc", "--fmus", str(swapped))
-    assert res.code == 2 and "omr_pofc.fmu" in one_line(res) and "SHA-256" in one_line(res)
-    (swapped / "omr_pofc.fmu").write_bytes(b"PK\x03\x04 truncated")
+    assert res.code == 2 and pofc in one_line(res) and "SHA-256" in one_line(res)
+    (swapped / pofc).write_bytes(b"PK\x03\x04 truncated")
     res = cli("simulate", "--scenario", "circle", "--controller", "pofc", "--fmus", str(swapped))
-    assert res.code == 2 and "omr_pofc.fmu" in one_line(res)
+    assert res.code == 2 and pofc in one_line(res)
 
 
 def test_scratch_directories_of_dead_runs_are_removed(tmp_path, monkeypatch):
@@ -714,7 +723,7 @@ def test_an_interrupted_fmu_run_is_not_taken_by_fmus(tmp_path, monkeypatch, fmus
         pass
 
     files = {p.name: p.read_bytes() + b"" for p in copy.glob("*.fmu")}
-    files["omr_pofc.fmu"] = files["omr_pofc.fmu"] + b"\0"  # another build's bytes
+    files[fmu_name("omr_pofc")] = files[fmu_name("omr_pofc")] + b"\0"  # another build's bytes
     monkeypatch.setattr(fsutil.os, "replace", dying)
     with pytest.raises(Died):
         publish(files, copy, stage="fmu", about={"build_sha256": "another build"})

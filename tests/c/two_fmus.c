@@ -1,8 +1,9 @@
 /*
  * Two of omr_codegen's FMUs statically linked into one program, through the FMI 2.0
- * function prefix: the plant (omr_plant_) and the POFC controller (omr_pofc_) in a
- * closed loop that drives the robot from the origin to (0.5, 0, 0) for 2 s. Prints
- * the final pose. The GUIDs and value references come from the compiler command line.
+ * function prefix: the plant (PLANT_PREFIX, "<its modelIdentifier>_") and the POFC
+ * controller (POFC_PREFIX) in a closed loop that drives the robot from the origin to
+ * (0.5, 0, 0) for 2 s. Prints the final pose. The prefixes, GUIDs and value references
+ * come from the compiler command line.
  */
 #include <stdarg.h>
 #include <stdio.h>
@@ -10,19 +11,24 @@
 
 #include "fmi2FunctionTypes.h"
 
-#define DECLARE(prefix)                                                                                     \
-    fmi2InstantiateTYPE prefix##fmi2Instantiate;                                                            \
-    fmi2SetupExperimentTYPE prefix##fmi2SetupExperiment;                                                    \
-    fmi2EnterInitializationModeTYPE prefix##fmi2EnterInitializationMode;                                    \
-    fmi2ExitInitializationModeTYPE prefix##fmi2ExitInitializationMode;                                      \
-    fmi2GetRealTYPE prefix##fmi2GetReal;                                                                    \
-    fmi2SetRealTYPE prefix##fmi2SetReal;                                                                    \
-    fmi2DoStepTYPE prefix##fmi2DoStep;                                                                      \
-    fmi2TerminateTYPE prefix##fmi2Terminate;                                                                \
-    fmi2FreeInstanceTYPE prefix##fmi2FreeInstance;
+#define PASTE_(a, b) a##b
+#define PASTE(a, b) PASTE_(a, b)
+#define PLANT(name) PASTE(PLANT_PREFIX, name)
+#define POFC(name) PASTE(POFC_PREFIX, name)
 
-DECLARE(omr_plant_)
-DECLARE(omr_pofc_)
+#define DECLARE(F)                                                                                          \
+    fmi2InstantiateTYPE F(fmi2Instantiate);                                                                 \
+    fmi2SetupExperimentTYPE F(fmi2SetupExperiment);                                                         \
+    fmi2EnterInitializationModeTYPE F(fmi2EnterInitializationMode);                                         \
+    fmi2ExitInitializationModeTYPE F(fmi2ExitInitializationMode);                                           \
+    fmi2GetRealTYPE F(fmi2GetReal);                                                                         \
+    fmi2SetRealTYPE F(fmi2SetReal);                                                                         \
+    fmi2DoStepTYPE F(fmi2DoStep);                                                                           \
+    fmi2TerminateTYPE F(fmi2Terminate);                                                                     \
+    fmi2FreeInstanceTYPE F(fmi2FreeInstance);
+
+DECLARE(PLANT)
+DECLARE(POFC)
 
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
                    fmi2String message, ...) {
@@ -53,32 +59,32 @@ int main(void) {
     fmi2Component plant, pofc;
     int k;
 
-    plant = omr_plant_fmi2Instantiate("plant", fmi2CoSimulation, PLANT_GUID, "", &cb, fmi2False, fmi2False);
-    pofc = omr_pofc_fmi2Instantiate("pofc", fmi2CoSimulation, POFC_GUID, "", &cb, fmi2False, fmi2False);
+    plant = PLANT(fmi2Instantiate)("plant", fmi2CoSimulation, PLANT_GUID, "", &cb, fmi2False, fmi2False);
+    pofc = POFC(fmi2Instantiate)("pofc", fmi2CoSimulation, POFC_GUID, "", &cb, fmi2False, fmi2False);
     if (!plant || !pofc) {
         fprintf(stderr, "instantiation failed\n");
         return 1;
     }
-    CHECK(omr_plant_fmi2SetupExperiment(plant, fmi2False, 0.0, 0.0, fmi2False, 0.0))
-    CHECK(omr_pofc_fmi2SetupExperiment(pofc, fmi2False, 0.0, 0.0, fmi2False, 0.0))
-    CHECK(omr_plant_fmi2EnterInitializationMode(plant))
-    CHECK(omr_pofc_fmi2EnterInitializationMode(pofc))
-    CHECK(omr_plant_fmi2ExitInitializationMode(plant))
-    CHECK(omr_pofc_fmi2ExitInitializationMode(pofc))
+    CHECK(PLANT(fmi2SetupExperiment)(plant, fmi2False, 0.0, 0.0, fmi2False, 0.0))
+    CHECK(POFC(fmi2SetupExperiment)(pofc, fmi2False, 0.0, 0.0, fmi2False, 0.0))
+    CHECK(PLANT(fmi2EnterInitializationMode)(plant))
+    CHECK(POFC(fmi2EnterInitializationMode)(pofc))
+    CHECK(PLANT(fmi2ExitInitializationMode)(plant))
+    CHECK(POFC(fmi2ExitInitializationMode)(pofc))
     for (k = 0; k < 200; ++k) {
         double t = k * 0.01;
-        CHECK(omr_plant_fmi2GetReal(plant, plant_pose, 3, in))
-        CHECK(omr_pofc_fmi2SetReal(pofc, pofc_in, 6, in))
-        CHECK(omr_pofc_fmi2GetReal(pofc, pofc_u, 3, u))
-        CHECK(omr_plant_fmi2SetReal(plant, plant_u, 3, u))
-        CHECK(omr_plant_fmi2DoStep(plant, t, 0.01, fmi2True))
-        CHECK(omr_pofc_fmi2DoStep(pofc, t, 0.01, fmi2True))
+        CHECK(PLANT(fmi2GetReal)(plant, plant_pose, 3, in))
+        CHECK(POFC(fmi2SetReal)(pofc, pofc_in, 6, in))
+        CHECK(POFC(fmi2GetReal)(pofc, pofc_u, 3, u))
+        CHECK(PLANT(fmi2SetReal)(plant, plant_u, 3, u))
+        CHECK(PLANT(fmi2DoStep)(plant, t, 0.01, fmi2True))
+        CHECK(POFC(fmi2DoStep)(pofc, t, 0.01, fmi2True))
     }
-    CHECK(omr_plant_fmi2GetReal(plant, plant_pose, 3, in))
+    CHECK(PLANT(fmi2GetReal)(plant, plant_pose, 3, in))
     printf("%.17g %.17g %.17g\n", in[0], in[1], in[2]);
-    CHECK(omr_plant_fmi2Terminate(plant))
-    CHECK(omr_pofc_fmi2Terminate(pofc))
-    omr_plant_fmi2FreeInstance(plant);
-    omr_pofc_fmi2FreeInstance(pofc);
+    CHECK(PLANT(fmi2Terminate)(plant))
+    CHECK(POFC(fmi2Terminate)(pofc))
+    PLANT(fmi2FreeInstance)(plant);
+    POFC(fmi2FreeInstance)(pofc);
     return 0;
 }

@@ -1,4 +1,6 @@
-"""Package the plant and both controllers as FMI 2.0 Co-Simulation FMUs.
+"""Package the plant and both controllers as FMI 2.0 Co-Simulation FMUs, each named
+by its modelIdentifier (:func:`model_identifier`: a digest of what it is built from) and
+found by its role (``omr_plant``, ``omr_pofc``, ``omr_rac``).
 
 One :class:`FmuSpec` per FMU holds every variable's name, value reference,
 causality, unit, start value and bounds; ``modelDescription.xml`` and the C
@@ -24,9 +26,9 @@ from omr_codegen.fmu.archive import zip_fmu
 from omr_codegen.fmu.cache import DEFAULT_FMU_DIR, BuiltFmus, build_fmus, compile_fmus, load_fmus
 from omr_codegen.fmu.compiler import CFLAGS, FMI_HEADERS, compile_fmu
 from omr_codegen.fmu.render import RUNTIME, render_fmu_sources
-from omr_codegen.fmu.spec import (MAX_STEPS_PER_CALL, FmuSpec, Variable, fmu_specs, function_prefix, motor_names,
-                                  plant_spec, pofc_spec, rac_spec)
+from omr_codegen.fmu.spec import (MAX_STEPS_PER_CALL, FmuSpec, Variable, fmu_specs, function_prefix,
+                                  model_identifier, motor_names, plant_spec, pofc_spec, rac_spec)
 
 __all__ = ["CFLAGS", "DEFAULT_FMU_DIR", "FMI_HEADERS", "MAX_STEPS_PER_CALL", "RUNTIME", "BuiltFmus", "FmuSpec",
            "Variable", "build_fmus", "compile_fmu", "compile_fmus", "fmu_specs", "function_prefix", "load_fmus",
-           "motor_names", "plant_spec", "pofc_spec", "rac_spec", "render_fmu_sources", "zip_fmu"]
+           "model_identifier", "motor_names", "plant_spec", "pofc_spec", "rac_spec", "render_fmu_sources", "zip_fmu"]

@@ -26,7 +26,8 @@ DEFAULT_FMU_DIR = Path("build/fmu")
 
 @dataclass(frozen=True)
 class BuiltFmus:
-    """What :func:`build_fmus` wrote: the FMU paths by identifier, and the build digest."""
+    """What :func:`build_fmus` wrote: the FMU paths by role (``omr_plant``, ``omr_pofc``,
+    ``omr_rac``; the files are named by their modelIdentifier), and the build digest."""
 
     root: Path
     fmus: dict[str, Path]
@@ -35,23 +36,26 @@ class BuiltFmus:
 
 def compile_fmus(lowered: Lowered, stamp: Stamp, work: Path,
                  only: tuple[str, ...] | None = None) -> dict[str, Path]:
-    """Render, compile and zip the FMUs of ``lowered`` (all three, or those in ``only``)
-    inside the scratch directory ``work``; returns ``{identifier: path of the .fmu}``.
+    """Render, compile and zip the FMUs of ``lowered`` (all three, or the roles in ``only``:
+    ``omr_plant``, ``omr_pofc``, ``omr_rac``) inside the scratch directory ``work``;
+    returns ``{role: path of the .fmu}``, each file named ``<modelIdentifier>.fmu``.
     Raises :class:`BuildError` if the compiler fails."""
-    specs = [spec for spec in fmu_specs(lowered.robot, lowered.controller) if only is None or spec.identifier in only]
+    specs = [spec for spec in fmu_specs(lowered.robot, lowered.controller, lowered.precision)
+             if only is None or spec.role in only]
     sources = work / "sources"
-    render_fmu_sources(lowered, sources, stamp, tuple(s.identifier for s in specs))
+    render_fmu_sources(lowered, sources, stamp, tuple(s.role for s in specs))
     fmus = {}
     for spec in specs:
         binary = compile_fmu(sources / spec.identifier, work / "build" / spec.identifier)
-        fmus[spec.identifier] = work / f"{spec.identifier}.fmu"
-        zip_fmu(sources / spec.identifier, binary, fmus[spec.identifier])
+        fmus[spec.role] = work / f"{spec.identifier}.fmu"
+        zip_fmu(sources / spec.identifier, binary, fmus[spec.role])
     return fmus
 
 
 def build_fmus(lowered: Lowered, certificate: Certificate, out_dir: str | Path = DEFAULT_FMU_DIR, *,
                force: bool = False, allow_uncertified: bool = False) -> BuiltFmus:
-    """Build ``omr_plant.fmu``, ``omr_pofc.fmu`` and ``omr_rac.fmu`` of ``lowered`` into ``out_dir``.
+    """Build the plant, POFC and RAC FMUs of ``lowered`` into ``out_dir``, each named
+    ``<modelIdentifier>.fmu`` (:func:`~omr_codegen.fmu.spec.model_identifier`).
 
     Refuses (:class:`CertificateError`) unless ``certificate`` holds or
     ``allow_uncertified`` is set. The sources are always rendered afresh from the
@@ -80,7 +84,8 @@ def load_fmus(directory: str | Path, robot: RobotSpec, controller: ControllerSpe
     """The FMUs that :func:`build_fmus` wrote into ``directory``, checked to be built
     from exactly these inputs (robot, controller, precision, templates, generator) and to be
     the very files it wrote (their SHA-256 against its manifest): never stale, never
-    swapped or damaged. Raises :class:`ConfigError` naming ``option`` otherwise."""
+    swapped or damaged. Returns ``{role: path}`` as :func:`build_fmus` does. Raises
+    :class:`ConfigError` naming ``option`` otherwise."""
     root = Path(directory)
     record = stage_record(root, "fmu")
     if record is None:
@@ -91,7 +96,7 @@ def load_fmus(directory: str | Path, robot: RobotSpec, controller: ControllerSpe
         raise ConfigError(option, str(root), f"FMUs built from these inputs (its manifest has build sha256 "
                           f"{str(built)[:12]}, these inputs give {expected[:12]}): rebuild with `omr-codegen fmu`")
     owned = owned_files(root)
-    fmus = {spec.identifier: root / f"{spec.identifier}.fmu" for spec in fmu_specs(robot, controller)}
+    fmus = {spec.role: root / f"{spec.identifier}.fmu" for spec in fmu_specs(robot, controller, precision)}
     for path in fmus.values():
         if not path.is_file():
             raise ConfigError(option, str(root), f"a directory holding {path.name}")

@@ -70,14 +70,16 @@ def _context(spec: FmuSpec, guid: str, digest: str, template: str) -> dict[str, 
 def render_fmu_sources(lowered: Lowered, out: Path, digest: str, only: tuple[str, ...] | None = None,
                        controller_dir: Path | None = None) -> list[str]:
     """Write each FMU's ``modelDescription.xml`` and ``sources/`` under ``out/<identifier>/``
-    (all three, or the identifiers in ``only``) for ``lowered``'s robot and controller.
+    (all three, or the roles in ``only``: ``omr_plant``, ``omr_pofc``, ``omr_rac``) for
+    ``lowered``'s robot and controller, the controllers in ``lowered``'s precision.
     ``controller_dir`` is the already rendered controller tree of the same inputs to copy
     from (else it is rendered here, with no example input). Returns the paths relative
     to ``out``.
     """
     env = environment()
     written: list[str] = []
-    specs = [spec for spec in fmu_specs(lowered.robot, lowered.controller) if only is None or spec.identifier in only]
+    specs = [spec for spec in fmu_specs(lowered.robot, lowered.controller, lowered.precision)
+             if only is None or spec.role in only]
     own_controller = controller_dir is None
     if own_controller:
         controller_dir = out / "_controller"

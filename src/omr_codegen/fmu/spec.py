@@ -1,9 +1,21 @@
 """The FMUs' specs: one :class:`FmuSpec` per FMU holds every variable's name, value
 reference, causality, unit, start value and bounds; ``modelDescription.xml``, the C
-``config.h`` and the co-simulation's port names all come from it."""
+``config.h`` and the co-simulation's port names all come from it.
+
+Model identifiers: ``omr_plant_<digest>``, ``omr_pofc_<f64|f32>_<digest>`` and
+``omr_rac_<f64|f32>_<digest>`` (:func:`model_identifier`), the digest the first 8 hex
+digits of SHA-256 over what the FMU is built from: the robot for the plant (it is double
+either way and takes no gains), the robot, the controller file and the precision for a
+controller. Two robots' (or gain sets', or precisions') FMUs therefore never share an
+identifier, so they link into one binary, and the name says a controller's precision.
+A digest rather than a name key in the robot file: it needs nothing from the user, and a
+name could not tell two gain sets or two edits of one robot apart. The identifier names
+the model; the GUID (from the inputs and every source) names the exact build.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import re
 from dataclasses import dataclass
 
@@ -78,6 +90,12 @@ class FmuSpec:
     sources: tuple[str, ...]
     stop_time: float = 30.0
     step_size: float = 0.01
+
+    @property
+    def role(self) -> str:
+        """What the FMU is for, ``omr_plant``, ``omr_pofc`` or ``omr_rac``: the key the
+        build's ``{role: path}`` maps use, the same for every robot (the identifier is not)."""
+        return f"omr_{self.kind}"
 
     def vr(self, name: str) -> int:
         for i, v in enumerate(self.variables):
@@ -176,7 +194,7 @@ def plant_spec(robot: RobotSpec) -> FmuSpec:
         _param("h_max", 1e-3, "s", f"largest internal RK4 step; a communication step needing more than "
                f"{MAX_STEPS_PER_CALL} of them is refused", maximum=1e-3, positive=True),
     ]
-    return FmuSpec("omr_plant", f"{count}-wheeled omnidirectional robot, eq. 1 plus unmodeled effects (RK4)",
+    return FmuSpec(model_identifier("plant", robot), f"{count}-wheeled omnidirectional robot, eq. 1 plus unmodeled effects (RK4)",
                    "plant", tuple(variables), ("fmi2_glue.c", "model_plant.c"))
 
 
@@ -191,9 +209,9 @@ def _pose_inputs(suffix: str, what: str) -> list[Variable]:
     return [_input(f"{n}{suffix}", f"{what} {n}", u) for n, u in zip(("x", "y", "theta"), units)]
 
 
-def pofc_spec(controller: ControllerSpec, count: int = 3) -> FmuSpec:
+def pofc_spec(controller: ControllerSpec, count: int = 3, identifier: str = "omr_pofc") -> FmuSpec:
     """The POFC controller FMU for ``count`` motors, sampled at T_s, outputs depending
-    directly on inputs."""
+    directly on inputs; ``identifier`` is its modelIdentifier (:func:`model_identifier`)."""
     variables = _pose_inputs("", "measured") + _pose_inputs("_d", "reference")
     inputs = tuple(v.name for v in variables)
     variables += [Variable(u, "output", f"voltage command of motor {u[1:]}", "V", depends=inputs,
@@ -202,12 +220,12 @@ def pofc_spec(controller: ControllerSpec, count: int = 3) -> FmuSpec:
                   for n in ("x", "y", "theta")]
     variables += [Variable("T_s", "local", "sample time (baked into the controller)", "s", controller.T_s,
                            variability="constant")]
-    return FmuSpec("omr_pofc", "Passivity-based output-feedback controller (POFC) with GPI observer", "pofc",
-                   tuple(variables), ("fmi2_glue.c", "model_pofc.c", "omr_pofc.c"),
+    return FmuSpec(identifier, "Passivity-based output-feedback controller (POFC) with GPI observer", "pofc",
+                   tuple(variables), ("fmi2_glue.c", "model_pofc.c"),
                    step_size=controller.T_s)
 
 
-def rac_spec(controller: ControllerSpec, count: int = 3) -> FmuSpec:
+def rac_spec(controller: ControllerSpec, count: int = 3, identifier: str = "omr_rac") -> FmuSpec:
     """The RAC baseline controller FMU (state feedback) for ``count`` motors."""
     variables = _pose_inputs("", "measured")
     variables += [_input(n, d, u) for n, u, d in (
@@ -222,8 +240,8 @@ def rac_spec(controller: ControllerSpec, count: int = 3) -> FmuSpec:
     variables += [Variable(u, "output", f"voltage command of motor {u[1:]}", "V", depends=inputs,
                            initial_depends=inputs) for u in motor_names(count)]
     variables += [Variable("T_s", "local", "sample time", "s", controller.T_s, variability="constant")]
-    return FmuSpec("omr_rac", "Resolved acceleration control (RAC) on the nominal model", "rac",
-                   tuple(variables), ("fmi2_glue.c", "model_rac.c", "omr_rac.c"), step_size=controller.T_s)
+    return FmuSpec(identifier, "Resolved acceleration control (RAC) on the nominal model", "rac",
+                   tuple(variables), ("fmi2_glue.c", "model_rac.c"), step_size=controller.T_s)
 
 
 def function_prefix(identifier: str) -> str:
@@ -232,7 +250,22 @@ def function_prefix(identifier: str) -> str:
     return f"{identifier}_"
 
 
-def fmu_specs(robot: RobotSpec, controller: ControllerSpec) -> list[FmuSpec]:
-    """The plant, POFC and RAC FMUs of ``robot`` and ``controller``."""
+def model_identifier(kind: str, robot: RobotSpec, controller: ControllerSpec | None = None,
+                     precision: str = "double") -> str:
+    """The modelIdentifier of the ``kind`` FMU (``plant``, ``pofc`` or ``rac``): see the
+    module docstring. The plant's depends on ``robot`` only."""
+    if kind == "plant":
+        return f"omr_plant_{hashlib.sha256(f'plant:{robot.digest()}'.encode()).hexdigest()[:8]}"
+    if controller is None:
+        raise ValueError(f"the {kind} FMU's identifier needs the controller")
+    width = {"double": "f64", "single": "f32"}[precision]
+    blob = f"{kind}:{robot.digest()}:{controller.digest()}:{precision}"
+    return f"omr_{kind}_{width}_{hashlib.sha256(blob.encode()).hexdigest()[:8]}"
+
+
+def fmu_specs(robot: RobotSpec, controller: ControllerSpec, precision: str = "double") -> list[FmuSpec]:
+    """The plant, POFC and RAC FMUs of ``robot`` and ``controller`` with controllers in
+    ``precision``."""
     count = robot.wheel_count
-    return [plant_spec(robot), pofc_spec(controller, count), rac_spec(controller, count)]
+    return [plant_spec(robot), pofc_spec(controller, count, model_identifier("pofc", robot, controller, precision)),
+            rac_spec(controller, count, model_identifier("rac", robot, controller, precision))]

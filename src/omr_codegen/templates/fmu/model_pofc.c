@@ -9,6 +9,7 @@
 #include <math.h>
 
 #include "omr_fmu.h"
+#include "omr_pofc.c" /* the generated controller, unchanged, its functions prefixed (omr_fmu.h) */
 
 /* The measured and reference pose at the inputs, in the controller's real type. */
 typedef struct omr_poses {

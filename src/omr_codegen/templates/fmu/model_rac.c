@@ -7,6 +7,7 @@
 #include <math.h>
 
 #include "omr_fmu.h"
+#include "omr_rac.c" /* the generated controller, unchanged, its functions prefixed (omr_fmu.h) */
 
 #define OMR_R(vr) ((omr_real)r[OMR_VR_##vr])
 

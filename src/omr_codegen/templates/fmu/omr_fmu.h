@@ -35,6 +35,11 @@ typedef struct omr_model_data {
     double x[OMR_PLANT_NX]; /* [x, y, theta, vx, vy, omega] world frame, then phi1 .. phiN */
 } omr_model_data;
 #elif defined(OMR_MODEL_POFC)
+/* The generated controller's functions, compiled into model_pofc.c (which includes
+ * omr_pofc.c), carry the model's prefix too: two POFC FMUs link into one binary. */
+#define omr_pofc_init OMR_SYMBOL(pofc_init)
+#define omr_pofc_step OMR_SYMBOL(pofc_step)
+#define omr_pofc_disturbance OMR_SYMBOL(pofc_disturbance)
 #include "omr_pofc.h"
 typedef struct omr_model_data {
     omr_pofc ctrl;    /* the generated controller, unchanged */
@@ -42,6 +47,8 @@ typedef struct omr_model_data {
     long sample;      /* index of the next sample to execute */
 } omr_model_data;
 #elif defined(OMR_MODEL_RAC)
+#define omr_rac_init OMR_SYMBOL(rac_init) /* as for POFC: model_rac.c includes omr_rac.c */
+#define omr_rac_step OMR_SYMBOL(rac_step)
 #include "omr_rac.h"
 typedef struct omr_model_data {
     omr_rac ctrl;
