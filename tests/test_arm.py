@@ -250,8 +250,10 @@ def test_firmware_runs_on_the_emulated_board_like_the_x86_build(trees, example_t
     trajectory (example_input.csv, 10 s: 1001 samples). It boots from its own vector table
     (VTOR 0, where the board aliases flash at 0x08000000: the stack pointer and reset
     vector the core took are the image's, and .data was copied by its reset handler);
-    SysTick fires every T_s of emulated time (reload = 168 MHz x T_s, every sample
-    begins T_s after the one before, by TIM2); and the voltages it printed over
+    SysTick fires every T_s of emulated time (reload = 168 MHz x T_s; by TIM2, every
+    sample begins T_s after the one before to 5 us, the jitter of the instructions between
+    the tick and the hook and of TIM2's 1 us count, and on average over the 1000 periods
+    to 1e-6 T_s); and the voltages it printed over
     semihosting equal ``make run`` of the x86 single-precision build within 1e-4 u_max."""
     tree = trees["single"] if name == "paper" else example_trees[name]
     controller = load_controller()
@@ -268,7 +270,9 @@ def test_firmware_runs_on_the_emulated_board_like_the_x86_build(trees, example_t
     assert run.boot["systick_reload"] == round(target.QEMU_CORE_HZ * controller.T_s)
     began = run.samples[:, run.columns.index("t_board_us")]
     assert len(began) == len(x86) >= 1000
-    assert np.all(np.abs(np.diff(began) - 1e6 * controller.T_s) <= 1.0), np.unique(np.diff(began))
+    periods = np.diff(began)  # microseconds of emulated time, by TIM2
+    assert np.all(np.abs(periods - 1e6 * controller.T_s) <= 5.0), np.unique(periods)  # none lost or doubled
+    assert abs(np.mean(periods) - 1e6 * controller.T_s) <= 1e-6 * 1e6 * controller.T_s, np.mean(periods)
 
     motors = [c for c in run.columns if c.startswith("u")]
     assert len(motors) == (3 if name == "paper" else 4)

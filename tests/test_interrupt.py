@@ -152,7 +152,7 @@ def two_trees(tmp_path_factory):
         subprocess.run([sys.executable, "-m", "omr_codegen", "generate", "--robot", str(robot_file(tmp, L_0)),
                         "--out", str(out)], check=True, capture_output=True, timeout=600)
         trees[L_0] = {k: v for k, v in snapshot(out).items() if k != MANIFEST}
-    assert trees[0.175].keys() == trees[0.2].keys() and trees[0.175] != trees[0.2]
+    assert trees[0.175].keys() & trees[0.2].keys() and trees[0.175] != trees[0.2]  # the FMU directories differ
     return tmp, trees, (time.monotonic() - start) / 2
 
 
@@ -181,10 +181,9 @@ def test_a_signal_at_any_moment_leaves_each_file_old_or_new(two_trees, tmp_path,
             assert err.strip().splitlines() == ["omr-codegen: interrupted (no output file was left partial)"], err
         assert temporaries(out) == [], f"{sig.name} at {fraction:.0%} left temporaries"
     now = snapshot(out)
-    for name, digest in now.items():
-        if name in trees[0.175]:
-            assert digest in (trees[0.175][name], trees[0.2][name]), f"{name} partial ({sig.name}, {fraction:.0%})"
-    assert set(trees[0.175]) <= set(now), f"{sig.name} at {fraction:.0%} lost a file"
+    for name in trees[0.175].keys() | trees[0.2].keys():  # old or new: a file only one tree has may be absent
+        states = (trees[0.175].get(name), trees[0.2].get(name))
+        assert now.get(name) in states, f"{name} partial or lost ({sig.name}, {fraction:.0%})"
     assert (out / "notes.txt").read_text() == "the user's notes\n"
     # Whatever happened, the next run completes and leaves no temporary behind.
     subprocess.run([*base, str(robot_file(tmp, 0.175))], check=True, capture_output=True, timeout=600)

@@ -681,7 +681,7 @@ def test_a_normal_or_lognormal_without_bounds_is_untruncated_and_has_a_digest(tm
 distribution = "normal"
 mean = 0.0
 std = 0.1
-[parameters.v_roll]
+[parameters.tau_coulomb]  # the FMU takes any value >= 0: an untruncated log-normal stays in range
 distribution = "lognormal"
 median = 0.001
 sigma = 0.2
