@@ -1,8 +1,9 @@
 """Random FMI 2.0 call sequences against the FMUs, legal and illegal (issue 6).
 
 Each sequence drives one instance with calls drawn at random: in and out of order,
-unknown value references, NaN and huge inputs, zero, negative and NaN step sizes,
-parameters out of their bounds, FMU states taken from a second instance, reset
+unknown value references, NaN and huge inputs (beyond a controller's declared input
+range), zero, negative and NaN step sizes, parameters out of their bounds, FMU states
+taken from a second instance (refused: an instance accepts only its own), reset
 mid-run, unknown log categories, Model Exchange and serialisation calls. A Python
 mirror of the FMI 2.0 state machine (built from the same FmuSpec the C is rendered
 from) says which calls must succeed. Properties:
@@ -36,9 +37,8 @@ from omr_codegen.fmu import MAX_STEPS_PER_CALL, fmu_specs
 from omr_codegen.spec import load_controller, load_robot
 
 OK, ERROR = 0, 3
-TIME_RTOL = 1e-9  # omr_fmu.h's OMR_TIME_RTOL
+TIME_ULPS, TIME_RTOL = 4.0, 1e-6  # omr_fmu.h's OMR_TIME_ULPS and OMR_TIME_RTOL
 INST, INIT, STEP, TERM, FAIL = "instantiated", "initialization", "step", "terminated", "error"
-LIMIT = 1e6
 
 #: The calls a sequence draws from, and how often (state restores are rare so that most
 #: sequences can be replayed).
@@ -72,15 +72,22 @@ class Mirror:
         self.state, self.time, self.start = snap["state"], snap["time"], snap["start"]
         self.values, self.sample = dict(snap["values"]), snap["sample"]
 
+    def tol(self, t: float) -> float:
+        """omr_fmu.h's omr_time_tol at time t: 4 ulps, or 1e-6 of T_s (h_max for the plant)."""
+        unit = self.values["h_max" if self.spec.kind == "plant" else "T_s"]
+        return max(TIME_ULPS * math.ulp(max(abs(t), abs(self.start))), TIME_RTOL * unit)
+
     def time_cmp(self, a: float, b: float) -> int:
         """omr_fmu.h's omr_time_cmp: -1, 0 or +1 as a is before, at or after b."""
-        tol = TIME_RTOL * max(1.0, abs(self.start), abs(a), abs(b))
-        return -1 if a < b - tol else (1 if a > b + tol else 0)
+        tol = self.tol(max(abs(a), abs(b)))
+        da, db = a - self.start, b - self.start
+        return -1 if da < db - tol else (1 if da > db + tol else 0)
 
     def samples_in(self, t: float, h: float) -> int:
-        """How many controller samples a step over [t, t + h) executes."""
-        ts, k = self.values["T_s"], self.sample
-        while self.time_cmp(self.start + k * ts, t + h) < 0:
+        """How many controller samples a step over [t, t + h) executes (sample k at the
+        offset k T_s from the start, omr_sample_cmp)."""
+        ts, k, end = self.values["T_s"], self.sample, t + h
+        while end - self.start > k * ts + self.tol(end):
             k += 1
         return k - self.sample
 
@@ -92,15 +99,33 @@ class Mirror:
         for v in self.spec.variables:
             if v.causality != "parameter":
                 continue
-            x = self.values[v.name]
-            lo = -math.inf if v.minimum is None else v.minimum
-            hi = math.inf if v.maximum is None else v.maximum
-            if not math.isfinite(x) or (x <= lo if v.strict else x < lo) or x > hi:
+            if not in_bounds(v, self.values[v.name]):
                 return False
-        return True
+        return self.spec.kind != "plant" or self.layout_drivable()
 
-    def inputs_in_range(self) -> bool:
-        return all(abs(self.values[v.name]) <= LIMIT for v in self.spec.variables if v.causality == "input")
+    def layout_drivable(self) -> bool:
+        """model_plant.c's layout check (spec.check_layout's): the normalised wheel
+        Jacobian of the geometry parameters has rank 3."""
+        import numpy as np
+
+        count = len(self.spec.motors)
+        wheels = [[self.values[f"wheel{i}_{k}"] for k in ("x", "y", "heading", "roller")] for i in range(1, count + 1)]
+        reach = max(math.hypot(x, y) for x, y, _, _ in wheels) or 1.0
+        rows = []
+        for x, y, heading, roller in wheels:
+            tx = math.cos(heading) - math.tan(roller) * math.sin(heading)
+            ty = math.sin(heading) + math.tan(roller) * math.cos(heading)
+            row = np.array([tx, ty, (tx * -y + ty * x) / reach])
+            rows.append(row / np.linalg.norm(row))
+        sv = np.linalg.svd(np.array(rows), compute_uv=False)
+        return int((sv > 1e-9 * sv[0]).sum()) == 3
+
+
+def in_bounds(var, x: float) -> bool:
+    """Finite and within the variable's declared (inclusive) bounds."""
+    lo = -math.inf if var.minimum is None else var.minimum
+    hi = math.inf if var.maximum is None else var.maximum
+    return math.isfinite(x) and lo <= x <= hi
 
 
 def call(slave: Slave, fn, *args) -> int:
@@ -161,7 +186,7 @@ def one_sequence(fmu: Path, spec, rng: random.Random, length: int, donor_snapsho
                     vr = names.index(var.name)
                 value = random_value(rng, var) if var else 1.0
                 legal = mirror.state in (INST, INIT, STEP) and var is not None and (
-                    (var.causality == "input" and math.isfinite(value)) or
+                    (var.causality == "input" and in_bounds(var, value)) or
                     (var.causality == "parameter" and mirror.state in (INST, INIT)))
                 expect = OK if legal else ERROR
                 got = call(s, s.fmu.setReal, [vr], [value])
@@ -172,7 +197,7 @@ def one_sequence(fmu: Path, spec, rng: random.Random, length: int, donor_snapsho
                 vrs = [rng.randrange(len(names)) for _ in range(rng.randint(1, 4))]
                 if rng.random() < 0.1:
                     vrs.append(len(names) + 7)
-                legal = mirror.state in (INIT, STEP, TERM) and all(v < len(names) for v in vrs)
+                legal = mirror.state in (INIT, STEP, TERM, FAIL) and all(v < len(names) for v in vrs)
                 expect = OK if legal else ERROR
                 got = call(s, s.fmu.getReal, vrs)
                 args = (vrs,)
@@ -182,8 +207,8 @@ def one_sequence(fmu: Path, spec, rng: random.Random, length: int, donor_snapsho
                 legal = mirror.state == STEP and math.isfinite(h) and h > 0 and mirror.time_cmp(t, mirror.time) == 0
                 legal = legal and not mirror.too_many_substeps(h)  # refused, no effect
                 samples = mirror.samples_in(t, h) if legal and spec.kind != "plant" else 0
-                fails = samples > 0 and not mirror.inputs_in_range()
-                expect = OK if legal and not fails else ERROR
+                fails = False  # inputs beyond a controller's range are refused when set
+                expect = OK if legal else ERROR
                 got = call(s, s.fmu.doStep, t, h)
                 if legal and spec.kind == "plant" and got == ERROR and "non-finite" in s.messages[-1][1]:
                     # Valid but extreme parameters can make the fixed-step RK4 diverge:
@@ -198,7 +223,7 @@ def one_sequence(fmu: Path, spec, rng: random.Random, length: int, donor_snapsho
                     used_states = True  # this refusal changed the state: not replayable
                 args = (t, h)
             elif op == "terminate":
-                expect = OK if mirror.state in (INIT, STEP) else ERROR
+                expect = OK if mirror.state == STEP else ERROR
                 got = call(s, s.fmu.terminate)
                 if got == OK:
                     mirror.state = TERM
@@ -227,7 +252,7 @@ def one_sequence(fmu: Path, spec, rng: random.Random, length: int, donor_snapsho
                     continue
                 if state is None:
                     continue
-                expect = OK
+                expect = ERROR if op == "setdonor" else OK
                 got = call(s, s.fmu.setFMUstate, state)
                 if got == OK:
                     mirror.restore(snap)
@@ -338,10 +363,10 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args(argv)
     rng = random.Random(args.seed)
-    specs = {s.identifier: s for s in fmu_specs(load_robot(), load_controller())}
+    specs = {s.role: s for s in fmu_specs(load_robot(), load_controller())}
     summary = {"sequences": 0, "calls": 0, "refused": 0, "diverged": 0, "replays": 0, "cycles": 0}
     for identifier, spec in specs.items():
-        fmu = Path(args.build_dir) / f"{identifier}.fmu"
+        fmu = Path(args.build_dir) / f"{spec.identifier}.fmu"
         names = [v.name for v in spec.variables]
         host, state, snap = donor(fmu)
         snap["values"] = {v.name: v.start for v in spec.variables if v.start is not None}

@@ -301,7 +301,7 @@ BAD_SAMPLED = [  # (tables, the key refused, what the line says)
     (_table("k_b", 'same_as = "I_v"') + _table("I_v", 'same_as = "k_b"'), "parameters.k_b.same_as", "do not chain"),
     (_table("k_b", 'same_as = "m"') + _table("R_a", 'same_as = "k_b"'), "parameters.R_a.same_as", "do not chain"),
     (_table("k_b", 'same_as = "m"\n' + UNIFORM), "parameters.k_b.distribution", "nothing beside same_as"),
-    (_table("b_0", 'same_as = "tau_coulomb"'), "parameters.b_0.same_as", "keeps b_0 > 0"),  # tau_coulomb reaches 0
+    (_table("b_0", 'same_as = "tau_coulomb"'), "parameters.b_0.same_as", "keeps b_0 >= 1e-12 and <= 1e+12"),  # tau_coulomb reaches 0
 ]
 
 
@@ -686,7 +686,7 @@ def test_a_normal_or_lognormal_without_bounds_is_untruncated_and_has_a_digest(tm
 distribution = "normal"
 mean = 0.0
 std = 0.1
-[parameters.v_roll]
+[parameters.tau_coulomb]  # the FMU takes any value >= 0: an untruncated log-normal stays in range
 distribution = "lognormal"
 median = 0.001
 sigma = 0.2

@@ -1,14 +1,27 @@
 """The FMUs' specs: one :class:`FmuSpec` per FMU holds every variable's name, value
 reference, causality, unit, start value and bounds; ``modelDescription.xml``, the C
-``config.h`` and the co-simulation's port names all come from it."""
+``config.h`` and the co-simulation's port names all come from it.
+
+Model identifiers: ``omr_plant_<digest>``, ``omr_pofc_<f64|f32>_<digest>`` and
+``omr_rac_<f64|f32>_<digest>`` (:func:`model_identifier`), the digest the first 8 hex
+digits of SHA-256 over what the FMU is built from: the robot for the plant (it is double
+either way and takes no gains), the robot, the controller file and the precision for a
+controller. Two robots' (or gain sets', or precisions') FMUs therefore never share an
+identifier, so they link into one binary, and the name says a controller's precision.
+A digest rather than a name key in the robot file: it needs nothing from the user, and a
+name could not tell two gain sets or two edits of one robot apart. The identifier names
+the model; the GUID (from the inputs and every source) names the exact build.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import re
 from dataclasses import dataclass
 
+from omr_codegen.health import INPUT_LIMIT
 from omr_codegen.lower import plant_start_values
-from omr_codegen.spec import ControllerSpec, RobotSpec
+from omr_codegen.spec import ROBOT_RANGE, ControllerSpec, RobotSpec
 
 #: The port names the co-simulation connects (the variables below carry them).
 POSE = ["x", "y", "theta"]
@@ -38,7 +51,8 @@ ROBOT_UNITS = {"m": "kg", "I_v": "kg.m2", "r": "m", "I_0": "kg.m2", "k_t": "N.m/
 
 @dataclass(frozen=True)
 class Variable:
-    """One FMI scalar variable (all are Real). ``minimum`` is exclusive when ``strict``.
+    """One FMI scalar variable (all are Real). ``minimum`` and ``maximum`` are inclusive
+    (FMI's ``min`` and ``max``; None: unbounded).
 
     For an output, ``depends`` names the inputs it depends on directly at a communication
     point, and ``initial_depends`` the inputs and parameters it depends on in
@@ -51,7 +65,6 @@ class Variable:
     unit: str = ""
     start: float | None = None
     minimum: float | None = None
-    strict: bool = False
     maximum: float | None = None
     variability: str = "continuous"
     depends: tuple[str, ...] = ()
@@ -78,6 +91,12 @@ class FmuSpec:
     stop_time: float = 30.0
     step_size: float = 0.01
 
+    @property
+    def role(self) -> str:
+        """What the FMU is for, ``omr_plant``, ``omr_pofc`` or ``omr_rac``: the key the
+        build's ``{role: path}`` maps use, the same for every robot (the identifier is not)."""
+        return f"omr_{self.kind}"
+
     def vr(self, name: str) -> int:
         for i, v in enumerate(self.variables):
             if v.name == name:
@@ -98,9 +117,16 @@ class FmuSpec:
         return any(v.depends for v in self.variables)
 
 
+#: Bounds of a strictly positive parameter: the robot file's own range (FMI bounds are
+#: inclusive, so ``min="0.0"`` would admit the zero the FMU refuses).
+POSITIVE = ROBOT_RANGE
+
+
 def _param(name: str, start: float, unit: str, description: str, minimum: float | None = 0.0,
-           strict: bool = False, maximum: float | None = None) -> Variable:
-    return Variable(name, "parameter", description, unit, start, minimum, strict, maximum, "fixed")
+           maximum: float | None = None, positive: bool = False) -> Variable:
+    if positive:
+        minimum, maximum = POSITIVE[0], POSITIVE[1] if maximum is None else maximum
+    return Variable(name, "parameter", description, unit, start, minimum, maximum, "fixed")
 
 
 def is_motor(name: str) -> bool:
@@ -138,7 +164,7 @@ def plant_spec(robot: RobotSpec) -> FmuSpec:
     start = plant_start_values(robot)
     docs = {f.name: f.metadata["doc"] for f in fields(RobotSpec)}
     for name in RobotSpec.shared_names():
-        variables.append(_param(name, start[name], ROBOT_UNITS[name], docs[name], strict=True))
+        variables.append(_param(name, start[name], ROBOT_UNITS[name], docs[name], positive=True))
     for i in range(1, count + 1):
         variables += [
             _param(f"wheel{i}_x", start[f"wheel{i}_x"], "m", f"wheel {i}'s contact point, body x", None),
@@ -154,33 +180,41 @@ def plant_spec(robot: RobotSpec) -> FmuSpec:
         _param("theta0", 0.0, "rad", "initial heading", None),
         _param("tau_coulomb", 0.0, "N.m", "Coulomb friction torque at each motor shaft, "
                "-tau_coulomb phidot/sqrt(phidot^2 + omega_coulomb^2)"),
-        _param("omega_coulomb", 1.0, "rad/s", "motor-shaft speed that regularises the Coulomb friction sign", strict=True),
+        _param("omega_coulomb", 1.0, "rad/s", "motor-shaft speed that regularises the Coulomb friction sign",
+               positive=True),
         _param("c_roll", 0.0, "", "roller-floor rolling-resistance coefficient: force per normal load at each "
                "contact, opposing the contact point's velocity"),
-        _param("v_roll", 1e-3, "m/s", "contact speed that regularises the rolling-resistance direction", strict=True),
+        _param("v_roll", 1e-3, "m/s", "contact speed that regularises the rolling-resistance direction",
+               positive=True),
         _param("payload_mass", 0.0, "kg", "payload mass added at payload_time"),
         _param("payload_inertia", 0.0, "kg.m2", "payload moment of inertia about the centre, added at payload_time"),
         _param("payload_time", 0.0, "s", "time at which the payload is added", None),
-        _param("u_max", 24.0, "V", "motor voltage saturation", strict=True),
+        _param("u_max", 24.0, "V", "motor voltage saturation", positive=True),
         _param("u_deadband", 0.0, "V", "symmetric dead band of the motor drivers"),
         _param("drive_gain", 1.0, "", "the motor drivers' voltage gain: volts at the motor per volt commanded, "
                "after saturation and dead band (a battery off its nominal voltage; it multiplies eq. 1's B)",
                strict=True),
         _param("h_max", 1e-3, "s", f"largest internal RK4 step; a communication step needing more than "
-               f"{MAX_STEPS_PER_CALL} of them is refused", strict=True, maximum=1e-3),
+               f"{MAX_STEPS_PER_CALL} of them is refused", maximum=1e-3, positive=True),
     ]
-    return FmuSpec("omr_plant", f"{count}-wheeled omnidirectional robot, eq. 1 plus unmodeled effects (RK4)",
+    return FmuSpec(model_identifier("plant", robot), f"{count}-wheeled omnidirectional robot, eq. 1 plus unmodeled effects (RK4)",
                    "plant", tuple(variables), ("fmi2_glue.c", "model_plant.c"))
+
+
+def _input(name: str, description: str, unit: str) -> Variable:
+    """A controller input, bounded by the generated C's input limit (OMR_INPUT_LIMIT): a
+    value beyond it is refused when it is set, not at the step."""
+    return Variable(name, "input", description, unit, 0.0, minimum=-INPUT_LIMIT, maximum=INPUT_LIMIT)
 
 
 def _pose_inputs(suffix: str, what: str) -> list[Variable]:
     units = ("m", "m", "rad")
-    return [Variable(f"{n}{suffix}", "input", f"{what} {n}", u, 0.0) for n, u in zip(("x", "y", "theta"), units)]
+    return [_input(f"{n}{suffix}", f"{what} {n}", u) for n, u in zip(("x", "y", "theta"), units)]
 
 
-def pofc_spec(controller: ControllerSpec, count: int = 3) -> FmuSpec:
+def pofc_spec(controller: ControllerSpec, count: int = 3, identifier: str = "omr_pofc") -> FmuSpec:
     """The POFC controller FMU for ``count`` motors, sampled at T_s, outputs depending
-    directly on inputs."""
+    directly on inputs; ``identifier`` is its modelIdentifier (:func:`model_identifier`)."""
     variables = _pose_inputs("", "measured") + _pose_inputs("_d", "reference")
     inputs = tuple(v.name for v in variables)
     variables += [Variable(u, "output", f"voltage command of motor {u[1:]}", "V", depends=inputs,
@@ -189,19 +223,19 @@ def pofc_spec(controller: ControllerSpec, count: int = 3) -> FmuSpec:
                   for n in ("x", "y", "theta")]
     variables += [Variable("T_s", "local", "sample time (baked into the controller)", "s", controller.T_s,
                            variability="constant")]
-    return FmuSpec("omr_pofc", "Passivity-based output-feedback controller (POFC) with GPI observer", "pofc",
-                   tuple(variables), ("fmi2_glue.c", "model_pofc.c", "omr_pofc.c"),
+    return FmuSpec(identifier, "Passivity-based output-feedback controller (POFC) with GPI observer", "pofc",
+                   tuple(variables), ("fmi2_glue.c", "model_pofc.c"),
                    step_size=controller.T_s)
 
 
-def rac_spec(controller: ControllerSpec, count: int = 3) -> FmuSpec:
+def rac_spec(controller: ControllerSpec, count: int = 3, identifier: str = "omr_rac") -> FmuSpec:
     """The RAC baseline controller FMU (state feedback) for ``count`` motors."""
     variables = _pose_inputs("", "measured")
-    variables += [Variable(n, "input", d, u, 0.0) for n, u, d in (
+    variables += [_input(n, d, u) for n, u, d in (
         ("vx", "m/s", "measured x velocity"), ("vy", "m/s", "measured y velocity"),
         ("omega", "rad/s", "measured angular rate"))]
     variables += _pose_inputs("_d", "reference")
-    variables += [Variable(n, "input", d, u, 0.0) for n, u, d in (
+    variables += [_input(n, d, u) for n, u, d in (
         ("vx_d", "m/s", "reference x velocity"), ("vy_d", "m/s", "reference y velocity"),
         ("omega_d", "rad/s", "reference angular rate"), ("ax_d", "m/s2", "reference x acceleration"),
         ("ay_d", "m/s2", "reference y acceleration"), ("alpha_d", "rad/s2", "reference angular acceleration"))]
@@ -209,8 +243,8 @@ def rac_spec(controller: ControllerSpec, count: int = 3) -> FmuSpec:
     variables += [Variable(u, "output", f"voltage command of motor {u[1:]}", "V", depends=inputs,
                            initial_depends=inputs) for u in motor_names(count)]
     variables += [Variable("T_s", "local", "sample time", "s", controller.T_s, variability="constant")]
-    return FmuSpec("omr_rac", "Resolved acceleration control (RAC) on the nominal model", "rac",
-                   tuple(variables), ("fmi2_glue.c", "model_rac.c", "omr_rac.c"), step_size=controller.T_s)
+    return FmuSpec(identifier, "Resolved acceleration control (RAC) on the nominal model", "rac",
+                   tuple(variables), ("fmi2_glue.c", "model_rac.c"), step_size=controller.T_s)
 
 
 def function_prefix(identifier: str) -> str:
@@ -219,7 +253,22 @@ def function_prefix(identifier: str) -> str:
     return f"{identifier}_"
 
 
-def fmu_specs(robot: RobotSpec, controller: ControllerSpec) -> list[FmuSpec]:
-    """The plant, POFC and RAC FMUs of ``robot`` and ``controller``."""
+def model_identifier(kind: str, robot: RobotSpec, controller: ControllerSpec | None = None,
+                     precision: str = "double") -> str:
+    """The modelIdentifier of the ``kind`` FMU (``plant``, ``pofc`` or ``rac``): see the
+    module docstring. The plant's depends on ``robot`` only."""
+    if kind == "plant":
+        return f"omr_plant_{hashlib.sha256(f'plant:{robot.digest()}'.encode()).hexdigest()[:8]}"
+    if controller is None:
+        raise ValueError(f"the {kind} FMU's identifier needs the controller")
+    width = {"double": "f64", "single": "f32"}[precision]
+    blob = f"{kind}:{robot.digest()}:{controller.digest()}:{precision}"
+    return f"omr_{kind}_{width}_{hashlib.sha256(blob.encode()).hexdigest()[:8]}"
+
+
+def fmu_specs(robot: RobotSpec, controller: ControllerSpec, precision: str = "double") -> list[FmuSpec]:
+    """The plant, POFC and RAC FMUs of ``robot`` and ``controller`` with controllers in
+    ``precision``."""
     count = robot.wheel_count
-    return [plant_spec(robot), pofc_spec(controller, count), rac_spec(controller, count)]
+    return [plant_spec(robot), pofc_spec(controller, count, model_identifier("pofc", robot, controller, precision)),
+            rac_spec(controller, count, model_identifier("rac", robot, controller, precision))]

@@ -4,8 +4,17 @@
  * Model Exchange entry points (refused: these FMUs are Co-Simulation only).
  * Copied unchanged into every FMU's sources/; the model-specific part is model_<kind>.c.
  *
- * Memory: fmi2Instantiate allocates the instance; fmi2GetFMUstate allocates a snapshot
- * when given none (the standard's design), fmi2FreeFMUstate releases it.
+ * Memory: fmi2Instantiate allocates the instance (with its name); fmi2GetFMUstate
+ * allocates a snapshot when given none (the standard's design), fmi2FreeFMUstate
+ * releases it. The instance keeps a list of the snapshots it took and accepts only
+ * those, checked before a snapshot is touched: a snapshot freed already, or taken by
+ * another instance, is refused with fmi2Error and a log line, and fmi2FreeInstance
+ * frees the ones still live. A freed instance is gone: calling any function with it
+ * (fmi2FreeInstance too) is the caller's error, as FMI 2.0 has it. No guard inside
+ * freed memory can catch that (the check would read freed memory; gcc even drops a
+ * store there before free), and a process-wide registry of instances would need a lock
+ * on every call of every instance, which FMI lets masters call from several threads.
+ * The magic number only tells this model's instances from another model's.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -19,7 +28,7 @@
 
 
 typedef struct omr_snapshot {
-    unsigned long magic;
+    struct omr_snapshot *next; /* the instance's next live snapshot */
     omr_instance copy;
 } omr_snapshot;
 
@@ -123,14 +132,14 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                           "fmi2Instantiate: GUID %s does not match %s", fmuGUID ? fmuGUID : "(null)", OMR_MODEL_GUID);
         return NULL;
     }
-    m = (omr_instance *)calloc(1, sizeof *m);
+    m = (omr_instance *)calloc(1, sizeof *m + strlen(instanceName) + 1);
     if (!m) {
         functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
                           "fmi2Instantiate: out of memory");
         return NULL;
     }
     m->magic = OMR_MODEL_MAGIC;
-    strncpy(m->name, instanceName, sizeof m->name - 1);
+    m->name = strcpy((char *)(m + 1), instanceName);
     m->callbacks = *functions;
     m->logging_on = loggingOn;
     m->state = OMR_INSTANTIATED;
@@ -141,7 +150,11 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 void fmi2FreeInstance(fmi2Component c) {
     omr_instance *m = (omr_instance *)c;
     if (m && m->magic == OMR_MODEL_MAGIC) {
-        m->magic = 0;
+        while (m->snapshots) {
+            omr_snapshot *next = m->snapshots->next;
+            free(m->snapshots);
+            m->snapshots = next;
+        }
         free(m);
     }
 }
@@ -151,13 +164,27 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
     OMR_BEGIN(OMR_INSTANTIATED)
     (void)toleranceDefined;
     (void)tolerance;
-    if (!isfinite(startTime) || (stopTimeDefined && !(stopTime >= startTime))) {
-        omr_log(m, fmi2Error, "fmi2SetupExperiment: startTime = %g, stopTime = %g: expected finite, start <= stop",
-                startTime, stopTime);
+    if (!isfinite(startTime) || (stopTimeDefined && !(isfinite(stopTime) && stopTime >= startTime))) {
+        omr_log(m, fmi2Error, "fmi2SetupExperiment: startTime = %.17g, stopTime = %.17g: expected finite times, "
+                "start <= stop", startTime, stopTime);
         return fmi2Error;
     }
+#if defined(OMR_SAMPLED)
+    {
+        double limit = omr_time_limit(m);
+        if (!(fabs(startTime) < limit) || (stopTimeDefined && !(fabs(stopTime) < limit))) {
+            omr_log(m, fmi2Error, "fmi2SetupExperiment: %s = %.17g: expected a magnitude below %.17g s (beyond, a "
+                    "double resolves time more coarsely than 1e-4 T_s = %g s, and samples would move)",
+                    fabs(startTime) < limit ? "stopTime" : "startTime", fabs(startTime) < limit ? stopTime : startTime,
+                    limit, OMR_TIME_MAX_RTOL * m->r[OMR_VR_T_s]);
+            return fmi2Error;
+        }
+    }
+#endif
     m->start_time = startTime;
     m->time = startTime;
+    m->stop_defined = stopTimeDefined ? fmi2True : fmi2False;
+    m->stop_time = stopTimeDefined ? stopTime : 0.0;
     return fmi2OK;
 }
 
@@ -173,17 +200,17 @@ static fmi2Status omr_validate_parameters(omr_instance *m) {
     for (i = 0; i < OMR_NVR; ++i) {
         const omr_var *v = &omr_vars[i];
         double x = m->r[i];
-        int below = v->strict ? !(x > v->min) : !(x >= v->min);
         if (v->causality != OMR_PARAMETER) {
             continue;
         }
-        if (!isfinite(x) || below || x > v->max) {
-            if (isfinite(v->max)) {
-                omr_log(m, fmi2Error, "parameter %s = %g: expected a finite value %s %g and <= %g", v->name, x,
-                        v->strict ? ">" : ">=", v->min, v->max);
+        if (!isfinite(x) || x < v->min || x > v->max) {
+            if (isfinite(v->min) && isfinite(v->max)) {
+                omr_log(m, fmi2Error, "parameter %s = %g: expected a finite value from %g to %g", v->name, x, v->min,
+                        v->max);
+            } else if (isfinite(v->min)) {
+                omr_log(m, fmi2Error, "parameter %s = %g: expected a finite value >= %g", v->name, x, v->min);
             } else {
-                omr_log(m, fmi2Error, "parameter %s = %g: expected a finite value %s %g", v->name, x,
-                        v->strict ? ">" : ">=", v->min);
+                omr_log(m, fmi2Error, "parameter %s = %g: expected a finite value", v->name, x);
             }
             return fmi2Error;
         }
@@ -205,7 +232,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
-    OMR_BEGIN(OMR_INITIALIZATION | OMR_STEP_COMPLETE)
+    OMR_BEGIN(OMR_STEP_COMPLETE)
     omr_model_outputs(m);
     m->state = OMR_TERMINATED;
     return fmi2OK;
@@ -216,6 +243,8 @@ fmi2Status fmi2Reset(fmi2Component c) {
     m->state = OMR_INSTANTIATED;
     m->start_time = 0.0;
     m->time = 0.0;
+    m->stop_defined = fmi2False;
+    m->stop_time = 0.0;
     omr_set_start_values(m);
     return fmi2OK;
 }
@@ -241,7 +270,7 @@ static fmi2Status omr_check_vrs(omr_instance *m, const fmi2ValueReference vr[], 
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
     size_t i;
-    OMR_BEGIN(OMR_INITIALIZATION | OMR_STEP_COMPLETE | OMR_TERMINATED)
+    OMR_BEGIN(OMR_INITIALIZATION | OMR_STEP_COMPLETE | OMR_TERMINATED | OMR_ERROR)
     if (omr_check_vrs(m, vr, nvr, __func__) != fmi2OK) {
         return fmi2Error;
     }
@@ -249,7 +278,8 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         OMR_NOT_NULL(value)
     }
     /* Outputs are a function of the state and the inputs, computed on every read;
-     * after fmi2Terminate they keep the values they had then. */
+     * after fmi2Terminate they keep the values they had then, in the error state (for
+     * debugging, as FMI 2.0 allows) those of the last read before the error. */
     if (m->state & (OMR_INITIALIZATION | OMR_STEP_COMPLETE)) {
         omr_model_outputs(m);
     }
@@ -271,8 +301,13 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     for (i = 0; i < nvr; ++i) {
         const omr_var *v = &omr_vars[vr[i]];
         if (v->causality == OMR_INPUT) {
-            if (!isfinite(value[i])) {
-                omr_log(m, fmi2Error, "fmi2SetReal: input %s = %g: expected a finite value", v->name, value[i]);
+            if (!isfinite(value[i]) || value[i] < v->min || value[i] > v->max) {
+                if (isfinite(v->min) || isfinite(v->max)) {
+                    omr_log(m, fmi2Error, "fmi2SetReal: input %s = %g: expected a finite value from %g to %g", v->name,
+                            value[i], v->min, v->max);
+                } else {
+                    omr_log(m, fmi2Error, "fmi2SetReal: input %s = %g: expected a finite value", v->name, value[i]);
+                }
                 return fmi2Error;
             }
         } else if (v->causality == OMR_PARAMETER) {
@@ -331,13 +366,25 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 /* FMU state                                                                            */
 /* ------------------------------------------------------------------------------------ */
 
+/* Is s one of the live snapshots m took? Checked before s is touched. */
+static int omr_owns(const omr_instance *m, const omr_snapshot *s) {
+    const omr_snapshot *p;
+    for (p = m->snapshots; p; p = p->next) {
+        if (p == s) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     omr_snapshot *s;
     OMR_BEGIN(OMR_ANY_STATE)
     OMR_NOT_NULL(FMUstate)
     s = (omr_snapshot *)*FMUstate;
-    if (s && s->magic != OMR_MODEL_MAGIC) {
-        omr_log(m, fmi2Error, "fmi2GetFMUstate: *FMUstate is not a state of %s", OMR_MODEL_IDENTIFIER);
+    if (s && !omr_owns(m, s)) {
+        omr_log(m, fmi2Error, "fmi2GetFMUstate: *FMUstate is not a live state of this instance (freed, or "
+                "taken by another)");
         return fmi2Error;
     }
     if (!s) {
@@ -346,7 +393,8 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
             omr_log(m, fmi2Error, "fmi2GetFMUstate: out of memory");
             return fmi2Error;
         }
-        s->magic = OMR_MODEL_MAGIC;
+        s->next = m->snapshots;
+        m->snapshots = s;
     }
     s->copy = *m;
     *FMUstate = s;
@@ -358,32 +406,38 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     omr_instance keep;
     OMR_BEGIN(OMR_ANY_STATE)
     OMR_NOT_NULL(FMUstate)
-    if (s->magic != OMR_MODEL_MAGIC) {
-        omr_log(m, fmi2Error, "fmi2SetFMUstate: not a state of %s", OMR_MODEL_IDENTIFIER);
+    if (!omr_owns(m, s)) {
+        omr_log(m, fmi2Error, "fmi2SetFMUstate: FMUstate is not a live state of this instance (freed, or "
+                "taken by another)");
         return fmi2Error;
     }
-    /* The instance keeps its own identity; everything else comes from the snapshot. */
+    /* The instance keeps its own identity and snapshots; the rest comes from the snapshot. */
     keep = *m;
     *m = s->copy;
-    memcpy(m->name, keep.name, sizeof m->name);
+    m->name = keep.name;
     m->callbacks = keep.callbacks;
     m->logging_on = keep.logging_on;
+    m->snapshots = keep.snapshots;
     return fmi2OK;
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    omr_snapshot *s;
+    omr_snapshot *s, **link;
     OMR_BEGIN(OMR_ANY_STATE)
     OMR_NOT_NULL(FMUstate)
     s = (omr_snapshot *)*FMUstate;
-    if (s) {
-        if (s->magic != OMR_MODEL_MAGIC) {
-            omr_log(m, fmi2Error, "fmi2FreeFMUstate: not a state of %s", OMR_MODEL_IDENTIFIER);
-            return fmi2Error;
-        }
-        s->magic = 0;
-        free(s);
+    if (!s) {
+        return fmi2OK;
     }
+    for (link = &m->snapshots; *link && *link != s; link = &(*link)->next) {
+    }
+    if (!*link) {
+        omr_log(m, fmi2Error, "fmi2FreeFMUstate: *FMUstate is not a live state of this instance (freed already, "
+                "or taken by another)");
+        return fmi2Error;
+    }
+    *link = s->next;
+    free(s);
     *FMUstate = NULL;
     return fmi2OK;
 }
@@ -475,6 +529,19 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
                 communicationStepSize, currentCommunicationPoint);
         return fmi2Error;
     }
+    if (m->stop_defined && omr_time_cmp(m, currentCommunicationPoint + communicationStepSize, m->stop_time) > 0) {
+        omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g from %.17g ends after stopTime = %.17g",
+                communicationStepSize, currentCommunicationPoint, m->stop_time);
+        return fmi2Error;
+    }
+#if defined(OMR_SAMPLED)
+    if (!(fabs(currentCommunicationPoint + communicationStepSize) < omr_time_limit(m))) {
+        omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g from %.17g ends beyond %.17g s, where a double "
+                "resolves time more coarsely than 1e-4 T_s = %g s", communicationStepSize,
+                currentCommunicationPoint, omr_time_limit(m), OMR_TIME_MAX_RTOL * m->r[OMR_VR_T_s]);
+        return fmi2Error;
+    }
+#endif
     /* A refused step has no effect; a failed one leaves the instance in error state. */
     if (omr_model_check_step(m, currentCommunicationPoint, communicationStepSize) != fmi2OK) {
         return fmi2Error;
