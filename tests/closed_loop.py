@@ -3,7 +3,8 @@
 The co-simulation through FMPy runs the paper's 30 s and 90 s experiments; an hour of
 samples (360,000) needs the loop in one C program. This one compiles the generated
 ``omr_pofc.c`` with the plant's RK4 kernels (:func:`omr_codegen.lower.plant_kernels`, the
-same kernels the plant FMU runs, 10 substeps of 1 ms per sample) and records, per
+same kernels the plant FMU runs, 10 substeps of 1 ms per sample; always the kernel with
+the unmodeled effects, which with them off gives the same numbers as the FMU's eq. 1 kernel) and records, per
 sample, exactly what the controller saw and returned, so the ARM build can replay it.
 """
 
@@ -28,6 +29,7 @@ PROGRAM = r"""
 #include <stdlib.h>
 
 #include "omr_plant_constants.h"
+#include "omr_plant_inputs.h"
 #include "omr_plant_kernel.h"
 #include "omr_pofc.h"
 
@@ -42,7 +44,7 @@ int main(int argc, char **argv) {
     int s, substeps, wrap_inputs;
     double p[%(np)d], x[%(nx)d], h, flag = 0.0;
     double *q_d;
-    double c[omr_plant_constants_LEN_c];
+    double c[omr_plant_constants_LEN_c], held[omr_plant_inputs_LEN_d];
     omr_pofc ctl;
     if (!in || !out || !obs || fread(&n, sizeof n, 1, in) != 1 || fread(&stride, sizeof stride, 1, in) != 1 ||
         fread(&substeps, sizeof substeps, 1, in) != 1 || fread(&wrap_inputs, sizeof wrap_inputs, 1, in) != 1 ||
@@ -91,11 +93,19 @@ int main(int argc, char **argv) {
             rec[9 + i] = x[i];
         }
         fwrite(rec, sizeof rec, 1, out);
+        {
+            const double *arg[omr_plant_inputs_SZ_ARG];
+            double *res[omr_plant_inputs_SZ_RES], w[omr_plant_inputs_SZ_W + 1];
+            int iw[omr_plant_inputs_SZ_IW + 1];
+            arg[0] = ud; arg[1] = c;
+            res[0] = held;
+            omr_plant_inputs(arg, res, iw, w, 0);
+        }
         for (s = 0; s < substeps; ++s) {
             const double *arg[omr_plant_kernel_SZ_ARG];
             double *res[omr_plant_kernel_SZ_RES], x_next[%(nx)d], w[omr_plant_kernel_SZ_W + 1];
             int iw[omr_plant_kernel_SZ_IW + 1];
-            arg[0] = x; arg[1] = ud; arg[2] = c;
+            arg[0] = x; arg[1] = held;
             res[0] = x_next;
             omr_plant_kernel(arg, res, iw, w, 0);
             for (i = 0; i < %(nx)d; ++i) {
@@ -140,7 +150,7 @@ def build(controller_dir: Path, work: Path) -> Path:
     """Compile the closed-loop program against the generated controller in ``controller_dir``."""
     work.mkdir(parents=True, exist_ok=True)
     kernels = plant_kernels(plant_rk4(derive()))
-    for kernel in (kernels.constants, kernels.step):
+    for kernel in (kernels.constants, kernels.inputs, kernels.step):
         (work / f"{kernel.name()}.h").write_text(kernel_header(kernel, "closed-loop test"))
     (work / "closed_loop.c").write_text(PROGRAM % {"np": len(plant_parameters(3)), "nx": plant_state_size(3)})  # the paper robot
     exe = work / "closed_loop"

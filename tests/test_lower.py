@@ -78,28 +78,115 @@ def test_zoh_of_a_known_system():
     assert Gam[0][0] == pytest.approx((1 - np.exp(-0.2)) / 2, rel=1e-15)
 
 
-def test_the_split_plant_step_is_the_rk4_step(model):
-    """The plant FMU runs RK4 as a parameter-only part, once per FMU step, and the rest
-    per substep (lower.plant_kernels); together they must be the RK4 step, at states,
-    voltages (some beyond u_max and inside the dead band), parameters, payload flags
-    and substeps drawn at random."""
-    from omr_codegen.lower import plant_kernels, plant_parameters, plant_rk4, plant_start_values
+def _plant_points(n: int, seed: int = 7):
+    """Random plant states, voltages (some beyond u_max and inside the dead band),
+    parameters (every effect on), payload flags and substeps."""
+    from omr_codegen.lower import plant_parameters, plant_start_values
 
-    rk4 = plant_rk4(model)
-    split = plant_kernels(rk4)
-    assert split.constants.n_in() == 3 and split.step.n_in() == 3  # (p, payload_on, h) and (x, u, c)
-    assert split.step.n_instructions() < rk4.n_instructions()  # something was hoisted out of the substep
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(seed)
     names = plant_parameters(3)
     base = {**plant_start_values(load_robot()), "tau_coulomb": 0.004, "omega_coulomb": 1.0, "c_roll": 0.02,
             "v_roll": 1e-3, "payload_mass": 2.0, "payload_inertia": 0.05, "u_max": 12.0, "u_deadband": 0.3}
-    worst = 0.0
-    for i in range(200):
-        p = np.array([base.get(n, 0.1) for n in names]) * rng.uniform(0.8, 1.2, len(names))
+    for i in range(n):
+        p = np.array([base.get(name, 0.1) for name in names]) * rng.uniform(0.8, 1.2, len(names))
         x = rng.normal(size=9) * [1, 1, 3, 1, 1, 2, 50, 50, 50]
-        u = rng.uniform(-15, 15, 3)
-        flag, h = float(i % 2), rng.uniform(1e-4, 2e-3)
-        want = rk4(x, u, p, flag, h).full()
-        got = split.step(x, u, split.constants(p, flag, h)).full()
-        worst = max(worst, float(np.max(np.abs(got - want) / (1 + np.abs(want)))))
+        yield x, rng.uniform(-15, 15, 3), p, float(i % 2), rng.uniform(1e-4, 2e-3)
+
+
+def _relative(got, want) -> float:
+    got, want = np.asarray(got), np.asarray(want)
+    return float(np.max(np.abs(got - want) / (1 + np.abs(want))))
+
+
+def test_the_split_plant_step_is_the_rk4_step(model):
+    """The plant FMU runs RK4 as a parameter-only part (once per run), a part of the held
+    voltages (once per FMU step) and the rest per substep (lower.plant_kernels);
+    together they must be the RK4 step, at random points."""
+    from omr_codegen.lower import plant_kernels, plant_rk4
+
+    rk4 = plant_rk4(model)
+    split = plant_kernels(rk4)
+    assert [f.n_in() for f in (split.constants, split.inputs, split.step)] == [3, 2, 2]  # (p, on, h), (u, c), (x, d)
+    assert split.step.n_instructions() < rk4.n_instructions()  # something was hoisted out of the substep
+    worst = 0.0
+    for x, u, p, flag, h in _plant_points(200):
+        got = split.step(x, split.inputs(u, split.constants(p, flag, h)))
+        worst = max(worst, _relative(got, rk4(x, u, p, flag, h)))
     assert worst < 1e-13
+
+
+def test_the_factored_plant_is_the_direct_one(model):
+    """The factored right-hand side (M(0)^-1 multiplied into every parametric matrix)
+    is the direct one (M(0) a = rhs solved) to rounding, and its substep does far less
+    work once the parametric part is hoisted."""
+    from omr_codegen.lower import plant_kernels, plant_rk4
+
+    factored, direct = plant_rk4(model), plant_rk4(model, form="direct")
+    worst = max(_relative(factored(*point), direct(*point)) for point in _plant_points(200, seed=8))
+    assert worst < 1e-13
+    assert plant_kernels(factored).step.n_instructions() < 0.7 * plant_kernels(direct).step.n_instructions()
+    with pytest.raises(ValueError, match="form"):
+        plant_rk4(model, form="implicit")
+
+
+def test_the_eq1_substep_is_the_substep_with_the_effects_off(model):
+    """``step_eq1`` (taken by the FMU when tau_coulomb = c_roll = 0) gives the very
+    numbers of ``step`` there, without a square root; with either effect on it is
+    another function (it left those terms out)."""
+    from omr_codegen.lower import plant_kernels, plant_parameters, plant_rk4
+
+    split = plant_kernels(plant_rk4(model))
+    names = plant_parameters(3)
+    off = [names.index("tau_coulomb"), names.index("c_roll")]
+    for x, u, p, flag, h in _plant_points(100, seed=9):
+        p_off = p.copy()
+        p_off[off] = 0.0
+        d = split.inputs(u, split.constants(p_off, flag, h))
+        assert np.array_equal(split.step_eq1(x, d).full(), split.step(x, d).full())
+        d_on = split.inputs(u, split.constants(p, flag, h))
+        assert _relative(split.step_eq1(x, d_on), split.step(x, d_on)) > 1e-12
+    eq1_ops = {split.step_eq1.instruction_id(k) for k in range(split.step_eq1.n_instructions())}
+    step_ops = {split.step.instruction_id(k) for k in range(split.step.n_instructions())}
+    import casadi as ca
+
+    assert ca.OP_SQRT in step_ops and ca.OP_SQRT not in eq1_ops
+
+
+def test_the_factored_plant_tracks_todays_plant_on_the_circle(model):
+    """Accuracy unchanged: RAC (exact velocities) drives the circle's 30 s with its
+    Coulomb friction and rolling resistance, once on the FMU's kernels (factored, split)
+    and once on the direct plant the FMU ran before (M(0) a = rhs solved in every
+    stage): the poses and velocities agree to 1e-12 at every sample."""
+    from omr_codegen.lower import plant_kernels, plant_parameters, plant_rk4, plant_start_values
+    from omr_codegen.scenarios import load_scenario
+
+    robot, controller = load_robot(), load_controller()
+    scenario = load_scenario("circle")
+    rac = lowered_for(robot, controller).rac
+    values = {**plant_start_values(robot), "tau_coulomb": 0.0, "omega_coulomb": 1.0, "c_roll": 0.0, "v_roll": 1e-3,
+              "payload_mass": 0.0, "payload_inertia": 0.0, "u_max": controller.u_max, "u_deadband": 0.0,
+              **scenario.plant}
+    assert values["tau_coulomb"] > 0 and values["c_roll"] > 0  # the effects' kernel, not eq. 1's
+    p = [values[name] for name in plant_parameters(3)]
+    n, substeps = int(round(scenario.duration / controller.T_s)), 10
+    h = controller.T_s / substeps
+    t = np.arange(n) * controller.T_s
+    q_d, dq_d, ddq_d = scenario.reference(t)
+    split, direct = plant_kernels(plant_rk4(model)), plant_rk4(model, form="direct")
+    c = split.constants(p, 0.0, h)
+    x0 = np.array([scenario.initial["x0"], scenario.initial["y0"], scenario.initial["theta0"], 0, 0, 0, 0, 0, 0])
+    runs = []
+    for fast in (True, False):
+        x, record = x0.copy(), []
+        for k in range(n):
+            record.append(x[:6].copy())
+            u = rac(x[:3], x[3:6], q_d[:, k], dq_d[:, k], ddq_d[:, k])
+            d = split.inputs(u, c)
+            for _ in range(substeps):
+                x = (split.step(x, d) if fast else direct(x, u, p, 0.0, h)).full().ravel()
+        runs.append(np.array(record))
+    fast, slow = runs
+    print(f"largest difference: {np.max(np.abs(fast - slow)):.2e}")
+    assert np.max(np.abs(fast[:, :3] - slow[:, :3])) < 1e-12
+    assert np.max(np.abs(fast[:, 3:] - slow[:, 3:])) < 1e-12
+    assert np.ptp(fast[:, 0]) > 1.5 and np.ptp(fast[:, 1]) > 1.5  # it did go round (0.8 m radius)

@@ -372,11 +372,47 @@ def plant_parameters(count: int) -> tuple[str, ...]:
 NU = sp.symbols("nu_x nu_y nu_theta", real=True)
 
 
-def plant_acceleration(model: RobotModel) -> tuple[sp.Matrix, sp.Matrix, dict[str, sp.Symbol], sp.Symbol,
-                                                   tuple[sp.Symbol, ...]]:
-    """The plant's equations in the body frame, ``M(0) nudot_rel = rhs`` with
-    ``qdd = T(theta) M(0)^-1 rhs``: eq. 1 on the generic geometry of ``model``'s wheel
-    count plus the unmodeled effects.
+@dataclass(frozen=True)
+class PlantTerms:
+    """The plant's body-frame equations term by term (:func:`plant_terms`), on
+    :data:`NU`, the geometry symbols, ``symbols``, ``payload_on`` and ``u_eff``:
+
+        M0 a = B0 u_eff - CD0(nu) nu + (W0^T tau_c + sum_i J0_i^T F_i) / p2,
+
+    ``qdd = T(theta) a``, with the Coulomb torques ``tau_c = -tau_coulomb phidot /
+    sqrt(phidot^2 + omega_coulomb^2)`` at ``phidot = W0 nu`` and the rolling resistance
+    ``F_i = -c_roll normal v_i / sqrt(v_i . v_i + v_roll^2)`` at ``v_i = J0_i nu``.
+    ``CD0`` is ``C + D`` at ``qdot = nu`` (so ``CD0 nu`` is a polynomial in :data:`NU`);
+    every matrix is at ``theta = 0``, and only ``M0`` and ``normal`` carry the payload.
+    """
+
+    M0: sp.Matrix
+    B0: sp.Matrix
+    CD0: sp.Matrix
+    W0: sp.Matrix
+    J0: tuple[sp.Matrix, ...]
+    p2: sp.Expr
+    normal: sp.Expr
+    symbols: dict[str, sp.Symbol]
+    payload_on: sp.Symbol
+    u_eff: tuple[sp.Symbol, ...]
+
+    def rhs(self) -> sp.Matrix:
+        """The right-hand side of ``M0 a = rhs``, summed (:func:`plant_acceleration`)."""
+        sym, nu = self.symbols, sp.Matrix(NU)
+        phidot = self.W0 * nu
+        tau_c = sp.Matrix([-sym["tau_coulomb"] * w / sp.sqrt(w**2 + sym["omega_coulomb"] ** 2) for w in phidot])
+        forces = self.W0.T * tau_c
+        for J0 in self.J0:
+            v = J0 * nu
+            speed = sp.sqrt(v.dot(v) + sym["v_roll"] ** 2)
+            forces += J0.T * (-sym["c_roll"] * self.normal / speed * v)
+        return self.B0 * sp.Matrix(self.u_eff) - self.CD0 * nu + forces / self.p2
+
+
+def plant_terms(model: RobotModel) -> PlantTerms:
+    """The plant's equations in the body frame, term by term (:class:`PlantTerms`):
+    eq. 1 on the generic geometry of ``model``'s wheel count plus the unmodeled effects.
 
     Every matrix of the derived model turns with the body, ``X(theta) = T X(0) T^T``
     (``B = T B(0)``; checked here, identically in the geometry, and proven for the
@@ -395,9 +431,7 @@ def plant_acceleration(model: RobotModel) -> tuple[sp.Matrix, sp.Matrix, dict[st
       the body's centre; a real robot's off-centre load is a study's business);
     - the payload: ``m -> m + payload_mass``, ``I_v -> I_v + payload_inertia`` when on.
 
-    Returns ``(M(0), rhs, symbols, payload_on, u_eff)`` over :data:`NU`, the geometry
-    symbols (:func:`~omr_codegen.model.geometry_symbols`) and ``symbols``. Raises
-    :class:`ModelError` if a matrix of the model does not turn with the body.
+    Raises :class:`ModelError` if a matrix of the model does not turn with the body.
     """
     from omr_codegen.errors import ModelError
     from omr_codegen.passivity import rotates_with_body
@@ -416,37 +450,58 @@ def plant_acceleration(model: RobotModel) -> tuple[sp.Matrix, sp.Matrix, dict[st
     at_0 = {Q[2]: 0}
     body = {dq: nu for dq, nu in zip(DQ, NU)}
     grow = {PARAMS["m"]: m_eff, PARAMS["I_v"]: I_eff}
-    M0 = generic.M.subs(at_0).subs(grow)
-    nu = sp.Matrix(NU)
-    W0 = generic.wheel_map.subs(at_0)
-    phidot = W0 * nu
-    tau_c = sp.Matrix([-sym["tau_coulomb"] * w / sp.sqrt(w**2 + sym["omega_coulomb"] ** 2) for w in phidot])
-    forces = W0.T * tau_c
-    normal = m_eff * GRAVITY / count
-    for J in generic.contact_jacobians:
-        J0 = J.subs(at_0)
-        v = J0 * nu
-        speed = sp.sqrt(v.dot(v) + sym["v_roll"] ** 2)
-        forces += J0.T * (-sym["c_roll"] * normal / speed * v)
     CD0 = (generic.C + generic.D).subs(at_0).subs(body)
-    rhs = generic.B.subs(at_0) * sp.Matrix(u_eff) - CD0 * nu + forces / generic.p2
-    return M0.applyfunc(sp.expand), rhs, sym, on, u_eff
+    return PlantTerms(
+        M0=generic.M.subs(at_0).subs(grow).applyfunc(sp.expand), B0=generic.B.subs(at_0),
+        CD0=CD0, W0=generic.wheel_map.subs(at_0),
+        J0=tuple(J.subs(at_0) for J in generic.contact_jacobians), p2=generic.p2,
+        normal=m_eff * GRAVITY / count, symbols=sym, payload_on=on, u_eff=u_eff)
 
 
-def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs") -> ca.Function:
+def plant_acceleration(model: RobotModel) -> tuple[sp.Matrix, sp.Matrix, dict[str, sp.Symbol], sp.Symbol,
+                                                   tuple[sp.Symbol, ...]]:
+    """The plant's equations in the body frame, ``M(0) nudot_rel = rhs`` with
+    ``qdd = T(theta) M(0)^-1 rhs`` (:func:`plant_terms`, summed).
+
+    Returns ``(M(0), rhs, symbols, payload_on, u_eff)`` over :data:`NU`, the geometry
+    symbols (:func:`~omr_codegen.model.geometry_symbols`) and ``symbols``. Raises
+    :class:`ModelError` if a matrix of the model does not turn with the body.
+    """
+    terms = plant_terms(model)
+    return terms.M0, terms.rhs(), terms.symbols, terms.payload_on, terms.u_eff
+
+
+#: The plant's two formulations of the same equations (:func:`plant_rhs`).
+PLANT_FORMS = ("factored", "direct")
+
+
+def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs", form: str = "factored") -> ca.Function:
     """The plant's right-hand side ``(x[6+N], u[N], p[NP], payload_on) -> xdot[6+N]``.
 
     ``x = [x, y, theta, vx, vy, omega, phi1 .. phiN]`` (world frame; ``phi_i`` the
     true angle of motor shaft i, integrated from ``phidot = W(theta) qdot``, which
     feeds back into nothing: the pose evolves exactly as without it), ``p`` ordered as
     :func:`plant_parameters`. The voltages ``u`` are saturated to ``u_max`` and passed
-    through the dead band ``u_deadband`` first; ``M(0) a = rhs`` is solved at run time
-    in the body frame (:func:`plant_acceleration`), so the true robot's geometry and
-    parameters are inputs, never baked in.
+    through the dead band ``u_deadband`` first; the true robot's geometry and
+    parameters are inputs, never baked in. ``form`` (:data:`PLANT_FORMS`) is how
+    ``M(0) a = rhs`` (:class:`PlantTerms`) becomes code, the same equations either way:
+
+    - ``"factored"`` (the FMU's): every matrix multiplied through by ``M(0)^-1`` first,
+      ``a = K_B u_eff - sum_j G_j m_j(nu) + K_W tau_c / p2 + sum_i K_i F_i / p2`` with
+      ``K_B = M(0)^-1 B0``, ``G_j = M(0)^-1`` times the coefficient of the monomial
+      ``m_j(nu)`` of ``CD0(nu) nu``, ``K_W = M(0)^-1 W0^T``, ``K_i = M(0)^-1 J0_i^T``:
+      these depend on the parameters only, so :func:`plant_kernels` computes them once
+      per run, and a substep does no solve and one division per wheel and effect (each
+      effect's scale over its regularised norm);
+    - ``"direct"``: ``M(0) a = rhs`` solved as written, the expanded SymPy ``rhs`` put in
+      (the plant before the factored form; the tests compare the two).
     """
     from omr_codegen.model import geometry_symbols
 
-    M0, rhs, sym, on, u_eff = plant_acceleration(model)
+    if form not in PLANT_FORMS:
+        raise ValueError(f"form: {form!r}, expected one of {PLANT_FORMS}")
+    terms = plant_terms(model)
+    sym, on, u_eff = terms.symbols, terms.payload_on, terms.u_eff
     count = len(u_eff)
     names = plant_parameters(count)
     x, u = ca.SX.sym("x", plant_state_size(count)), ca.SX.sym("u", count)
@@ -462,15 +517,57 @@ def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs") -> ca.Function:
         geometry_vals += [pv[f"wheel{i}_x"], pv[f"wheel{i}_y"], *traction_direction(h, rho, ca.cos, ca.sin, ca.tan)]
     sc = (ca.sin(x[2]), ca.cos(x[2]))
     nu = to_body(sc, x[3:6])
-    symbols = [*NU, *u_eff, on, *sym.values(), *geometry_syms]
-    values = [nu[0], nu[1], nu[2], *u_db, flag, *[pv[n] for n in sym], *geometry_vals]
-    M_sx = ca.reshape(to_casadi(sp.Matrix(list(M0.T)), symbols, values), 3, 3)
-    qdd = to_world(sc, ca.solve(M_sx, to_casadi(rhs, symbols, values)))
+    param_syms = [on, *sym.values(), *geometry_syms]
+    param_vals = [flag, *[pv[n] for n in sym], *geometry_vals]
+
+    def matrix(mat: sp.Matrix, symbols: list, values: list) -> ca.SX:
+        return ca.reshape(to_casadi(sp.Matrix(list(mat.T)), symbols, values), mat.rows, mat.cols)
+
+    M_sx = matrix(terms.M0, param_syms, param_vals)
+    W0 = matrix(terms.W0, param_syms, param_vals)
+    phidot = ca.mtimes(W0, nu)
+    if form == "direct":
+        symbols, values = [*NU, *u_eff, *param_syms], [nu[0], nu[1], nu[2], *u_db, *param_vals]
+        a = ca.solve(M_sx, to_casadi(terms.rhs(), symbols, values))
+    else:
+        # the polynomial CD0(nu) nu as coefficient vectors G_j of its monomials m_j(nu)
+        polys = [sp.Poly(sp.expand(e), *NU) for e in terms.CD0 * sp.Matrix(NU)]
+        monomials = sorted({m for poly in polys for m in poly.monoms()}, reverse=True)
+        coefs = sp.Matrix([[poly.coeff_monomial(m) for m in monomials] for poly in polys])
+        columns = [terms.B0, coefs, terms.W0.T, *[J.T for J in terms.J0]]
+        K = ca.solve(M_sx, matrix(sp.Matrix.hstack(*columns), param_syms, param_vals))
+        pe = {n: pv[n] for n in sym}
+        p2 = to_casadi(sp.Matrix([terms.p2]), param_syms, param_vals)
+        normal = to_casadi(sp.Matrix([terms.normal]), param_syms, param_vals)
+        at = 0
+        K_B, at = K[:, at:at + count], at + count
+        G, at = K[:, at:at + len(monomials)], at + len(monomials)
+        K_W, at = K[:, at:at + count], at + count
+        a = ca.mtimes(K_B, ca.vertcat(*u_db))
+        a -= ca.mtimes(G, ca.vertcat(*[_monomial(nu, powers) for powers in monomials]))
+        # each effect's scale divided by its regularised norm: one division a wheel and effect
+        coulomb = -pe["tau_coulomb"] / p2
+        s_c = ca.vertcat(*[phidot[i] * (coulomb / ca.sqrt(phidot[i] ** 2 + pe["omega_coulomb"] ** 2))
+                           for i in range(count)])
+        a += ca.mtimes(K_W, s_c)
+        rolling = -pe["c_roll"] * normal / p2
+        for J0 in terms.J0:
+            K_i, at = K[:, at:at + 2], at + 2
+            v = ca.mtimes(matrix(J0, param_syms, param_vals), nu)
+            a += ca.mtimes(K_i, v * (rolling / ca.sqrt(ca.dot(v, v) + pe["v_roll"] ** 2)))
+    qdd = to_world(sc, a)
     # phidot = W(theta) qdot = W(0) nu: the wheel map turns with the body too
-    W0 = generic_wheel_map(model).subs(Q[2], 0)
-    phidot = ca.mtimes(ca.reshape(to_casadi(sp.Matrix(list(W0.T)), symbols, values), count, 3), nu)
     xdot = ca.cse(ca.vertcat(x[3:6], qdd, phidot))
     return ca.Function(name, [x, u, p, flag], [xdot], ["x", "u", "p", "payload_on"], ["xdot"])
+
+
+def _monomial(v: ca.SX, powers: tuple[int, ...]) -> ca.SX:
+    """``prod_i v[i] ** powers[i]`` as plain products (1 for no factor)."""
+    out = None
+    for i, k in enumerate(powers):
+        for _ in range(k):
+            out = v[i] if out is None else out * v[i]
+    return ca.SX(1) if out is None else out
 
 
 def generic_wheel_map(model: RobotModel) -> sp.Matrix:
@@ -485,10 +582,10 @@ def plant_state_size(count: int) -> int:
     return 6 + count
 
 
-def plant_rk4(model: RobotModel, name: str = "omr_plant_kernel") -> ca.Function:
-    """One classical RK4 step of :func:`plant_rhs` with ``u`` held:
+def plant_rk4(model: RobotModel, name: str = "omr_plant_kernel", form: str = "factored") -> ca.Function:
+    """One classical RK4 step of :func:`plant_rhs` (of ``form``) with ``u`` held:
     ``(x[6+N], u[N], p[NP], payload_on, h) -> x_next[6+N]``."""
-    xdot = plant_rhs(model)
+    xdot = plant_rhs(model, form=form)
     count, n_p = xdot.size1_in(1), xdot.size1_in(2)
     x, u = ca.SX.sym("x", plant_state_size(count)), ca.SX.sym("u", count)
     p, flag, h = ca.SX.sym("p", n_p), ca.SX.sym("payload_on"), ca.SX.sym("h")
@@ -502,22 +599,37 @@ def plant_rk4(model: RobotModel, name: str = "omr_plant_kernel") -> ca.Function:
 
 @dataclass(frozen=True)
 class PlantKernels:
-    """The plant's RK4 step (:func:`plant_rk4`) in two parts, so a substep does not redo
-    what only the parameters decide (the mass matrix's factorisation, the wheel
-    geometry's trigonometry, the normal loads):
+    """The plant's RK4 step (:func:`plant_rk4`) in three parts, by how often their
+    inputs change, so a substep does not redo what the parameters or the held voltages
+    decide (the factored mass matrix, the wheel geometry's trigonometry, the normal
+    loads; the saturated voltages and their accelerations):
 
     - ``constants(p[NP], payload_on, h) -> c[NC]``: every purely parametric
-      subexpression of the step, evaluated once per piece of the FMU step (where the
-      payload flag and the substep are constant);
-    - ``step(x[6+N], u[N], c[NC]) -> x_next[6+N]``: the rest, once per substep.
+      subexpression of the step, evaluated once per run and piece of constant payload
+      flag and substep (the plant FMU keeps it until one of them changes);
+    - ``inputs(u[N], c[NC]) -> d[ND]``: every subexpression of the voltages and ``c``
+      alone, once per communication step (the voltages are held over it);
+    - ``step(x[6+N], d[ND]) -> x_next[6+N]``: the rest, once per substep;
+    - ``step_eq1(x[6+N], d[ND]) -> x_next[6+N]``: ``step`` with the entries of ``d``
+      that vanish when ``tau_coulomb`` and ``c_roll`` are 0 put in as 0 (eq. 1 alone: no
+      regularised norms, no square roots), for the plant FMU to take when both are.
+      It is ``step`` with the terms that are exactly zero left out, so it gives the
+      same numbers.
 
-    ``step(x, u, constants(p, on, h))`` is ``plant_rk4(x, u, p, on, h)`` to rounding
-    (the same operations on the same numbers, grouped by CasADi's
+    ``step(x, inputs(u, constants(p, on, h)))`` is ``plant_rk4(x, u, p, on, h)`` to
+    rounding (the same operations on the same numbers, grouped by CasADi's
     ``extract_parametric``).
     """
 
     constants: ca.Function
+    inputs: ca.Function
     step: ca.Function
+    step_eq1: ca.Function
+
+
+#: The plant parameters whose zero turns an unmodeled effect off entirely (the Coulomb
+#: friction and the rolling resistance: :attr:`PlantKernels.step_eq1`).
+EFFECT_SCALES = ("tau_coulomb", "c_roll")
 
 
 def plant_kernels(rk4: ca.Function) -> PlantKernels:
@@ -528,8 +640,20 @@ def plant_kernels(rk4: ca.Function) -> PlantKernels:
     c = ca.vertcat(*extracted)
     constants = ca.Function("omr_plant_constants", [p, flag, h], [ca.vertcat(*parametric)],
                             ["p", "payload_on", "h"], ["c"])
-    step = ca.Function("omr_plant_kernel", [x, u, c], [ca.cse(expr)], ["x", "u", "c"], ["x_next"])
-    return PlantKernels(constants, step)
+    expr, extracted, held = ca.extract_parametric(expr, ca.vertcat(u, c), {"extract_trivial": True, "prefix": "d_"})
+    d = ca.vertcat(*extracted)
+    inputs = ca.Function("omr_plant_inputs", [u, c], [ca.cse(ca.vertcat(*held))], ["u", "c"], ["d"])
+    step = ca.Function("omr_plant_kernel", [x, d], [ca.cse(expr)], ["x", "d"], ["x_next"])
+    # the entries of d that are identically zero with the effects off
+    names = plant_parameters(rk4.size1_in(1))
+    scales = ca.vertcat(*[p[names.index(n)] for n in EFFECT_SCALES])
+    held_off = ca.substitute(inputs(u, constants(p, flag, h)), scales, ca.DM.zeros(len(EFFECT_SCALES)))
+    vanish = [j for j in range(held_off.numel()) if ca.is_equal(ca.simplify(held_off[j]), 0)]
+    if not vanish:
+        raise ValueError("no entry of the plant's held part vanishes with the effects off")
+    eq1 = ca.substitute(expr, ca.vertcat(*[d[j] for j in vanish]), ca.DM.zeros(len(vanish)))
+    step_eq1 = ca.Function("omr_plant_kernel_eq1", [x, d], [ca.cse(eq1)], ["x", "d"], ["x_next"])
+    return PlantKernels(constants, inputs, step, step_eq1)
 
 
 def plant_start_values(robot: RobotSpec) -> dict[str, float]:

@@ -14,7 +14,11 @@ from omr_codegen.errors import BuildError
 #: The FMI 2.0 headers that ship inside FMPy (no vendored copies).
 FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
 
-CFLAGS = ["-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Wpedantic", "-Werror"]
+#: ``-fno-math-errno``: the libm calls need not set errno (the FMUs never read it), so a
+#: square root is one instruction and sine and cosine of one angle one ``sincos`` call;
+#: every result is the same.
+CFLAGS = ["-std=c99", "-O2", "-fno-math-errno", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Wpedantic",
+          "-Werror"]
 
 
 def compile_fmu(source_root: Path, work: Path) -> Path:

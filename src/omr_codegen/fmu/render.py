@@ -13,7 +13,7 @@ from omr_codegen import __version__
 from omr_codegen.emit import c_comment, environment, kernel_header, provenance, render_controller
 from omr_codegen.fmu.spec import MAX_STEPS_PER_CALL, UNITS, FmuSpec, fmu_specs, shaft_names
 from omr_codegen.fsutil import write_text
-from omr_codegen.lower import Lowered, plant_parameters, plant_state_size
+from omr_codegen.lower import Lowered, PlantKernels, plant_parameters, plant_state_size
 
 #: Files of the invariant FMI runtime, copied unchanged into every FMU's sources.
 RUNTIME = ("fmi2_glue.c", "omr_fmu.h")
@@ -33,7 +33,8 @@ def _guid(spec: FmuSpec, digest: str, sources: dict[str, str]) -> str:
     return "{" + str(uuid.UUID(bytes=h.digest()[:16])) + "}"
 
 
-def _context(spec: FmuSpec, guid: str, digest: str, template: str) -> dict[str, object]:
+def _context(spec: FmuSpec, guid: str, digest: str, template: str,
+             plant: PlantKernels | None) -> dict[str, object]:
     rows = []
     for i, v in enumerate(spec.variables):
         rows.append({
@@ -60,6 +61,8 @@ def _context(spec: FmuSpec, guid: str, digest: str, template: str) -> dict[str, 
         "motor_vrs": [spec.vr(n) for n in spec.motors],
         "plant_param_vrs": [spec.vr(n) for n in plant_parameters(len(spec.motors))] if spec.kind == "plant" else [],
         "plant_nx": plant_state_size(len(spec.motors)) if spec.kind == "plant" else 0,
+        "plant_nc": plant.constants.size1_out(0) if spec.kind == "plant" else 0,
+        "plant_nd": plant.inputs.size1_out(0) if spec.kind == "plant" else 0,
         "shaft_vrs": [spec.vr(n) for n in shaft_names(len(spec.motors))] if spec.kind == "plant" else [],
         "magic": int(guid.strip("{}").replace("-", "")[:8], 16),
     }
@@ -81,10 +84,10 @@ def render_fmu_sources(lowered: Lowered, out: Path, digest: str, only: tuple[str
         controller_dir = out / "_controller"
         render_controller(lowered, controller_dir, digest, example_input="")
     if any(spec.kind == "plant" for spec in specs):
-        for kernel in (lowered.plant.constants, lowered.plant.step):
+        for kernel in (lowered.plant.constants, lowered.plant.inputs, lowered.plant.step, lowered.plant.step_eq1):
             write_text(out / "_plant" / f"{kernel.name()}.h", kernel_header(kernel, digest))
     copies = {
-        "plant": [out / "_plant" / "omr_plant_constants.h", out / "_plant" / "omr_plant_kernel.h"],
+        "plant": [out / "_plant" / f"omr_plant_{part}.h" for part in ("constants", "inputs", "kernel", "kernel_eq1")],
         "pofc": [controller_dir / f for f in ("omr_pofc.c", "omr_pofc.h", "omr_real.h", "omr_status.h")],
         "rac": [controller_dir / f for f in ("omr_rac.c", "omr_rac.h", "omr_real.h", "omr_status.h")],
     }
@@ -103,7 +106,8 @@ def render_fmu_sources(lowered: Lowered, out: Path, digest: str, only: tuple[str
         for template, target in (("fmu/config.h.jinja", src / "config.h"),
                                  ("fmu/buildDescription.xml.jinja", src / "buildDescription.xml"),
                                  ("fmu/modelDescription.xml.jinja", root / "modelDescription.xml")):
-            write_text(target, env.get_template(template).render(**_context(spec, guid, digest, template)))
+            context = _context(spec, guid, digest, template, lowered.plant if spec.kind == "plant" else None)
+            write_text(target, env.get_template(template).render(**context))
         written += [str(p.relative_to(out)) for p in sorted(root.rglob("*")) if p.is_file()]
     if own_controller:
         shutil.rmtree(controller_dir)

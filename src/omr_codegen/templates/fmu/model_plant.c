@@ -19,10 +19,16 @@
 #if defined(__clang__)
 #pragma clang diagnostic ignored "-Wfloat-conversion"
 #endif
-#include "omr_plant_constants.h" /* static: these two define no symbol of their own */
+#include "omr_plant_constants.h" /* static: these four define no symbol of their own */
+#include "omr_plant_inputs.h"
 #include "omr_plant_kernel.h"
+#include "omr_plant_kernel_eq1.h"
 #if defined(__GNUC__)
 #pragma GCC diagnostic pop
+#endif
+
+#if omr_plant_constants_LEN_c != OMR_PLANT_NC || omr_plant_inputs_LEN_d != OMR_PLANT_ND
+#error "config.h's OMR_PLANT_NC / OMR_PLANT_ND differ from the plant kernels'"
 #endif
 
 void omr_model_reset(omr_instance *m) {
@@ -30,6 +36,7 @@ void omr_model_reset(omr_instance *m) {
     for (i = 0; i < OMR_PLANT_NX; ++i) {
         m->data.x[i] = 0.0;
     }
+    m->data.c_valid = 0;
 }
 
 fmi2Status omr_model_start(omr_instance *m) {
@@ -40,6 +47,7 @@ fmi2Status omr_model_start(omr_instance *m) {
     for (i = 3; i < OMR_PLANT_NX; ++i) {
         m->data.x[i] = 0.0; /* at rest, every shaft angle 0 */
     }
+    m->data.c_valid = 0; /* the parameters are fixed from here on */
     return fmi2OK;
 }
 
@@ -116,38 +124,60 @@ fmi2Status omr_model_check_step(omr_instance *m, double t, double h) {
     return fmi2OK;
 }
 
+/* The work arrays of the four plant kernels, sized for the largest. */
+#define OMR_MAX(a, b) ((a) > (b) ? (a) : (b))
+#define OMR_MAX4(a, b, c, d) OMR_MAX(OMR_MAX(a, b), OMR_MAX(c, d))
+#define OMR_PLANT_SZ(kind) OMR_MAX4(omr_plant_constants_SZ_##kind, omr_plant_inputs_SZ_##kind, \
+                                    omr_plant_kernel_SZ_##kind, omr_plant_kernel_eq1_SZ_##kind)
+
 /* Integrate n substeps of d / n with the payload flag fixed; nonzero if the state
  * became non-finite. The step's parameter-only part (omr_plant_constants) is evaluated
- * once here, the rest (omr_plant_kernel) once per substep. */
-static int omr_plant_integrate(omr_instance *m, const double p[OMR_PLANT_NP], double d, double on, long n) {
-    const double *arg[omr_plant_constants_SZ_ARG > omr_plant_kernel_SZ_ARG ? omr_plant_constants_SZ_ARG
-                                                                           : omr_plant_kernel_SZ_ARG];
-    double *res[omr_plant_constants_SZ_RES > omr_plant_kernel_SZ_RES ? omr_plant_constants_SZ_RES
-                                                                     : omr_plant_kernel_SZ_RES];
-    int iw[(omr_plant_constants_SZ_IW > omr_plant_kernel_SZ_IW ? omr_plant_constants_SZ_IW
-                                                               : omr_plant_kernel_SZ_IW) + 1];
-    double w[(omr_plant_constants_SZ_W > omr_plant_kernel_SZ_W ? omr_plant_constants_SZ_W
-                                                               : omr_plant_kernel_SZ_W) + 1];
-    double c[omr_plant_constants_LEN_c], u[OMR_NU], next[OMR_PLANT_NX] = {0.0}, h = d / (double)n;
+ * when the payload flag or the substep differs from the last evaluation's (the
+ * parameters are fixed after initialization: in a run, once or twice), its part of the
+ * held voltages (omr_plant_inputs) once here, the rest every substep: omr_plant_kernel,
+ * or with the Coulomb friction and the rolling resistance off omr_plant_kernel_eq1 (the
+ * same step without its terms that are then exactly zero). */
+static int omr_plant_integrate(omr_instance *m, double d, double on, long n) {
+    const double *arg[OMR_PLANT_SZ(ARG)];
+    double *res[OMR_PLANT_SZ(RES)];
+    int iw[OMR_PLANT_SZ(IW) + 1];
+    double w[OMR_PLANT_SZ(W) + 1];
+    double held[OMR_PLANT_ND], u[OMR_NU], next[OMR_PLANT_NX] = {0.0}, h = d / (double)n;
     long k;
-    int i;
+    int i, eq1;
 
-    arg[0] = p;
-    arg[1] = &on;
-    arg[2] = &h;
-    res[0] = c;
-    if (omr_plant_constants(arg, res, iw, w, 0) != 0) {
-        return 1;
+    if (!m->data.c_valid || m->data.c_on != on || m->data.c_h != h) {
+        double p[OMR_PLANT_NP];
+        for (i = 0; i < OMR_PLANT_NP; ++i) {
+            p[i] = m->r[omr_plant_param_vr[i]];
+        }
+        m->data.c_valid = 0;
+        arg[0] = p;
+        arg[1] = &on;
+        arg[2] = &h;
+        res[0] = m->data.c;
+        if (omr_plant_constants(arg, res, iw, w, 0) != 0) {
+            return 1;
+        }
+        m->data.c_on = on;
+        m->data.c_h = h;
+        m->data.c_valid = 1;
     }
     for (i = 0; i < OMR_NU; ++i) {
         u[i] = m->r[omr_u_vr[i]];
     }
+    arg[0] = u;
+    arg[1] = m->data.c;
+    res[0] = held;
+    if (omr_plant_inputs(arg, res, iw, w, 0) != 0) {
+        return 1;
+    }
     arg[0] = m->data.x;
-    arg[1] = u;
-    arg[2] = c;
+    arg[1] = held;
     res[0] = next;
+    eq1 = m->r[OMR_VR_tau_coulomb] == 0.0 && m->r[OMR_VR_c_roll] == 0.0;
     for (k = 0; k < n; ++k) {
-        if (omr_plant_kernel(arg, res, iw, w, 0) != 0) {
+        if ((eq1 ? omr_plant_kernel_eq1(arg, res, iw, w, 0) : omr_plant_kernel(arg, res, iw, w, 0)) != 0) {
             return 1;
         }
         for (i = 0; i < OMR_PLANT_NX; ++i) {
@@ -161,15 +191,11 @@ static int omr_plant_integrate(omr_instance *m, const double p[OMR_PLANT_NP], do
 }
 
 fmi2Status omr_model_do_step(omr_instance *m, double t, double h) {
-    double p[OMR_PLANT_NP];
     omr_plant_plan plan = omr_plant_split(m, t, h);
     int i;
 
-    for (i = 0; i < OMR_PLANT_NP; ++i) {
-        p[i] = m->r[omr_plant_param_vr[i]];
-    }
     for (i = 0; i < plan.pieces; ++i) {
-        if (omr_plant_integrate(m, p, plan.duration[i], plan.on[i], (long)plan.substeps[i])) {
+        if (omr_plant_integrate(m, plan.duration[i], plan.on[i], (long)plan.substeps[i])) {
             omr_log(m, fmi2Error, "the plant state became non-finite in [%g, %g]", t, t + h);
             return fmi2Error;
         }

@@ -33,6 +33,9 @@
 #if defined(OMR_MODEL_PLANT)
 typedef struct omr_model_data {
     double x[OMR_PLANT_NX]; /* [x, y, theta, vx, vy, omega] world frame, then phi1 .. phiN */
+    double c[OMR_PLANT_NC]; /* omr_plant_constants at payload flag c_on and substep c_h, if c_valid */
+    double c_on, c_h;
+    int c_valid;
 } omr_model_data;
 #elif defined(OMR_MODEL_POFC)
 #include "omr_pofc.h"
