@@ -225,6 +225,23 @@ def test_each_robot_tracks_the_circle(robot, fmus, controller, request):
     assert steady.MAE_xy < TRACKS[0] and steady.MAE_theta < TRACKS[1], (steady.MAE_xy, steady.MAE_theta)
 
 
+@pytest.mark.parametrize("controller, rac_velocity", [("pofc", "exact"), ("rac", "exact"), ("rac", "differenced")])
+def test_the_native_master_gives_fmpys_bits(robot, fmus, controller, rac_velocity):
+    """The native master (C) and FMPy's (the reference) on the circle: the same record,
+    every signal bit for bit (or, where a run fails, the same error line)."""
+    from omr_codegen.errors import FmuError
+
+    sc = load_scenario("circle")
+    outcomes = []
+    for master in ("native", "fmpy"):
+        try:
+            run = simulate(sc, controller, fmus, rac_velocity=rac_velocity, master=master)
+            outcomes.append({n: run.data[n].view(np.uint64).tobytes() for n in run.data.dtype.names})
+        except FmuError as exc:
+            outcomes.append(exc.line())
+    assert outcomes[0] == outcomes[1]
+
+
 def test_a_layout_the_robot_cannot_be_driven_with_is_one_line(tmp_path):
     import subprocess
     import sys

@@ -419,7 +419,8 @@ def test_results_are_identical_in_process_and_on_local_clusters_of_1_and_2_worke
     outs = {}
     for workers in (0, 1, 2):
         out = tmp_path / f"w{workers}"
-        result = run_study(spec, out, workers=workers, fmus=fmus, batch=2, progress=open(os.devnull, "w"))
+        result = run_study(spec, out, workers=workers, fmus=fmus, batch=2, flush_seconds=600.0,
+                           progress=open(os.devnull, "w"))  # parts by batch alone, however slow the start
         assert result.ran == 6
         outs[workers] = out
     base = rows_of(outs[0])
@@ -525,7 +526,7 @@ def test_interrupted_study_is_refused_without_resume_and_completed_with_it(tmp_p
     traceback, and keeps the finished samples; a rerun without --resume refuses, with
     --resume runs only the rest; the results equal an uninterrupted run's, nothing
     lost, nothing twice."""
-    spec_path = write_study(tmp_path, samples=48, duration=10.0)
+    spec_path = write_study(tmp_path, samples=48, duration=30.0)  # long enough to interrupt on the native master
     out = tmp_path / "out"
     proc = subprocess.Popen([str(BIN / "omr-codegen"), "study", str(spec_path), "--out", str(out), "--workers", "2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,

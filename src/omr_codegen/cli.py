@@ -294,13 +294,14 @@ def cmd_fmu(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> int:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from omr_codegen.cosim import check_controller, sample_count, simulate
+    from omr_codegen.cosim import check_controller, master_of, sample_count, simulate
     from omr_codegen.fsutil import publish
     from omr_codegen.metrics import run_indices
     from omr_codegen.report import run_csv
     from omr_codegen.scenarios import check_sampling, load_scenario
 
     check_controller(args.controller)  # before anything is built
+    master_of(None, None, args.master)
     scenario = load_scenario(args.scenario)
     inputs = _Inputs(args)
     out = output_dir(args.out, "") if args.out is not None else None
@@ -314,7 +315,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         _warn(line)
     with scratch_directory("simulate") as scratch:
         fmus = _fmus_for(inputs, args, scratch)
-        run = simulate(scenario, args.controller, fmus, payload=args.payload)
+        run = simulate(scenario, args.controller, fmus, payload=args.payload, master=args.master)
     windows = run_indices(run.data, scenario.all_windows())
     if out is not None:
         publish({name: run_csv(run)}, out, stage="simulate", force=args.force, prune=False,
@@ -535,6 +536,9 @@ def build_parser() -> argparse.ArgumentParser:
     gate_opt(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     precision_opt(p, "inside the controller FMU")
+    p.add_argument("--master", default="native", metavar="native|fmpy",
+                   help="the co-simulation master: native (C through the FMI C API, the default: the same bits as "
+                   "FMPy's, several times faster) or fmpy (FMPy's, the reference)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("report", help="reproduce the paper's Tables 2 and 3 and Figs. 4, 6, 7 as one report")

@@ -1,4 +1,7 @@
-"""The FMI master: FMPy's low-level FMI 2.0 API drives the plant FMU and a controller FMU.
+"""The FMI masters: the plant FMU and a controller FMU in a closed loop, driven either by
+the native master (:mod:`omr_codegen.native_master`: C through the FMI 2.0 C API, the
+default, for speed) or by FMPy's low-level FMI 2.0 API from Python (the reference); the
+two run the same schedule and give the same trajectories bit for bit.
 
 The loop, per sample k at ``t_k = k T_s``::
 
@@ -31,9 +34,11 @@ from fmpy.fmi2 import FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFre
     fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.fmi1 import FMICallException, calloc, free
 
+from omr_codegen import native_master
 from omr_codegen.errors import ConfigError, FmuError
 from omr_codegen.fmu.spec import DISTURBANCE, POFC_INPUTS, POSE, RAC_INPUTS, REFERENCE, REFERENCE_RATES, \
     VELOCITY, is_motor, shaft_names
+from omr_codegen.native_master import NativeSlave
 from omr_codegen.scenarios import Reference, Scenario
 from omr_codegen.sensing import PoseSensor, Sensing, nominal_wheel_map
 
@@ -239,17 +244,38 @@ class Run:
 VELOCITY_SOURCES = ("exact", "differenced")
 
 
+#: The masters :func:`closed_loop` runs on: the native one (C, the default) and FMPy's.
+MASTERS = ("native", "fmpy")
+
+
+def master_of(plant_fmu: object, controller_fmu: object, master: str = "native") -> str:
+    """The master that runs FMUs given as these: an open :class:`Slave` runs on FMPy's,
+    a :class:`NativeSlave` on the native one, paths on ``master`` (:data:`MASTERS`).
+    Raises :class:`ConfigError` for an unknown master or instances of both."""
+    if master not in MASTERS:
+        raise ConfigError("--master", master, " or ".join(MASTERS))
+    kinds = {"fmpy" if isinstance(f, Slave) else "native" for f in (plant_fmu, controller_fmu)
+             if isinstance(f, (Slave, NativeSlave))}
+    if len(kinds) > 1:
+        raise ConfigError("FMU instances", "one of each master", "both instances of one master")
+    return kinds.pop() if kinds else master
+
+
 class _reused:
-    """A :class:`Slave` handed in by the caller, reset for a new run and kept open
-    after it (a study reuses one instance per FMU and worker); a path gives a fresh
-    instance, closed after the run."""
+    """A :class:`Slave` or :class:`NativeSlave` handed in by the caller, reset for a new
+    run and kept open after it (a study reuses one instance per FMU and worker; the
+    native master resets its instances itself, in C); a path gives a fresh instance of
+    ``kind``'s master, closed after the run."""
 
-    def __init__(self, fmu: "str | Path | Slave", name: str):
-        self.given = isinstance(fmu, Slave)
-        self.slave = fmu if isinstance(fmu, Slave) else Slave(fmu, name)
-
-    def __enter__(self) -> Slave:
+    def __init__(self, fmu: "str | Path | Slave | NativeSlave", name: str, kind: str = "fmpy"):
+        self.given = isinstance(fmu, (Slave, NativeSlave))
         if self.given:
+            self.slave = fmu
+        else:
+            self.slave = Slave(fmu, name) if kind == "fmpy" else _native(fmu, name)
+
+    def __enter__(self) -> "Slave | NativeSlave":
+        if self.given and isinstance(self.slave, Slave):
             self.slave.messages.clear()
             with fmu_errors(self.slave, 0.0, "reset"):
                 self.slave.fmu.reset()
@@ -260,136 +286,218 @@ class _reused:
             self.slave.close()
 
 
-def closed_loop(plant_fmu: "str | Path | Slave", controller_fmu: "str | Path | Slave", controller: str,
-                reference: Reference, duration: float, plant_parameters: Mapping[str, float] | None = None,
-                progress: Callable[[float], None] | None = None, rac_velocity: str = "exact",
-                sensing: Sensing | None = None, sensing_stream: Sequence[int] = ()) -> Run:
+def closed_loop(plant_fmu: "str | Path | Slave | NativeSlave", controller_fmu: "str | Path | Slave | NativeSlave",
+                controller: str, reference: Reference, duration: float,
+                plant_parameters: Mapping[str, float] | None = None, progress: Callable[[float], None] | None = None,
+                rac_velocity: str = "exact", sensing: Sensing | None = None, sensing_stream: Sequence[int] = (),
+                master: str = "native") -> Run:
     """Co-simulate ``controller`` ("pofc" or "rac") on the plant for ``duration`` seconds.
 
     The sample time is the controller FMU's own (baked into its C). ``plant_parameters``
     are start values of the plant FMU's parameters (the robot's true parameters, initial
     posture, unmodeled effects, payload). Either FMU may be given as an open
-    :class:`Slave` instead of a path: it is reset (``fmi2Reset``) and reused, and left
-    open. ``rac_velocity`` is one of :data:`VELOCITY_SOURCES` (``differenced`` differences
-    the pose the controller is given). ``sensing`` (:mod:`omr_codegen.sensing`; None or
-    off: the true pose) decides the pose the controllers see; the record then has the
-    measured pose beside the true one (the errors ``e_*`` stay the true ones), and
-    ``sensing_stream`` are extra seed words for its noise. Returns a :class:`Run`.
+    :class:`Slave` (FMPy's master) or :class:`NativeSlave` (the native one) instead of a
+    path: it is reset (``fmi2Reset``) and reused, and left open; FMUs given as paths run
+    on ``master`` (:data:`MASTERS`, see :func:`master_of`). ``rac_velocity`` is one of
+    :data:`VELOCITY_SOURCES` (``differenced`` differences the pose the controller is
+    given). ``sensing`` (:mod:`omr_codegen.sensing`; None or off: the true pose) decides
+    the pose the controllers see; the record then has the measured pose beside the true
+    one (the errors ``e_*`` stay the true ones), and ``sensing_stream`` are extra seed
+    words for its noise. Returns a :class:`Run`, the same bits from either master.
     """
     check_controller(controller)
     if rac_velocity not in VELOCITY_SOURCES:
         raise ConfigError("rac_velocity", rac_velocity, " or ".join(VELOCITY_SOURCES))
-    differenced = controller == "rac" and rac_velocity == "differenced"
+    kind = master_of(plant_fmu, controller_fmu, master)
     params = dict(plant_parameters or {})
-    with _reused(plant_fmu, "plant") as plant, _reused(controller_fmu, controller) as ctrl:
-        T_s = sample_time(ctrl)
-        n = sample_count(duration, T_s)
-        motors = motor_ports(plant)
-        if motor_ports(ctrl) != motors:
-            raise ConfigError("controller FMU", ctrl.path.name, f"a controller of the plant's {len(motors)} motors "
-                              f"({', '.join(motors)}), not of {', '.join(motor_ports(ctrl)) or 'none'}")
-        nu = len(motors)
-        sensed = sensing is not None and sensing.enabled
-        dtype = [(s, "f8") for s in signals(motors, sensed)]
-        sensor, shafts = None, []
-        if sensed:
-            start = {v.name: float(v.start) for v in plant.md.modelVariables if v.causality == "parameter"}
-            sensor = PoseSensor(sensing, nominal_wheel_map(start, nu), T_s, n, tuple(sensing_stream))
-            if sensing.encoders is not None:
-                shafts = shaft_names(nu)
-        q_d_all, dq_d_all, ddq_d_all = (a.T for a in reference(np.arange(n + 1) * T_s))
-        with fmu_errors(plant, 0.0, "initialization"):
-            unknown = sorted(set(params) - set(plant.vr))
-            if unknown:
-                raise ConfigError("plant parameter", unknown[0], f"one of the plant FMU's parameters")
-            plant.initialize(params)
-        with fmu_errors(ctrl, 0.0, "initialization"):
-            ctrl.initialize()
-        # Every signal of the run in three arrays, a row per sample, filled by the FMUs
-        # themselves (see _Calls): the plant's outputs, the controller's inputs (the
-        # reference columns set here, the pose it is given written each sample) and the
-        # controller's outputs.
-        inputs = POFC_INPUTS if controller == "pofc" else RAC_INPUTS
-        outputs = motors + DISTURBANCE if controller == "pofc" else motors
-        y = np.zeros((n + 1, len(POSE + VELOCITY + shafts)))
-        c_in = np.zeros((n + 1, len(inputs)))
-        c_out = np.zeros((n + 1, len(outputs)))
-        # the input columns, by the controller's own input list (both start with the pose)
-        ref_at = inputs.index(REFERENCE[0])
-        c_in[:, ref_at:ref_at + 3] = q_d_all
-        if controller == "rac":
-            rates_at, vel_at = inputs.index(REFERENCE_RATES[0]), inputs.index(VELOCITY[0])
-            c_in[:, rates_at:rates_at + 3], c_in[:, rates_at + 3:rates_at + 6] = dq_d_all, ddq_d_all
-        pc, cc = _Calls(plant), _Calls(ctrl)
-        p_comp, c_comp = pc.component, cc.component
-        p_get, p_set, p_step, c_get, c_set, c_step = pc.get, pc.set, pc.do_step, cc.get, cc.set, cc.do_step
-        y_vr, y_n = pc.refs(POSE + VELOCITY + shafts)
-        # the pose (and for RAC's exact velocity, the velocity) the controller is given,
-        # read from the plant straight into its inputs when it is the true one
-        direct = POSE + VELOCITY if controller == "rac" and not differenced else POSE
-        d_vr, d_n = pc.refs(direct)
-        u_vr, u_n = pc.refs(motors)
-        i_vr, i_n = cc.refs(inputs)
-        o_vr, o_n = cc.refs(outputs)
-        y_at, y_row = _rows(y)
-        i_at, i_row = _rows(c_in)
-        o_at, o_row = _rows(c_out)
-        report_every = max(1, n // 20)
-        t, who = 0.0, plant
-        try:
-            for k in range(n + 1):
-                t, who = k * T_s, plant
-                status = p_get(p_comp, y_vr, y_n, y_at + k * y_row)
-                if status > 1:
-                    pc.failed("fmi2GetReal", status)
-                if sensor is None:
-                    status = p_get(p_comp, d_vr, d_n, i_at + k * i_row)
-                    if status > 1:
-                        pc.failed("fmi2GetReal", status)
-                else:
-                    c_in[k, :3] = sensor.measure(k, y[k, :3], y[k, 6:])
-                if differenced and k > 0:
-                    c_in[k, vel_at:vel_at + 3] = (c_in[k, :3] - c_in[k - 1, :3]) / T_s
-                who = ctrl
-                status = c_set(c_comp, i_vr, i_n, i_at + k * i_row)
-                if status > 1:
-                    cc.failed("fmi2SetReal", status)
-                status = c_get(c_comp, o_vr, o_n, o_at + k * o_row)
-                if status > 1:
-                    cc.failed("fmi2GetReal", status)
-                if k == n:
-                    break
-                who = plant
-                status = p_set(p_comp, u_vr, u_n, o_at + k * o_row)
-                if status > 1:
-                    pc.failed("fmi2SetReal", status)
-                status = p_step(p_comp, t, T_s, 1)
-                if status > 1:
-                    pc.failed("fmi2DoStep", status)
-                who = ctrl
-                status = c_step(c_comp, t, T_s, 1)
-                if status > 1:
-                    cc.failed("fmi2DoStep", status)
-                if progress and k % report_every == 0:
-                    progress(k / n)
-        except FMICallException as exc:
-            raise FmuError(who.path.name, t, exc.function, who.last_error()) from None
-        data = np.zeros(n + 1, dtype=dtype)
-        data["t"] = np.arange(n + 1) * T_s
+    plant_use, ctrl_use = _reused(plant_fmu, "plant", kind), _reused(controller_fmu, controller, kind)
+    with plant_use as plant, ctrl_use as ctrl:
+        plan = plan_loop(plant, ctrl, controller, reference, duration, params, rac_velocity, sensing, sensing_stream)
+        if isinstance(plant, NativeSlave):
+            _run_native(plant, ctrl, plan.native_arrays(plant, ctrl), (plant_use.given, ctrl_use.given), progress)
+        else:
+            _run_fmpy(plant, ctrl, plan, progress)
+    if progress:
+        progress(1.0)
+    return plan.record()
+
+
+@dataclass
+class LoopPlan:
+    """One closed-loop run, before it runs: its samples, the names each transfer
+    carries, and the three arrays the FMUs fill in, a row per sample (the plant's
+    outputs ``y``; the controller's inputs ``c_in``, the reference columns set here, the
+    pose it is given written each sample; its outputs ``c_out``). Made by
+    :func:`plan_loop`; :meth:`record` turns the filled arrays into the :class:`Run`."""
+
+    controller: str
+    T_s: float
+    n: int
+    params: dict[str, float]
+    motors: list[str]
+    shafts: list[str]
+    direct: list[str]   # read from the plant straight into the controller's first inputs
+    inputs: list[str]
+    outputs: list[str]
+    ref_at: int
+    vel_at: int | None  # RAC's differenced velocity's first input column
+    sensor: PoseSensor | None
+    y: np.ndarray
+    c_in: np.ndarray
+    c_out: np.ndarray
+
+    def native_arrays(self, plant: "Slave | NativeSlave", ctrl: "Slave | NativeSlave") -> "native_master.LoopArrays":
+        """The run as the native master's :class:`~omr_codegen.native_master.LoopArrays`
+        (the same arrays, filled in place), value references from ``plant`` and ``ctrl``."""
+        vr = lambda slave, names: np.array([slave.vr[name] for name in names], dtype=np.uint32)  # noqa: E731
+        return native_master.LoopArrays(
+            self.n, self.T_s, vr(plant, list(self.params)), np.array([float(v) for v in self.params.values()]),
+            vr(plant, POSE + VELOCITY + self.shafts), vr(plant, self.direct), vr(plant, self.motors),
+            vr(ctrl, self.inputs), vr(ctrl, self.outputs), self.y, self.c_in, self.c_out, self.vel_at, self.sensor)
+
+    def record(self) -> Run:
+        """The filled arrays as the run's :class:`Run`."""
+        n, y, c_in, c_out, ref_at = self.n, self.y, self.c_in, self.c_out, self.ref_at
+        sensed = self.sensor is not None
+        data = np.zeros(n + 1, dtype=[(s, "f8") for s in signals(self.motors, sensed)])
+        data["t"] = np.arange(n + 1) * self.T_s
         for j, name in enumerate(REFERENCE):
             data[name] = c_in[:, ref_at + j]
         for j, name in enumerate(POSE + VELOCITY):
             data[name] = y[:, j]
         for j, name in enumerate(POSE):
             data[f"e_{name}"] = y[:, j] - c_in[:, ref_at + j]
-        for j, name in enumerate(outputs):
+        for j, name in enumerate(self.outputs):
             data[name] = c_out[:, j]
         if sensed:
             for j, name in enumerate(MEASURED):
                 data[name] = c_in[:, j]
-    if progress:
-        progress(1.0)
-    return Run(controller, data, params)
+        return Run(self.controller, data, self.params)
+
+
+def plan_loop(plant: "Slave | NativeSlave", ctrl: "Slave | NativeSlave", controller: str, reference: Reference,
+              duration: float, params: Mapping[str, float], rac_velocity: str = "exact",
+              sensing: Sensing | None = None, sensing_stream: Sequence[int] = ()) -> LoopPlan:
+    """The :class:`LoopPlan` of :func:`closed_loop` on two loaded FMUs (either master's);
+    raises :class:`ConfigError` for a controller of other motors, an unknown plant
+    parameter or a run beyond :data:`MAX_SAMPLES`."""
+    differenced = controller == "rac" and rac_velocity == "differenced"
+    params = dict(params)
+    T_s = sample_time(ctrl)
+    n = sample_count(duration, T_s)
+    motors = motor_ports(plant)
+    if motor_ports(ctrl) != motors:
+        raise ConfigError("controller FMU", ctrl.path.name, f"a controller of the plant's {len(motors)} motors "
+                          f"({', '.join(motors)}), not of {', '.join(motor_ports(ctrl)) or 'none'}")
+    nu = len(motors)
+    sensor, shafts = None, []
+    if sensing is not None and sensing.enabled:
+        start = {v.name: float(v.start) for v in plant.md.modelVariables if v.causality == "parameter"}
+        sensor = PoseSensor(sensing, nominal_wheel_map(start, nu), T_s, n, tuple(sensing_stream))
+        if sensing.encoders is not None:
+            shafts = shaft_names(nu)
+    q_d_all, dq_d_all, ddq_d_all = (a.T for a in reference(np.arange(n + 1) * T_s))
+    unknown = sorted(set(params) - set(plant.vr))
+    if unknown:
+        raise ConfigError("plant parameter", unknown[0], f"one of the plant FMU's parameters")
+    inputs = POFC_INPUTS if controller == "pofc" else RAC_INPUTS
+    outputs = motors + DISTURBANCE if controller == "pofc" else motors
+    y = np.zeros((n + 1, len(POSE + VELOCITY + shafts)))
+    c_in = np.zeros((n + 1, len(inputs)))
+    c_out = np.zeros((n + 1, len(outputs)))
+    # the input columns, by the controller's own input list (both start with the pose)
+    ref_at = inputs.index(REFERENCE[0])
+    c_in[:, ref_at:ref_at + 3] = q_d_all
+    vel_at = None
+    if controller == "rac":
+        rates_at, vel_at = inputs.index(REFERENCE_RATES[0]), inputs.index(VELOCITY[0])
+        c_in[:, rates_at:rates_at + 3], c_in[:, rates_at + 3:rates_at + 6] = dq_d_all, ddq_d_all
+    # the pose (and for RAC's exact velocity, the velocity) the controller is given,
+    # read from the plant straight into its inputs when it is the true one
+    direct = POSE + VELOCITY if controller == "rac" and not differenced else POSE
+    return LoopPlan(controller, T_s, n, params, motors, shafts, direct, list(inputs), outputs, ref_at,
+                    vel_at if differenced else None, sensor, y, c_in, c_out)
+
+
+def _native(fmu: "str | Path", name: str) -> NativeSlave:
+    """A fresh :class:`NativeSlave`, its failure to load as an :class:`FmuError`."""
+    try:
+        return NativeSlave(fmu, name)
+    except RuntimeError as exc:
+        raise FmuError(Path(fmu).name, 0.0, "fmi2Instantiate", str(exc)) from None
+
+
+def _run_native(plant: NativeSlave, ctrl: NativeSlave, arrays: "native_master.LoopArrays",
+                reset: tuple[bool, bool], progress: Callable[[float], None] | None) -> None:
+    """The closed loop on the native master (``reset``: each instance was handed in, so
+    reset first); an FMU's refusal as an :class:`FmuError`."""
+    try:
+        native_master.run(plant, ctrl, arrays, reset=reset, progress=progress)
+    except native_master.NativeFailure as failure:
+        who = plant if failure.who == 0 else ctrl
+        raise FmuError(who.path.name, failure.time, failure.function, who.last_error()) from None
+
+
+def _run_fmpy(plant: Slave, ctrl: Slave, plan: LoopPlan, progress: Callable[[float], None] | None) -> None:
+    """The closed loop on FMPy's master (the reference), filling in the plan's arrays."""
+    params, direct, shafts, motors, inputs, outputs = (plan.params, plan.direct, plan.shafts, plan.motors,
+                                                       plan.inputs, plan.outputs)
+    y, c_in, c_out, vel_at, sensor, n, T_s = plan.y, plan.c_in, plan.c_out, plan.vel_at, plan.sensor, plan.n, plan.T_s
+    with fmu_errors(plant, 0.0, "initialization"):
+        plant.initialize(params)
+    with fmu_errors(ctrl, 0.0, "initialization"):
+        ctrl.initialize()
+    pc, cc = _Calls(plant), _Calls(ctrl)
+    p_comp, c_comp = pc.component, cc.component
+    p_get, p_set, p_step, c_get, c_set, c_step = pc.get, pc.set, pc.do_step, cc.get, cc.set, cc.do_step
+    y_vr, y_n = pc.refs(POSE + VELOCITY + shafts)
+    d_vr, d_n = pc.refs(direct)
+    u_vr, u_n = pc.refs(motors)
+    i_vr, i_n = cc.refs(inputs)
+    o_vr, o_n = cc.refs(outputs)
+    y_at, y_row = _rows(y)
+    i_at, i_row = _rows(c_in)
+    o_at, o_row = _rows(c_out)
+    report_every = max(1, n // 20)
+    t, who = 0.0, plant
+    try:
+        for k in range(n + 1):
+            t, who = k * T_s, plant
+            status = p_get(p_comp, y_vr, y_n, y_at + k * y_row)
+            if status > 1:
+                pc.failed("fmi2GetReal", status)
+            if sensor is None:
+                status = p_get(p_comp, d_vr, d_n, i_at + k * i_row)
+                if status > 1:
+                    pc.failed("fmi2GetReal", status)
+            else:
+                c_in[k, :3] = sensor.measure(k, y[k, :3], y[k, 6:])
+            if vel_at is not None and k > 0:
+                c_in[k, vel_at:vel_at + 3] = (c_in[k, :3] - c_in[k - 1, :3]) / T_s
+            who = ctrl
+            status = c_set(c_comp, i_vr, i_n, i_at + k * i_row)
+            if status > 1:
+                cc.failed("fmi2SetReal", status)
+            status = c_get(c_comp, o_vr, o_n, o_at + k * o_row)
+            if status > 1:
+                cc.failed("fmi2GetReal", status)
+            if k == n:
+                break
+            who = plant
+            status = p_set(p_comp, u_vr, u_n, o_at + k * o_row)
+            if status > 1:
+                pc.failed("fmi2SetReal", status)
+            status = p_step(p_comp, t, T_s, 1)
+            if status > 1:
+                pc.failed("fmi2DoStep", status)
+            who = ctrl
+            status = c_step(c_comp, t, T_s, 1)
+            if status > 1:
+                cc.failed("fmi2DoStep", status)
+            if progress and k % report_every == 0:
+                progress(k / n)
+    except FMICallException as exc:
+        raise FmuError(who.path.name, t, exc.function, who.last_error()) from None
 
 
 CONTROLLERS = ("pofc", "rac")
@@ -432,16 +540,17 @@ def check_controller(controller: str) -> None:
 
 
 def simulate(scenario: Scenario, controller: str, fmus: Mapping[str, Path], payload: bool = True,
-             progress: Callable[[float], None] | None = None, rac_velocity: str = "exact") -> Run:
+             progress: Callable[[float], None] | None = None, rac_velocity: str = "exact",
+             master: str = "native") -> Run:
     """Run a scenario with ``controller`` ("pofc" or "rac") through the FMUs.
 
     ``fmus`` maps ``omr_plant``, ``omr_pofc``, ``omr_rac`` to built FMUs (see
     :func:`omr_codegen.fmu.build_fmus`); ``payload=False`` leaves the payload out.
     The plant carries the scenario's unmodeled effects; the controllers were generated
     from the nominal robot spec, and see the pose the scenario's sensing gives them.
-    ``rac_velocity``: see :func:`closed_loop`.
+    ``rac_velocity``, ``master``: see :func:`closed_loop`.
     """
     check_controller(controller)
     return closed_loop(fmus["omr_plant"], fmus[f"omr_{controller}"], controller, scenario.reference,
                        scenario.duration, scenario.plant_parameters(payload), progress, rac_velocity,
-                       sensing=scenario.sensing)
+                       sensing=scenario.sensing, master=master)

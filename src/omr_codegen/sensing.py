@@ -234,6 +234,34 @@ class PoseSensor:
         self._frame = -1
         self._held = np.zeros(3)
 
+    @property
+    def inverse_map(self) -> np.ndarray:
+        """The odometry's map from shaft-angle increments to a body-frame displacement
+        (3 x N): the pseudo-inverse of :attr:`wheel_map`."""
+        return self._pinv
+
+    def frames(self) -> int:
+        """How many camera frames a run of samples 0 .. n captures (0 without vision):
+        every frame up to the newest available at the last sample."""
+        vis = self.sensing.vision
+        if vis is None:
+            return 0
+        t = self.n * self.T_s
+        return max(0, math.floor((t - vis.latency) * vis.rate + 1e-9 * self.T_s * vis.rate) + 1)
+
+    def draws(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every random number a run draws, drawn at once from fresh generators of the
+        same seeds, in the order :meth:`measure` draws them (for a master that measures
+        in C): the encoders' reading noise, (n + 1) x N standard normals (none without
+        noise), and the camera frames', :meth:`frames` x 3."""
+        enc_seq, vis_seq = np.random.SeedSequence([self.sensing.seed, *self.stream]).spawn(2)
+        enc = self.sensing.encoders
+        count = self.wheel_map.shape[0]
+        encoders = (np.random.default_rng(enc_seq).standard_normal((self.n + 1) * count).reshape(self.n + 1, count)
+                    if enc is not None and enc.noise > 0.0 else np.zeros((0, count)))
+        frames = np.random.default_rng(vis_seq).standard_normal(3 * self.frames()).reshape(-1, 3)
+        return encoders, frames
+
     def measure(self, k: int, pose: Sequence[float], phi: Sequence[float] | None) -> list[float]:
         """The measured pose at sample ``k`` (called for k = 0, 1, ... in order), given
         the plant's true ``pose`` and shaft angles ``phi`` (for encoders) at ``t_k``."""

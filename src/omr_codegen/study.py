@@ -813,7 +813,7 @@ atexit.register(_close_instances)
 
 
 def _instance(sha: str, blobs: Mapping[str, bytes]) -> Any:
-    from omr_codegen.cosim import Slave
+    from omr_codegen.native_master import NativeSlave  # the native master: FMPy's bits, faster
 
     key = (sha, threading.get_ident())
     slave = _INSTANCES.get(key)
@@ -828,7 +828,7 @@ def _instance(sha: str, blobs: Mapping[str, bytes]) -> Any:
                 path = Path(_DIR[0]) / f"{sha}.fmu"
                 path.write_bytes(data)
                 _FILES[sha] = path
-        slave = _INSTANCES[key] = Slave(_FILES[sha])
+        slave = _INSTANCES[key] = NativeSlave(_FILES[sha])
     return slave
 
 
