@@ -286,9 +286,19 @@ def cmd_fmu(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> int:
     inputs = inputs or _Inputs(args)
     built = build_fmus(inputs.lowered, inputs.certificate, output_dir(args.out, DEFAULT_FMU_DIR),
                        force=args.force, allow_uncertified=args.allow_uncertified)
+    _warn_platforms(built)
     for path in built.fmus.values():
-        print(f"built {path}")
+        print(f"built {path} ({', '.join(built.platforms)})")
     return 0
+
+
+def _warn_platforms(built: Any) -> None:
+    """One warning line when the FMUs carry no win64 binary (mingw-w64 is not installed)."""
+    from omr_codegen.fmu.compiler import PLATFORMS
+
+    if "win64" not in built.platforms:
+        _warn(f"{PLATFORMS['win64'].command()} not found: the FMUs carry no win64 binary "
+              "(install mingw-w64, Debian's gcc-mingw-w64-x86-64, or set OMR_MINGW_CC)")
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -409,8 +419,10 @@ def cmd_all(args: argparse.Namespace) -> int:
     def fmu_stage() -> int:
         from omr_codegen.fmu import build_fmus
 
-        built.update(build_fmus(inputs.lowered, inputs.certificate, root / "build" / "fmu",
-                                force=args.force, allow_uncertified=args.allow_uncertified).fmus)
+        result = build_fmus(inputs.lowered, inputs.certificate, root / "build" / "fmu", force=args.force,
+                            allow_uncertified=args.allow_uncertified)
+        _warn_platforms(result)
+        built.update(result.fmus)
         return 0
 
     def verify_stage() -> int:

@@ -5,6 +5,7 @@ were built from exactly its inputs and are the very files written."""
 from __future__ import annotations
 
 import hashlib
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from omr_codegen import __version__
 from omr_codegen.emit import Stamp, build_digest, make_stamp, require_certificate
 from omr_codegen.errors import ConfigError
 from omr_codegen.fmu.archive import zip_fmu
-from omr_codegen.fmu.compiler import compile_fmu
+from omr_codegen.fmu.compiler import available_platforms, compile_fmu, compiler_version, host_platform
 from omr_codegen.fmu.render import render_fmu_sources
 from omr_codegen.fmu.spec import fmu_specs
 from omr_codegen.fsutil import MANIFEST, owned_files, publish, scratch_directory, stage_record
@@ -26,26 +27,36 @@ DEFAULT_FMU_DIR = Path("build/fmu")
 
 @dataclass(frozen=True)
 class BuiltFmus:
-    """What :func:`build_fmus` wrote: the FMU paths by identifier, and the build digest."""
+    """What :func:`build_fmus` wrote: the FMU paths by identifier, the build digest, and
+    the platforms each FMU carries a binary for."""
 
     root: Path
     fmus: dict[str, Path]
     inputs_sha256: str
+    platforms: tuple[str, ...] = ("linux64",)
 
 
-def compile_fmus(lowered: Lowered, stamp: Stamp, work: Path,
-                 only: tuple[str, ...] | None = None) -> dict[str, Path]:
+def compile_fmus(lowered: Lowered, stamp: Stamp, work: Path, only: tuple[str, ...] | None = None,
+                 platforms: tuple[str, ...] = ("linux64",)) -> dict[str, Path]:
     """Render, compile and zip the FMUs of ``lowered`` (all three, or those in ``only``)
-    inside the scratch directory ``work``; returns ``{identifier: path of the .fmu}``.
-    Raises :class:`BuildError` if the compiler fails."""
+    inside the scratch directory ``work``, each with a binary for every one of
+    ``platforms`` (:data:`~omr_codegen.fmu.compiler.PLATFORMS`; the default, linux64, is
+    what a co-simulation here runs); returns ``{identifier: path of the .fmu}``. The
+    compilers run side by side, one a core. Raises :class:`BuildError` if one fails."""
+    from concurrent.futures import ThreadPoolExecutor
+
     specs = [spec for spec in fmu_specs(lowered.robot, lowered.controller) if only is None or spec.identifier in only]
     sources = work / "sources"
     render_fmu_sources(lowered, sources, stamp, tuple(s.identifier for s in specs))
+    jobs = [(spec.identifier, platform) for spec in specs for platform in platforms]
+    with ThreadPoolExecutor(max_workers=max(1, min(len(jobs), os.cpu_count() or 1))) as pool:
+        futures = {job: pool.submit(compile_fmu, sources / job[0], work / "build" / job[0], job[1]) for job in jobs}
+        binaries = {job: future.result() for job, future in futures.items()}  # the first failure, in order
     fmus = {}
     for spec in specs:
-        binary = compile_fmu(sources / spec.identifier, work / "build" / spec.identifier)
         fmus[spec.identifier] = work / f"{spec.identifier}.fmu"
-        zip_fmu(sources / spec.identifier, binary, fmus[spec.identifier])
+        zip_fmu(sources / spec.identifier, {p: binaries[spec.identifier, p] for p in platforms},
+                fmus[spec.identifier])
     return fmus
 
 
@@ -59,28 +70,34 @@ def build_fmus(lowered: Lowered, certificate: Certificate, out_dir: str | Path =
     directory and published: only files the tool owns are replaced (``force``
     overwrites others); the manifest records the build digest and the certificate.
     The controllers' C has ``lowered``'s precision (the plant is double either way);
-    ``certificate`` must be the one of that precision.
+    ``certificate`` must be the one of that precision. Every FMU carries a binary for
+    each platform whose compiler is installed (:func:`available_platforms`: linux64,
+    and win64 with mingw-w64); the manifest records them with their compilers' versions.
     """
 
     require_certificate(certificate, allow_uncertified)
     stamp = make_stamp(lowered.robot, lowered.controller, certificate, lowered.precision)
+    platforms = available_platforms()
     with scratch_directory("fmu") as scratch:
-        built = compile_fmus(lowered, stamp, Path(scratch))
+        built = compile_fmus(lowered, stamp, Path(scratch), platforms=platforms)
         about = {"generator": f"omr_codegen {__version__}", "build_sha256": stamp.digest,
                  "precision": stamp.precision,
+                 "platforms": {platform: compiler_version(platform) for platform in platforms},
                  "certificate": {"sha256": stamp.certificate_sha256, "holds": certificate.holds,
                                  "summary": stamp.certificate_summary}}
         published = publish({p.name: p for p in built.values()}, out_dir, stage="fmu", force=force, prune=True,
                             about=about)
-    return BuiltFmus(published.root, {k: published.root / p.name for k, p in built.items()}, stamp.digest)
+    return BuiltFmus(published.root, {k: published.root / p.name for k, p in built.items()}, stamp.digest,
+                     platforms)
 
 
 def load_fmus(directory: str | Path, robot: RobotSpec, controller: ControllerSpec,
               option: str = "--fmus", precision: str = "double") -> dict[str, Path]:
     """The FMUs that :func:`build_fmus` wrote into ``directory``, checked to be built
     from exactly these inputs (robot, controller, precision, templates, generator) and to be
-    the very files it wrote (their SHA-256 against its manifest): never stale, never
-    swapped or damaged. Raises :class:`ConfigError` naming ``option`` otherwise."""
+    the very files it wrote (their SHA-256 against its manifest, which covers every
+    platform's binary inside): never stale, never swapped or damaged, and with a binary
+    for this platform. Raises :class:`ConfigError` naming ``option`` otherwise."""
     root = Path(directory)
     record = stage_record(root, "fmu")
     if record is None:
@@ -90,6 +107,10 @@ def load_fmus(directory: str | Path, robot: RobotSpec, controller: ControllerSpe
     if built != expected:
         raise ConfigError(option, str(root), f"FMUs built from these inputs (its manifest has build sha256 "
                           f"{str(built)[:12]}, these inputs give {expected[:12]}): rebuild with `omr-codegen fmu`")
+    host = host_platform()
+    if host not in (record.get("platforms") or {}):
+        raise ConfigError(option, str(root), f"FMUs with {host} binaries (its manifest records "
+                          f"{', '.join(record.get('platforms') or {}) or 'none'}): rebuild with `omr-codegen fmu`")
     owned = owned_files(root)
     fmus = {spec.identifier: root / f"{spec.identifier}.fmu" for spec in fmu_specs(robot, controller)}
     for path in fmus.values():
