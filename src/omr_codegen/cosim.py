@@ -22,6 +22,7 @@ from __future__ import annotations
 import ctypes
 import shutil
 import tempfile
+import threading
 import weakref
 import zipfile
 from dataclasses import dataclass, field
@@ -215,10 +216,14 @@ def signals(motors: list[str], measured: bool = False) -> tuple[str, ...]:
             *(MEASURED if measured else ()))
 
 
-def motor_ports(slave: Slave) -> list[str]:
+def motor_ports(slave: "Slave | NativeSlave") -> list[str]:
     """The motor-voltage ports of a loaded FMU (the plant's inputs, a controller's
-    outputs), as its modelDescription (rendered from its FmuSpec) lists them."""
-    return [v.name for v in slave.md.modelVariables if is_motor(v.name)]
+    outputs), as its modelDescription (rendered from its FmuSpec) lists them (found once
+    per instance: a study asks for every run)."""
+    ports = getattr(slave, "_motor_ports", None)
+    if ports is None:
+        ports = slave._motor_ports = [v.name for v in slave.md.modelVariables if is_motor(v.name)]
+    return list(ports)
 
 
 @dataclass
@@ -322,6 +327,23 @@ def closed_loop(plant_fmu: "str | Path | Slave | NativeSlave", controller_fmu: "
     return plan.record()
 
 
+_LAST_REFERENCE = threading.local()
+
+
+def _reference_samples(reference: Reference, n: int, T_s: float) -> tuple[np.ndarray, ...]:
+    """``reference`` at samples 0 .. n (each (n + 1) x 3, read-only), the last ones kept:
+    a study's runs of one task share its reference object, and evaluating it is a tenth
+    of a run's own Python."""
+    last = getattr(_LAST_REFERENCE, "value", None)
+    if last is not None and last[0] is reference and last[1] == (n, T_s):
+        return last[2]
+    samples = tuple(a.T for a in reference(np.arange(n + 1) * T_s))
+    for a in samples:
+        a.flags.writeable = False
+    _LAST_REFERENCE.value = (reference, (n, T_s), samples)
+    return samples
+
+
 @dataclass
 class LoopPlan:
     """One closed-loop run, before it runs: its samples, the names each transfer
@@ -396,7 +418,7 @@ def plan_loop(plant: "Slave | NativeSlave", ctrl: "Slave | NativeSlave", control
         sensor = PoseSensor(sensing, nominal_wheel_map(start, nu), T_s, n, tuple(sensing_stream))
         if sensing.encoders is not None:
             shafts = shaft_names(nu)
-    q_d_all, dq_d_all, ddq_d_all = (a.T for a in reference(np.arange(n + 1) * T_s))
+    q_d_all, dq_d_all, ddq_d_all = _reference_samples(reference, n, T_s)
     unknown = sorted(set(params) - set(plant.vr))
     if unknown:
         raise ConfigError("plant parameter", unknown[0], f"one of the plant FMU's parameters")

@@ -259,8 +259,9 @@ class NativeFailure(Exception):
 
 
 def _address(a: np.ndarray) -> int:
+    """The address of a C-contiguous array's data (without ``a.ctypes``'s objects)."""
     assert a.flags.c_contiguous, "arrays handed to the master are C-contiguous"
-    return a.ctypes.data
+    return a.__array_interface__["data"][0]
 
 
 class _SensingState:

@@ -1117,7 +1117,10 @@ def local_cluster(workers: int | None = None):
     # for its next chunk (with Dask's default, 1.1 tasks a thread, each worker idles
     # for milliseconds between tasks). A scheduler started by hand gets the same
     # with DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=inf (see the README).
-    with dask.config.set({"distributed.scheduler.worker-saturation": math.inf}), _workers_ignore_sigint():
+    # Nor do the workers profile themselves (Dask samples their threads' stacks every 10
+    # ms for its dashboard, which a study does not open: 7 % of a worker's CPU time here).
+    with dask.config.set({"distributed.scheduler.worker-saturation": math.inf,
+                          "distributed.worker.profile.enabled": False}), _workers_ignore_sigint():
         # silence_logs: the workers' own log lines (a heartbeat that fails while an
         # interrupted study closes its cluster) are not the user's business; what a
         # sample does wrong is in its row, what the study does wrong is the one line
