@@ -1,27 +1,35 @@
-"""Controller runs per second of a study (issue 11: one run is one controller on one
-sample of the 30-s circle), in this process and on local Dask clusters of 1 and 2
-workers, for the same study in the same run, with the scaling efficiency of 2 workers
-against 1. Cluster start-up and the workers' first FMU load are left out (a warm-up
-study runs first on each cluster); the analysis and publication are left out too.
+"""Controller runs per second of a study (issue 18: one run is one controller on one
+sample of the 30-s circle), on the native master in this process and on local Dask
+clusters of 1 and 2 workers, with the scaling efficiency of 2 workers against 1, beside
+the baseline of the same study in this process on FMPy's master, in the same run. Each
+figure is the median of REPEAT runs of the study. Cluster start-up and the workers'
+first FMU load are left out (a warm-up study runs first on each cluster); the analysis
+and publication are left out too.
 
-It also says where a run's time goes: one POFC run of a sample, then its plant FMU
-alone (the run's voltages set and stepped, sample by sample) and its controller FMU
-alone (the run's inputs set, outputs read, stepped), through the same bare C calls the
-master uses; the rest is the master's own Python.
+It also says where a run's time goes: one POFC run of a sample on each master, and on
+the native master its plant FMU alone (the run's voltages replayed in C); the rest is
+the controller FMU, the master and the run's Python (the reference, the record).
 
-Targets (issue 11): at least 20 runs per second per core; at least 80 % efficiency at
-2 workers.
+Beside each wall-clock figure, the CPU seconds the study took (this process's and the
+workers'), as runs per CPU-second: on a shared machine the wall clock also counts what
+other processes take, the CPU time only what the study does (the scheduler's process is
+not counted).
+
+Targets (issue 18): at least 50 runs per second per core; at least 85 % efficiency at
+2 workers (both in wall time, on an idle machine).
 """
 
 from __future__ import annotations
 
 import hashlib
+import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 SAMPLES = int(sys.argv[1]) if len(sys.argv) > 1 else 128
+REPEAT = 3
 
 STUDY = f"""
 samples = {SAMPLES}
@@ -42,62 +50,51 @@ high = 0.04
 
 
 def where_the_time_goes(paths, spec, values, repeat: int = 5) -> dict[str, float]:
-    """Seconds per POFC run: the whole run, its plant FMU's part and its controller FMU's part."""
+    """Seconds per POFC run: the whole run on each master, the plant FMU's part of the
+    native run (its voltages replayed in C) and the rest."""
     import numpy as np
 
-    from omr_codegen.cosim import Slave, _Calls, _rows, closed_loop
-    from omr_codegen.fmu.spec import DISTURBANCE, POFC_INPUTS, REFERENCE
+    from omr_codegen.cosim import Slave, closed_loop
+    from omr_codegen.native_master import NativeSlave, replay
     from omr_codegen.study import sample_parameters
 
     params = sample_parameters(spec, values[0])
-    with Slave(paths["plant"]) as plant, Slave(next(p for r, p in paths.items() if r.startswith("pofc:"))) as ctrl:
-        sc = spec.scenario
-        closed_loop(plant, ctrl, "pofc", sc.reference, sc.duration, params)  # warm
-        start = time.perf_counter()
-        for _ in range(repeat):
-            run = closed_loop(plant, ctrl, "pofc", sc.reference, sc.duration, params)
-        whole = (time.perf_counter() - start) / repeat
-        d, motors = run.data, [f"u{i}" for i in range(1, 4)]
-        T_s = float(d["t"][1] - d["t"][0])
-        n = len(d) - 1
-        u = np.ascontiguousarray(np.stack([d[m] for m in motors], axis=1))
-        c_in = np.ascontiguousarray(np.stack([d[c] for c in ("x", "y", "theta", *REFERENCE)], axis=1))
-        c_out = np.zeros((n + 1, len(motors + DISTURBANCE)))
-
-        def plant_alone() -> None:
-            plant.fmu.reset()
-            plant.initialize(params)
-            calls = _Calls(plant)
-            vr, nvr = calls.refs(motors)
-            at, row = _rows(u)
-            for k in range(n):
-                calls.set(calls.component, vr, nvr, at + k * row)
-                calls.do_step(calls.component, k * T_s, T_s, 1)
-
-        def controller_alone() -> None:
-            ctrl.fmu.reset()
-            ctrl.initialize()
-            calls = _Calls(ctrl)
-            i_vr, i_n = calls.refs(POFC_INPUTS)
-            o_vr, o_n = calls.refs(motors + DISTURBANCE)
-            i_at, i_row = _rows(c_in)
-            o_at, o_row = _rows(c_out)
-            for k in range(n):
-                calls.set(calls.component, i_vr, i_n, i_at + k * i_row)
-                calls.get(calls.component, o_vr, o_n, o_at + k * o_row)
-                calls.do_step(calls.component, k * T_s, T_s, 1)
-
-        parts = {}
-        for name, fn in (("plant FMU", plant_alone), ("controller FMU", controller_alone)):
-            fn()
+    sc = spec.scenario
+    pofc = next(p for r, p in paths.items() if r.startswith("pofc:"))
+    out = {}
+    for name, kind in (("whole run, native", NativeSlave), ("whole run, FMPy", Slave)):
+        with kind(paths["plant"]) as plant, kind(pofc) as ctrl:
+            closed_loop(plant, ctrl, "pofc", sc.reference, sc.duration, params)  # warm
             start = time.perf_counter()
             for _ in range(repeat):
-                fn()
-            parts[name] = (time.perf_counter() - start) / repeat
-    return {"whole run": whole, **parts, "master (the rest)": whole - sum(parts.values())}
+                run = closed_loop(plant, ctrl, "pofc", sc.reference, sc.duration, params)
+            out[name] = (time.perf_counter() - start) / repeat
+    d = run.data
+    u = np.ascontiguousarray(np.stack([d[f"u{i}"] for i in (1, 2, 3)], axis=1)[:-1])
+    T_s = float(d["t"][1] - d["t"][0])
+    with NativeSlave(paths["plant"]) as plant:
+        replay(plant, u, T_s, ["x", "y", "theta"], params)
+        start = time.perf_counter()
+        for _ in range(repeat):
+            replay(plant, u, T_s, ["x", "y", "theta"], params, reset=True)
+        out["plant FMU (native)"] = (time.perf_counter() - start) / repeat
+    out["the rest (native)"] = out["whole run, native"] - out["plant FMU (native)"]
+    return out
+
+
+def worker_cpu(scheduler: str | None) -> float:
+    """The CPU seconds the cluster's workers have spent so far (0 without a cluster)."""
+    if scheduler is None:
+        return 0.0
+    from distributed import Client
+
+    with Client(scheduler, timeout=30) as client:
+        return sum(client.run(time.process_time).values())
 
 
 def main() -> None:
+    from omr_codegen import native_master, study
+    from omr_codegen.cosim import Slave
     from omr_codegen.study import Job, _execute, build_study_fmus, design, load_study, local_cluster
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -112,31 +109,66 @@ def main() -> None:
                   tuple((label, c, g, sha["rac"] if c == "rac" else sha[f"pofc:{g}"]) for label, c, g in spec.runs))
         values = design(spec)
         runs = SAMPLES * len(spec.runs)
-        results = {}
+        results: dict[str, list[float]] = {}
 
-        def timed(workers: int | None, scheduler: str | None) -> float:
+        cpu: dict[str, list[float]] = {}
+
+        def timed(workers: int | None, scheduler: str | None, name: str) -> float:
+            """Wall seconds of the study; its CPU seconds (this process's and the
+            workers') go to cpu[name]."""
             got = []
             _execute(spec, job, values, list(range(2)), blobs, lambda i, r: None, workers, scheduler, "warm" * 4)
-            start = time.perf_counter()
+            spent = worker_cpu(scheduler)
+            start, own = time.perf_counter(), time.process_time()
             _execute(spec, job, values, list(range(SAMPLES)), blobs, lambda i, r: got.append(i), workers, scheduler,
                      "bench" * 4)
+            wall = time.perf_counter() - start
+            cpu.setdefault(name, []).append(time.process_time() - own + worker_cpu(scheduler) - spent)
             assert len(got) == SAMPLES
-            return time.perf_counter() - start
+            return wall
 
         parts = where_the_time_goes(paths, spec, values)
-        results["in-process"] = timed(0, None)
+        results["in-process"] = [timed(0, None, "in-process") for _ in range(REPEAT)]
+        # the baseline: the same study in this process on FMPy's master (the instances a
+        # study keeps are FMPy's Slaves for it; closed_loop then runs FMPy's loop)
+        def close_instances() -> None:
+            for slave in study._INSTANCES.values():
+                slave.close()
+            study._INSTANCES.clear()
+
+        close_instances()
+        native_slave, native_master.NativeSlave = native_master.NativeSlave, Slave
+        try:
+            results["in-process, FMPy master (baseline)"] = [timed(0, None, "in-process, FMPy master (baseline)")
+                                                            for _ in range(REPEAT)]
+        finally:
+            native_master.NativeSlave = native_slave
+            close_instances()
         for n in (1, 2):
             with local_cluster(n) as cluster:  # the study's own
-                results[f"{n} worker{'s' if n > 1 else ''}"] = timed(None, cluster.scheduler_address)
-    print(f"{SAMPLES} samples x {len(spec.runs)} controllers = {runs} runs of the 30-s circle")
-    for name, wall in results.items():
+                name = f"{n} worker{'s' if n > 1 else ''}"
+                results[name] = [timed(None, cluster.scheduler_address, name) for _ in range(REPEAT)]
+    median = {name: statistics.median(walls) for name, walls in results.items()}
+    cpu_median = {name: statistics.median(seconds) for name, seconds in cpu.items()}
+    print(f"{SAMPLES} samples x {len(spec.runs)} controllers = {runs} runs of the 30-s circle "
+          f"(median of {REPEAT} studies; native master unless said; CPU: this process's and the workers')")
+    for name, wall in median.items():
         cores = 2 if name.startswith("2") else 1
-        print(f"  {name:<11} {wall:6.2f} s  {runs / wall:6.1f} runs/s  ({runs / wall / cores:5.1f} per core)")
-    eff = results["1 worker"] / (2 * results["2 workers"])
-    print(f"  scaling efficiency of 2 workers against 1: {100 * eff:.0f} %")
+        print(f"  {name:<36} {wall:6.2f} s  {runs / wall:6.1f} runs/s  ({runs / wall / cores:5.1f} per core)"
+              f"   CPU {cpu_median[name]:6.2f} s: {runs / cpu_median[name]:5.1f} runs per CPU-second")
+    per_core = runs / median["1 worker"]
+    eff = median["1 worker"] / (2 * median["2 workers"])
+    eff_cpu = cpu_median["1 worker"] / cpu_median["2 workers"]
+    print(f"  runs per second per core, 1 worker: {per_core:.1f} wall, {runs / cpu_median['1 worker']:.1f} per "
+          f"CPU-second (target >= 50: {'met' if per_core >= 50 else 'NOT met'} in wall time)")
+    print(f"  scaling efficiency of 2 workers against 1: {100 * eff:.0f} % wall, {100 * eff_cpu:.0f} % in CPU per run "
+          f"(target >= 85 %: {'met' if eff >= 0.85 else 'NOT met'} in wall time)")
+    print(f"  the native master against FMPy's, in-process: "
+          f"{median['in-process, FMPy master (baseline)'] / median['in-process']:.2f}x the runs per second")
     print("where a POFC run's time goes (in-process, mean of 5):")
     for name, seconds in parts.items():
-        print(f"  {name:<18} {1e3 * seconds:6.1f} ms  ({100 * seconds / parts['whole run']:3.0f} %)")
+        print(f"  {name:<20} {1e3 * seconds:6.1f} ms  ({100 * seconds / parts['whole run, native']:3.0f} % of the "
+              "native run)")
 
 
 if __name__ == "__main__":
