@@ -432,21 +432,32 @@ def cmd_fmu(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> int:
     inputs = inputs or _Inputs(args)
     built = build_fmus(inputs.lowered, inputs.certificate, output_dir(args.out, DEFAULT_FMU_DIR),
                        force=args.force, allow_uncertified=args.allow_uncertified)
+    _warn_platforms(built)
     for path in built.fmus.values():
-        print(f"built {path}")
+        print(f"built {path} ({', '.join(built.platforms)})")
     return 0
+
+
+def _warn_platforms(built: Any) -> None:
+    """One warning line when the FMUs carry no win64 binary (mingw-w64 is not installed)."""
+    from omr_codegen.fmu.compiler import PLATFORMS
+
+    if "win64" not in built.platforms:
+        _warn(f"{PLATFORMS['win64'].command()} not found: the FMUs carry no win64 binary "
+              "(install mingw-w64, Debian's gcc-mingw-w64-x86-64, or set OMR_MINGW_CC)")
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from omr_codegen.cosim import check_controller, sample_count, simulate
+    from omr_codegen.cosim import check_controller, master_of, sample_count, simulate
     from omr_codegen.fsutil import publish, stage_record
     from omr_codegen.metrics import run_indices
     from omr_codegen.report import check_run_record, run_csv, run_record
     from omr_codegen.scenarios import check_sampling, load_scenario
 
     check_controller(args.controller)  # before anything is built
+    master_of(None, None, args.master)
     scenario = load_scenario(args.scenario)
     inputs = _Inputs(args)
     out = output_dir(args.out, "") if args.out is not None else None
@@ -468,7 +479,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     headroom = _headroom(inputs, scenario, args.payload, args.allow_saturation)
     with scratch_directory("simulate") as scratch:
         fmus = _fmus_for(inputs, args, scratch)
-        run = simulate(scenario, args.controller, fmus, payload=args.payload)
+        run = simulate(scenario, args.controller, fmus, payload=args.payload, master=args.master)
     windows = run_indices(run.data, scenario.all_windows())
     if out is not None:
         def about(previous: dict[str, Any] | None) -> dict[str, Any]:  # under the directory's lock
@@ -615,8 +626,10 @@ def cmd_all(args: argparse.Namespace) -> int:
     def fmu_stage() -> int:
         from omr_codegen.fmu import build_fmus
 
-        built.update(build_fmus(inputs.lowered, inputs.certificate, root / "build" / "fmu",
-                                force=args.force, allow_uncertified=args.allow_uncertified).fmus)
+        result = build_fmus(inputs.lowered, inputs.certificate, root / "build" / "fmu", force=args.force,
+                            allow_uncertified=args.allow_uncertified)
+        _warn_platforms(result)
+        built.update(result.fmus)
         return 0
 
     def verify_stage() -> int:
@@ -758,6 +771,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="machine-readable output")
     precision_opt(p, "inside the controller FMU")
     saturation_opt(p)
+    p.add_argument("--master", default="native", metavar="native|fmpy",
+                   help="the co-simulation master: native (C through the FMI C API, the default: the same bits as "
+                   "FMPy's, several times faster) or fmpy (FMPy's, the reference)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("report", help="reproduce the paper's Tables 2 and 3 and Figs. 4, 6, 7 as one report")
