@@ -98,7 +98,7 @@ def where_the_time_goes(paths, spec, values, repeat: int = 5) -> dict[str, float
 
 
 def main() -> None:
-    from omr_codegen.study import Job, _execute, build_study_fmus, design, load_study, local_cluster
+    from omr_codegen.study import Job, build_study_fmus, design, execute, load_study, local_cluster
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.toml"
@@ -116,9 +116,9 @@ def main() -> None:
 
         def timed(workers: int | None, scheduler: str | None) -> float:
             got = []
-            _execute(spec, job, values, list(range(2)), blobs, lambda i, r: None, workers, scheduler, "warm" * 4)
+            execute(spec, job, values, list(range(2)), blobs, lambda i, r: None, workers, scheduler, "warm" * 4)
             start = time.perf_counter()
-            _execute(spec, job, values, list(range(SAMPLES)), blobs, lambda i, r: got.append(i), workers, scheduler,
+            execute(spec, job, values, list(range(SAMPLES)), blobs, lambda i, r: got.append(i), workers, scheduler,
                      "bench" * 4)
             assert len(got) == SAMPLES
             return time.perf_counter() - start

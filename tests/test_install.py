@@ -38,6 +38,11 @@ def test_a_wheel_installed_into_a_fresh_venv_generates(tmp_path):
                      for p in (source / "src" / "omr_codegen" / "templates").rglob("*") if p.is_file())
     assert shipped
     assert templates == shipped
+    studies = sorted(p.name for p in (source / "src" / "omr_codegen" / "data" / "studies").glob("*.toml"))
+    assert studies and sorted(n.rpartition("/")[2] for n in names if n.startswith("omr_codegen/data/studies/")) \
+        == studies
+    package = sorted(p.name for p in (source / "src" / "omr_codegen" / "study").glob("*.py"))
+    assert sorted(n.rpartition("/")[2] for n in names if n.startswith("omr_codegen/study/")) == package
 
     # A fresh venv: its own site-packages holds the wheel; the dependencies come from
     # this interpreter's site-packages (added by a .pth, which does not run this
@@ -55,6 +60,9 @@ def test_a_wheel_installed_into_a_fresh_venv_generates(tmp_path):
                             "print(omr_codegen.__file__); print(e.TEMPLATES)"],
                            cwd=work, capture_output=True, text=True, check=True, timeout=600).stdout.split()
     assert all(Path(p).is_relative_to(site) for p in where), where
+    quick = subprocess.run([str(python), "-c", "from omr_codegen.study import load_study; "
+                            "print(load_study('quick').where)"], cwd=work, capture_output=True, text=True, timeout=600)
+    assert quick.returncode == 0 and Path(quick.stdout.strip()).is_relative_to(site), quick.stderr
     proc = subprocess.run([str(python), "-m", "omr_codegen", "generate", "--out", "out"], cwd=work,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from omr_codegen.study import load_study, run_study
-from omr_codegen.study_analysis import Summary
+from omr_codegen.study import Summary
 from test_study import write_study
 
 SENSING = """
@@ -301,7 +301,7 @@ def test_a_report_without_the_study_prunes_its_figures(embedded, tmp_path):
 
 
 def test_summary_json_reads_back_as_the_summary_it_was(embedded, study):
-    from omr_codegen.study_analysis import read_study
+    from omr_codegen.study import read_study
 
     _, _, summary = embedded
     back = read_study(study).summary
@@ -428,7 +428,7 @@ def test_a_sensed_study_ranks_the_parameters_on_the_measured_pose_too(study):
 
     # and from the measured column, not the true one: a measured index made a function
     # of one parameter alone ranks that parameter +-1 and leaves the true-pose row as it was
-    from omr_codegen.study_analysis import analyse
+    from omr_codegen.study import analyse
 
     spec = load_study(study.parent / "study.toml")  # the file the study ran (out/ has a copy)
     frame = rows.copy()

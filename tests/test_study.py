@@ -117,6 +117,62 @@ def same(a: list[dict], b: list[dict]) -> bool:
 
 
 # --------------------------------------------------------------------------- #
+# The package
+# --------------------------------------------------------------------------- #
+
+
+def _package_imports() -> dict[str, set[str]]:
+    """Each module of omr_codegen.study, with the modules of the package it imports
+    (at the top or inside a function: either makes an arrow)."""
+    import ast
+
+    import omr_codegen.study
+
+    root = Path(omr_codegen.study.__file__).parent
+    graph: dict[str, set[str]] = {}
+    for path in sorted(root.glob("*.py")):
+        name = path.stem
+        arrows = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            modules = [node.module or ""] if isinstance(node, ast.ImportFrom) else \
+                [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            for module in modules:
+                if module == "omr_codegen.study" or module.startswith("omr_codegen.study."):
+                    arrows.add(module.removeprefix("omr_codegen.study").lstrip(".") or "__init__")
+        graph[name] = arrows
+    return graph
+
+
+def test_the_study_package_has_one_way_arrows_and_small_modules():
+    """No module of the package imports the package itself (its __init__ only
+    re-exports) or takes part in an import cycle; none is over 900 lines; each opens
+    with a docstring. A cycle would show as a module reachable from itself."""
+    import omr_codegen.study
+
+    graph = _package_imports()
+    assert {"spec", "design", "worker", "executor", "store", "analysis", "figures", "summary", "run"} <= set(graph)
+    assert all("__init__" not in arrows for name, arrows in graph.items() if name != "__init__"), graph
+
+    def reachable(start: str) -> set[str]:
+        seen, todo = set(), list(graph[start])
+        while todo:
+            here = todo.pop()
+            if here not in seen:
+                seen.add(here)
+                todo.extend(graph.get(here, ()))
+        return seen
+
+    cycles = [name for name in graph if name in reachable(name)]
+    assert not cycles, {name: graph[name] for name in cycles}
+    assert graph["spec"] == set() and graph["store"] == set() and graph["analysis"] == set(), graph
+    root = Path(omr_codegen.study.__file__).parent
+    for path in root.glob("*.py"):
+        text = path.read_text()
+        assert len(text.splitlines()) <= 900, path.name
+        assert text.startswith('"""'), path.name
+
+
+# --------------------------------------------------------------------------- #
 # Sampling
 # --------------------------------------------------------------------------- #
 
@@ -234,7 +290,7 @@ def test_a_tie_takes_its_targets_draw_and_is_no_dimension(tmp_path):
     import pandas as pd
 
     from omr_codegen.study import sample_parameters
-    from omr_codegen.study_analysis import analyse
+    from omr_codegen.study import analyse
 
     drawn = ("[parameters.k_t]\ndistribution = \"uniform\"\nlow = 0.9\nhigh = 1.1\nrelative = true\n"
              "[parameters.wheel1_distance]\ndistribution = \"uniform\"\nlow = 0.18\nhigh = 0.2\n")
@@ -598,7 +654,7 @@ def test_analysis_counts_failures_as_worst_and_pairs_per_sample(tmp_path):
     sign of the dependence built in."""
     import pandas as pd
 
-    from omr_codegen.study_analysis import analyse
+    from omr_codegen.study import analyse
 
     spec = load_study(write_study(tmp_path, samples=10))
     rng = np.random.default_rng(3)
@@ -634,7 +690,7 @@ def test_analysis_reports_the_measured_pose_index_beside_the_true_one(tmp_path):
     true-pose index says RAC wins every sample, the measured one that POFC does)."""
     import pandas as pd
 
-    from omr_codegen.study_analysis import analyse, markdown
+    from omr_codegen.study import analyse, markdown
 
     spec = load_study(write_study(tmp_path, samples=4))
     rows = []
@@ -786,7 +842,7 @@ def test_a_refused_or_interrupted_study_leaves_no_directory_it_made_empty(tmp_pa
     """A bad --scheduler, a foreign summary.md and a Ctrl-C before the first sample
     finishes: the directories run_study made (OUT's missing parents, OUT, parts/) are
     gone again; a directory that was there before stays, with what was in it."""
-    import omr_codegen.study as study
+    import omr_codegen.study.executor as executor
 
     spec = load_study(write_study(tmp_path, samples=4))
     new = tmp_path / "new" / "out"
@@ -802,7 +858,7 @@ def test_a_refused_or_interrupted_study_leaves_no_directory_it_made_empty(tmp_pa
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(study, "run_sample", interrupted)
+    monkeypatch.setattr(executor, "run_sample", interrupted)  # what the executor calls in this process
     (mine / "summary.md").unlink()
     for out in (new, mine):
         with pytest.raises(KeyboardInterrupt):
@@ -876,7 +932,7 @@ def test_the_console_summary_says_failed_where_summary_md_does(tmp_path, cli, mo
     import pandas as pd
 
     import omr_codegen.study as study
-    from omr_codegen.study_analysis import analyse, markdown
+    from omr_codegen.study import analyse, markdown
 
     path = write_study(tmp_path, samples=4)
     spec = load_study(path)

@@ -365,8 +365,7 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
 
 def cmd_study(args: argparse.Namespace) -> int:
     """Run a study file's co-simulations (Dask), stream them to Parquet, publish the analysis."""
-    from omr_codegen.study import DEFAULT_STUDY_DIR, load_study, run_study
-    from omr_codegen.study_analysis import console_lines
+    from omr_codegen.study import DEFAULT_STUDY_DIR, console_lines, load_study, run_study
 
     if args.workers is not None and args.scheduler is not None:
         raise ConfigError("--workers", args.workers, "no --workers with --scheduler (the cluster has its own)")
@@ -548,7 +547,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("study", help="a robustness study: many co-simulations over uncertain robots, on Dask")
-    p.add_argument("file", metavar="FILE", help="the study file (TOML; see src/omr_codegen/studies/)")
+    p.add_argument("file", metavar="FILE", help="the study file (TOML; see src/omr_codegen/data/studies/)")
     out_opt(p, "study/")
     p.add_argument("--workers", metavar="N", help="processes of the local Dask cluster (default: one per core; "
                    "0: in this process, without Dask)")

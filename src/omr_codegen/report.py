@@ -24,7 +24,7 @@ from omr_codegen.metrics import Indices, run_indices
 from omr_codegen.scenarios import Scenario, load_scenario
 from omr_codegen.model import Q, RobotModel
 from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest
-from omr_codegen.study_analysis import INDEX_UNITS, FinishedStudy, gains_by_name, gains_text, number_text, \
+from omr_codegen.study.summary import INDEX_UNITS, FinishedStudy, gains_by_name, gains_text, number_text, \
     read_study, sensing_text, value_text
 
 DEFAULT_REPORT_DIR = Path("report")

@@ -1,0 +1,128 @@
+"""The executor: run a study's pending samples in this process or on Dask.
+
+``workers = 0`` runs them here, one after another. Otherwise the samples go to Dask
+in chunks (:func:`chunks`: about eight a thread, at most :data:`MAX_CHUNK` samples
+each), one task per chunk, on a new :func:`local_cluster` or on the scheduler at an
+address (``--scheduler``); the FMU bytes are one task result every worker fetches
+once. A killed worker's chunks are rerun by Dask. :func:`execute` hands each
+finished sample's rows to a callback in the order they finish; the results do not
+depend on where they ran. Depends on :mod:`.spec`, :mod:`.design` and
+:mod:`.worker`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import threading
+from typing import Callable, Sequence
+
+import numpy as np
+
+from omr_codegen.errors import ConfigError
+from omr_codegen.study.design import sample_parameters
+from omr_codegen.study.spec import StudySpec
+from omr_codegen.study.worker import Job, fmu_blobs, run_sample, run_samples
+
+__all__ = ["MAX_CHUNK", "chunks", "local_cluster", "execute"]
+
+
+#: Most samples in one Dask task (see :func:`chunks`).
+MAX_CHUNK = 8
+
+
+def chunks(pending: Sequence[int], threads: int) -> list[list[int]]:
+    """The ``pending`` samples in consecutive chunks, one Dask task each: about eight
+    chunks for each of the cluster's ``threads``, at most :data:`MAX_CHUNK` samples a
+    chunk. A task costs the scheduler and the client milliseconds of their own, which
+    a 25-ms run would otherwise pay once per sample; eight chunks a thread still
+    balance the load at the end, and a killed worker loses at most one chunk a thread
+    (rerun by Dask). A sample's results do not depend on its chunk."""
+    size = max(1, min(MAX_CHUNK, len(pending) // (8 * max(threads, 1))))
+    return [list(pending[i:i + size]) for i in range(0, len(pending), size)]
+
+
+def local_cluster(workers: int | None = None):
+    """A Dask ``LocalCluster`` of ``workers`` processes (default: one per core), one
+    thread each, that hands every submitted chunk of samples out at once, its workers
+    deaf to a terminal's Ctrl-C (the study handles it)."""
+    import logging
+
+    import dask
+    from distributed import LocalCluster
+
+    n = workers or os.cpu_count() or 1
+    # A study submits all its chunks at once, each of about the same cost: without
+    # queuing, the scheduler hands them all out, so a worker never waits a round trip
+    # for its next chunk (with Dask's default, 1.1 tasks a thread, each worker idles
+    # for milliseconds between tasks). A scheduler started by hand gets the same
+    # with DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=inf (see the README).
+    with dask.config.set({"distributed.scheduler.worker-saturation": math.inf}), _workers_ignore_sigint():
+        # silence_logs: the workers' own log lines (a heartbeat that fails while an
+        # interrupted study closes its cluster) are not the user's business; what a
+        # sample does wrong is in its row, what the study does wrong is the one line
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                            silence_logs=logging.CRITICAL)
+
+
+@contextlib.contextmanager
+def _workers_ignore_sigint():
+    """Start worker processes with SIGINT ignored (they inherit it, and Python then
+    installs no KeyboardInterrupt handler in them): a Ctrl-C in the terminal reaches
+    the whole process group, and only this process should act on it (keeping what
+    finished, closing the cluster), not every worker with a traceback of its own."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _client(workers: int | None, scheduler: str | None):
+    """A Dask client: on ``scheduler`` (an address), else on a new :func:`local_cluster`."""
+    from distributed import Client
+
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout="20s"), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise ConfigError("--scheduler", scheduler, f"the address of a running Dask scheduler ({exc})") from None
+    cluster = local_cluster(workers)
+    return Client(cluster), cluster
+
+
+def execute(spec: StudySpec, job: Job, values: np.ndarray, pending: list[int], blobs: dict[str, bytes],
+            record: Callable[[int, list[dict]], None], workers: int | None, scheduler: str | None,
+            digest: str) -> None:
+    """Run the ``pending`` samples (indices into ``values``, :func:`design`'s rows)
+    of ``job`` (the FMUs' bytes in ``blobs``, by SHA-256), calling ``record(sample,
+    rows)`` for each: as it finishes in this process (``workers = 0``), else for a
+    chunk's samples in turn as that chunk's task finishes (:func:`chunks`), on a new
+    :func:`local_cluster` of ``workers`` or on ``scheduler``. ``digest`` names the
+    Dask keys. Raises :class:`ConfigError` for a ``scheduler`` that cannot be used."""
+    if workers == 0 and scheduler is None:
+        for i in pending:
+            record(i, run_sample(job, i, sample_parameters(spec, values[i]), blobs))
+        return
+    from distributed import as_completed
+
+    client, cluster = _client(workers, scheduler)
+    try:
+        fmus = client.submit(fmu_blobs, blobs, key=f"omr-study-fmus-{digest[:16]}", pure=False)
+        threads = sum(client.nthreads().values())
+        futures = [client.submit(run_samples, job, [(i, sample_parameters(spec, values[i])) for i in chunk], fmus,
+                                 key=f"omr-study-{digest[:16]}-{chunk[0]}", pure=False)
+                   for chunk in chunks(pending, threads)]
+        for future, done in as_completed(futures, with_results=True):
+            for i, rows in done:
+                record(i, rows)
+            future.release()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
