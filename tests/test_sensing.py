@@ -221,6 +221,45 @@ def test_vision_holds_each_frame_from_its_arrival_until_the_next(rate, latency):
     assert set(changes) <= arrivals and len(changes) > 0
 
 
+@pytest.mark.parametrize("rate, latency", [(60.0, 0.030), (100.0, 0.0), (1e6, 0.030), (250.0, 0.013)])
+def test_vision_draws_noise_for_the_frames_a_sample_sees_and_no_others(rate, latency):
+    """Issue 20, item 7: `[sensing.vision] rate = 1e6` turned a 120-s run from about
+    1 s into 302 s: the noise of every frame was drawn (and kept), seen or not. Now
+    each frame a sample sees draws one frame's noise, in order, and nothing else does,
+    so the work is one frame a sample at most, whatever the rate. Checked against an
+    independent reconstruction: the newest frame j at t_k (j / rate + latency <= t_k),
+    its capture on a path linear in time, plus the m-th triple of the vision stream
+    for the m-th frame seen; and the stream has drawn exactly those triples. A camera
+    no faster than the loop (60 and 100 Hz at 10 ms) sees every frame, so its noise is
+    frame for frame what it always was (frame j's noise is the j-th triple)."""
+    robot = load_robot()
+    T_s, n, seed = 0.01, 300, 4
+    vis = Vision(rate=rate, latency=latency, noise_xy=0.002, noise_theta=0.01)
+    t = np.arange(n + 1) * T_s
+    at = lambda s: np.array([0.8 + 0.1 * s, -0.2 * s, 0.5 * s])  # noqa: E731
+    pose = np.stack([at(s) for s in t])
+    sensor = PoseSensor(Sensing(vision=vis, seed=seed), nominal_wheel_map(plant_start_values(robot), 3), T_s, n)
+    got = np.array([sensor.measure(k, pose[k], None) for k in range(n + 1)])
+    stream = np.random.default_rng(np.random.SeedSequence([seed]).spawn(2)[1])
+    seen: list[int] = []
+    for k in range(n + 1):
+        j = math.floor((t[k] - latency) * rate + 1e-9 * T_s * rate)
+        if j < 0:
+            assert np.array_equal(got[k], pose[0]), k
+            continue
+        if not seen or seen[-1] != j:
+            seen.append(j)
+            z = stream.standard_normal(3)
+            noise = np.array([0.002 * z[0], 0.002 * z[1], 0.01 * z[2]])
+        assert np.allclose(got[k], at(j / rate) + noise, rtol=0, atol=1e-12), k
+    assert len(seen) <= n + 1 and seen == sorted(set(seen))
+    assert sensor._vis_rng.bit_generator.state == stream.bit_generator.state  # nothing else was drawn
+    if rate * T_s <= 1:
+        assert seen == list(range(len(seen)))  # every frame seen: the m-th seen is frame m
+    else:
+        assert len(seen) < seen[-1] + 1  # frames captured but never seen, and never drawn
+
+
 # --------------------------------------------------------------------------- #
 # Through the FMUs
 # --------------------------------------------------------------------------- #

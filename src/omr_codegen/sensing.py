@@ -22,7 +22,11 @@ is exactly what it was before this module existed. A scenario's ``[sensing]`` ta
 The two are not fused (a scenario enables one). Noise is reproducible: every draw
 comes from ``numpy.random.default_rng`` seeded by :class:`numpy.random.SeedSequence`
 of the table's ``seed`` and the caller's stream (a study passes the sample number),
-encoder draws and vision draws from separate children, in sample / frame order.
+encoder draws and vision draws from separate children, in sample / frame order. Vision
+draws one frame's noise for each frame the controllers see: every frame of a camera no
+faster than the loop (``rate * T_s <= 1``); of a faster one, only the newest at each
+sample (the others are never seen), so a run's work is bounded by its samples whatever
+the rate.
 
 The nominal kinematics are what the firmware knows: the robot the FMUs were built
 from, read from the plant FMU's parameter start values (``r``, ``n`` and each wheel's
@@ -230,7 +234,6 @@ class PoseSensor:
         self._true = np.zeros((self.n + 1, 3))   # the true pose at every sample so far
         self._odo: list[tuple[float, float, float]] = []  # the odometry at every sample so far
         self._count_prev: list[float] = []
-        self._frame_noise: list[np.ndarray] = []
         self._frame = -1
         self._held = np.zeros(3)
 
@@ -279,13 +282,15 @@ class PoseSensor:
         if newest < 0:
             return [float(v) for v in self._true[0]]
         if newest != self._frame:
-            while len(self._frame_noise) <= newest:
-                z = self._vis_rng.standard_normal(3)
-                self._frame_noise.append(np.array([vis.noise_xy * z[0], vis.noise_xy * z[1], vis.noise_theta * z[2]]))
+            # one frame's noise for each frame a sample sees, in order: every frame when the
+            # camera is no faster than the loop; the frames a faster one captures between two
+            # samples are never seen and draw nothing, so the work is one frame a sample at most
+            z = self._vis_rng.standard_normal(3)
+            noise = np.array([vis.noise_xy * z[0], vis.noise_xy * z[1], vis.noise_theta * z[2]])
             s = min(newest / vis.rate / self.T_s, float(k))  # the capture time in samples
             i = min(int(math.floor(s)), k - 1) if k > 0 else 0
             w = s - i
             pose = self._true[i] if k == 0 else (1 - w) * self._true[i] + w * self._true[i + 1]
-            self._held = pose + self._frame_noise[newest]
+            self._held = pose + noise
             self._frame = newest
         return [float(v) for v in self._held]
