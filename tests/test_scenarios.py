@@ -65,6 +65,30 @@ def test_unknown_scenario_name():
         load_scenario("square")
 
 
+def test_a_bare_name_is_the_shipped_scenario_and_a_path_is_a_file(tmp_path, cli, monkeypatch):
+    """Issue 20, item 15: one rule for every name. `simulate --scenario circle` is the
+    shipped circle even with a ./circle of the user's; `./circle` is that path (here a
+    directory, refused as one); a scenario file without .toml is named by a path
+    (`./mine`), and its bare name `mine` is refused in one line saying so."""
+    from importlib import resources
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "circle").mkdir()
+    text = resources.files("omr_codegen.data").joinpath("scenarios/circle.toml").read_text()
+    (tmp_path / "mine").write_text(text.replace("duration = 30.0", "duration = 40.0"))
+    assert load_scenario("circle").duration == 30.0 and load_scenario("circle").name == "circle"
+    assert load_scenario("./mine").duration == 40.0 and load_scenario(tmp_path / "mine").duration == 40.0
+    (tmp_path / "circle.toml").write_text(text.replace("duration = 30.0", "duration = 35.0"))
+    assert load_scenario("circle.toml").duration == 35.0  # a .toml ending: the file
+    for name, says in (("mine", "--scenario = 'mine': expected a shipped scenario (circle, lemniscate) or a scenario "
+                                "file: a path with a '/' or a name ending in .toml (./mine for the file of that name)"),
+                       ("./circle", "expected a regular TOML file (not a directory")):
+        r = cli("simulate", "--scenario", name, "--controller", "pofc", "--out", "out")
+        lines = r.err.strip().splitlines()
+        assert r.code == 2 and len(lines) == 1 and says in lines[0], (name, r.err)
+    assert not (tmp_path / "out").exists()
+
+
 def _edited(tmp_path, name: str, edit) -> "object":
     import tomllib
     from importlib.resources import files

@@ -952,3 +952,65 @@ def test_the_console_summary_says_failed_where_summary_md_does(tmp_path, cli, mo
     pofc = next(line for line in r.out.splitlines() if line.strip().startswith("pofc "))
     assert "p95 failed, worst failed" in pofc and "inf" not in r.out, r.out
     assert "| failed | failed (#" in markdown(spec, summary, [], "0" * 64, {})  # the same word
+
+
+# --------------------------------------------------------------------------- #
+# What a hostile new user found (issue 20, item 5): each case as it was reported
+# --------------------------------------------------------------------------- #
+
+
+def test_a_bare_name_is_the_shipped_study_whatever_the_directory_holds(tmp_path, cli, monkeypatch):
+    """Item 15: `study quick --out quick` worked once, then the rerun with --resume
+    refused ./quick (the output directory shadowed the shipped name). One rule: a
+    bare name is the shipped study; a path with a separator, or a name ending in
+    .toml, is a file. A bare name that is not shipped is refused, saying how to name
+    the file of that name."""
+    from omr_codegen.study import StudyResult, analyse, load_study, shipped_studies
+    import omr_codegen.study as study
+    import pandas as pd
+
+    monkeypatch.chdir(tmp_path)
+    ran = []
+    spec_quick = load_study("quick")
+    rows = [{"sample": 0, "run": run, "controller": run, "gain_set": "base" if run == "pofc" else "", "status": "ok",
+             "message": "", "saturation": 0.0, **{f"p.{n}": 1.0 for n in spec_quick.recorded},
+             **{c: 0.001 for c in spec_quick.index_columns()}} for run in ("pofc", "rac")]
+    summary = analyse(spec_quick, pd.DataFrame(rows))
+    monkeypatch.setattr(study, "run_study", lambda spec, out, **k: ran.append((spec, out)) or
+                        StudyResult(Path(out), "0" * 64, [], 0, 1, 0.0, summary))
+    (tmp_path / "quick").mkdir()  # what `study quick --out quick` left
+    (tmp_path / "quick" / "summary.md").write_text("a finished study\n")
+    r = cli("study", "quick", "--out", "quick", "--resume", "--workers", "0")
+    assert r.code == 0, r.err
+    assert Path(ran[-1][0].where) == Path(study.spec.__file__).parents[1] / "data" / "studies" / "quick.toml"
+    mine = write_study(tmp_path / "mine")
+    (tmp_path / "my_study").write_text(mine.read_text().replace('"short.toml"', '"mine/short.toml"'))
+    r = cli("study", "my_study", "--out", "out", "--workers", "0")
+    lines = r.err.strip().splitlines()
+    assert r.code == 2 and len(lines) == 1 and "study = 'my_study': expected a shipped study (" in lines[0], r.err
+    assert ", ".join(shipped_studies()) in lines[0] and "(./my_study for the file of that name)" in lines[0], r.err
+    for name in ("./my_study", str(tmp_path / "my_study"), "mine/study.toml"):
+        r = cli("study", name, "--out", "out", "--workers", "0")
+        assert r.code == 0 and Path(ran[-1][0].where).resolve() in (tmp_path / "my_study", mine), (name, r.err)
+    (tmp_path / "quick.toml").write_text(mine.read_text().replace('"short.toml"', '"mine/short.toml"'))
+    r = cli("study", "quick.toml", "--out", "out", "--workers", "0")  # the file, not the shipped study
+    assert r.code == 0 and Path(ran[-1][0].where) == Path("quick.toml") and ran[-1][0].samples == 6, r.err
+
+
+def test_a_study_files_scenario_follows_the_same_rule(tmp_path):
+    """Inside a study file, `scenario = "circle"` is the shipped circle even beside a
+    ./circle of the user's; a bare name that is not shipped is refused by key; a name
+    ending in .toml is a file relative to the study file."""
+    from omr_codegen.errors import ConfigError
+
+    path = write_study(tmp_path)
+    (tmp_path / "circle").mkdir()
+    (tmp_path / "short").write_text((tmp_path / "short.toml").read_text())
+    path.write_text(path.read_text().replace('scenario = "short.toml"', 'scenario = "circle"'))
+    assert load_study(path).scenario.name == "circle" and load_study(path).scenario.duration == 30.0
+    path.write_text(path.read_text().replace('scenario = "circle"', 'scenario = "short"'))
+    with pytest.raises(ConfigError) as info:
+        load_study(path)
+    assert info.value.field == "scenario" and "(./short for the file of that name)" in info.value.line()
+    path.write_text(path.read_text().replace('scenario = "short"', 'scenario = "./short"'))
+    assert load_study(path).scenario.duration == 2.0

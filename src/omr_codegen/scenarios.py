@@ -18,7 +18,7 @@ import re
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -127,6 +127,25 @@ class Scenario:
 
 SHIPPED = ("circle", "lemniscate")
 
+
+def names_a_file(name: str | Path) -> bool:
+    """The one rule between a shipped scenario's (or study's) name and a file: a
+    :class:`~pathlib.Path`, or text with a path separator or ending in ``.toml``, names
+    a file; anything else is a bare name, which only a shipped one answers to (never a
+    file or directory of that name in the working directory)."""
+    import os
+
+    if isinstance(name, Path):
+        return True
+    return "/" in name or os.sep in name or bool(os.altsep and os.altsep in name) or name.endswith(".toml")
+
+
+def file_or_name(what: str, shipped: Sequence[str], name: str) -> str:
+    """What a refused bare ``name`` (see :func:`names_a_file`) was expected to be: one of
+    the ``shipped`` ``what``s, or a file, with how to name one called ``name``."""
+    return (f"a shipped {what} ({', '.join(shipped)}) or a {what} file: a path with a '/' or a name ending in "
+            f".toml" + (f" (./{name} for the file of that name)" if name else ""))
+
 #: Longest scenario accepted, s (the co-simulation also bounds its sample count).
 MAX_DURATION = 1e5
 
@@ -145,25 +164,28 @@ _SECTIONS = {
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a shipped scenario by name (``circle``, ``lemniscate``) or a TOML file.
+    """Load a shipped scenario by its bare name (``circle``, ``lemniscate``) or a TOML
+    file (a path, or a name with a separator or ending in ``.toml``:
+    :func:`names_a_file`).
 
     Raises :class:`ConfigError` naming the key for anything missing, unknown,
-    non-finite or out of range.
+    non-finite or out of range, and for a bare name that is not a shipped scenario.
     """
     text_name = str(name_or_path)
-    if text_name in SHIPPED:
+    shipped = not names_a_file(name_or_path)
+    if shipped:
+        if text_name not in SHIPPED:
+            raise ConfigError("--scenario", text_name, file_or_name("scenario", SHIPPED, text_name))
         table, _, where = read_toml(None, f"scenarios/{text_name}.toml")
         name = text_name
     else:
         path = Path(name_or_path)
-        if path.suffix != ".toml" and not path.exists():
-            raise ConfigError("--scenario", text_name, f"one of {', '.join(SHIPPED)} or a TOML file")
         table, _, where = read_toml(path, "", "--scenario")
         name = path.stem
     refuse_unknown(table, {"duration", "windows", "sensing", *_SECTIONS}, where)
     spline = None
     if isinstance(table.get("reference"), dict) and _SPLINE_KEYS & set(table["reference"]):
-        spline = _spline_reference(table["reference"], where, Path(where).parent if text_name not in SHIPPED else None)
+        spline = _spline_reference(table["reference"], where, None if shipped else Path(where).parent)
         table = {**table, "reference": {}}
     warnings: list[str] = []
     for section in ("reference", "initial", "plant"):

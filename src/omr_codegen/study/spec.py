@@ -42,7 +42,7 @@ import numpy as np
 from omr_codegen import __version__
 from omr_codegen.errors import ConfigError
 from omr_codegen.lower import plant_start_values
-from omr_codegen.scenarios import Scenario, check_sampling, load_scenario
+from omr_codegen.scenarios import SHIPPED, Scenario, check_sampling, file_or_name, load_scenario, names_a_file
 from omr_codegen.sensing import SAMPLED_KEYS
 from omr_codegen.spec import ControllerSpec, RobotSpec, load_controller, load_robot, number, read_toml, \
     refuse_unknown, WHEEL_RANGE
@@ -372,20 +372,22 @@ def shipped_studies() -> list[str]:
 
 
 def load_study(path: str | Path) -> StudySpec:
-    """Load and validate a study file (or a shipped one by name, see
-    :func:`shipped_studies`); raises :class:`ConfigError` naming the key.
+    """Load and validate a study file (a path, or a name with a separator or ending in
+    ``.toml``) or a shipped study by its bare name (:func:`shipped_studies`; the
+    rule is :func:`omr_codegen.scenarios.names_a_file`); raises :class:`ConfigError`
+    naming the key.
 
     File names inside it (``scenario`` when not a shipped name, ``robot``,
     ``controller_config``, ``mismatch.robot``) are relative to the study file.
     """
     from omr_codegen.cosim import CONTROLLERS, VELOCITY_SOURCES, sample_count
 
-    if str(path) == "":  # Path("") is ".", which the user did not write
-        raise ConfigError("study", "", f"a study file (TOML) or a shipped study's name "
-                          f"({', '.join(shipped_studies())})")
-    p = Path(path)
-    if str(path) in shipped_studies() and not p.exists():
+    if names_a_file(path):
+        p = Path(path)
+    elif str(path) in shipped_studies():  # a bare name is the shipped study's, whatever is in the directory
         p = _STUDIES / f"{path}.toml"
+    else:  # "" too: Path("") is ".", which the user did not write
+        raise ConfigError("study", str(path), file_or_name("study", shipped_studies(), str(path)))
     table, text, where = read_toml(p, "", "study")
     base = p.parent
     refuse_unknown(table, _TOP, where)
@@ -417,11 +419,10 @@ def load_study(path: str | Path) -> StudySpec:
         return _named(name, lambda: loader(path), where, table[name])
 
     scen = table.get("scenario", "<missing>")
-    if not isinstance(scen, str) or not scen:
-        raise ConfigError("scenario", scen, "a shipped scenario (circle, lemniscate) or a TOML file", where)
-    from omr_codegen.scenarios import SHIPPED
-
-    scenario_file = scen if scen in SHIPPED else _relative(base, scen, "scenario", where)
+    if not isinstance(scen, str) or not scen or not (names_a_file(scen) or scen in SHIPPED):
+        raise ConfigError("scenario", scen, file_or_name("scenario", SHIPPED, scen if isinstance(scen, str) else ""),
+                          where)
+    scenario_file = _relative(base, scen, "scenario", where) if names_a_file(scen) else scen
     scenario = _named("scenario", lambda: load_scenario(scenario_file), where, scen)
     if "sensing" in table:  # the study's own [sensing] replaces the scenario's
         from omr_codegen.sensing import load_sensing
