@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import procs
 import psutil
 import pyarrow.parquet as pq
 import pytest
@@ -524,8 +525,8 @@ def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_p
     run_study(spec, reference, workers=0, fmus=fmus, progress=open(os.devnull, "w"))
     sched_file = tmp_path / "scheduler.json"
     env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
-    procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--scheduler-file", str(sched_file), "--port", "0",
-                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
+    started = [procs.popen([str(BIN / "dask"), "scheduler", "--scheduler-file", str(sched_file), "--port", "0",
+                            "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
     try:
         deadline = time.monotonic() + 60
         while not sched_file.exists() and time.monotonic() < deadline:
@@ -535,9 +536,9 @@ def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_p
         time.sleep(0.2)
         address = json.loads(sched_file.read_text())["address"]
         for _ in range(2):
-            procs.append(subprocess.Popen([str(BIN / "dask"), "worker", address, "--nthreads", "1", "--no-nanny",
-                                           "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                          env=env))
+            started.append(procs.popen([str(BIN / "dask"), "worker", address, "--nthreads", "1", "--no-nanny",
+                                        "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                       env=env))
         from distributed import Client
 
         with Client(address, timeout="30s") as c:
@@ -550,7 +551,7 @@ def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_p
                 done = len(list((out / PARTS).glob("*.parquet"))) if (out / PARTS).is_dir() else 0
                 if done >= 1:
                     killed["parts_at_kill"] = done
-                    procs[1].send_signal(signal.SIGKILL)
+                    started[1].send_signal(signal.SIGKILL)
                     return
                 time.sleep(0.005)
 
@@ -559,20 +560,13 @@ def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_p
         result = run_study(spec, out, scheduler=address, fmus=fmus, batch=1, flush_seconds=0.0,
                            progress=open(os.devnull, "w"))
         thread.join()
-        assert procs[1].wait(5) == -signal.SIGKILL and killed["parts_at_kill"] < spec.samples
+        assert started[1].wait(5) == -signal.SIGKILL and killed["parts_at_kill"] < spec.samples
         assert result.ran == 40
         rows = rows_of(out)
         assert [(r["sample"], r["run"]) for r in rows] == [(i, run) for i in range(40) for run in ("pofc", "rac")]
         assert same(rows, rows_of(reference))
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        procs.stop(started)
 
 
 def test_interrupted_study_is_refused_without_resume_and_completed_with_it(tmp_path, fmus):
@@ -583,9 +577,9 @@ def test_interrupted_study_is_refused_without_resume_and_completed_with_it(tmp_p
     lost, nothing twice."""
     spec_path = write_study(tmp_path, samples=48, duration=10.0)
     out = tmp_path / "out"
-    proc = subprocess.Popen([str(BIN / "omr-codegen"), "study", str(spec_path), "--out", str(out), "--workers", "2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = procs.popen([str(BIN / "omr-codegen"), "study", str(spec_path), "--out", str(out), "--workers", "2"],
+                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         if (out / PARTS).is_dir() and list((out / PARTS).glob("*.parquet")):
@@ -1014,3 +1008,65 @@ def test_a_study_files_scenario_follows_the_same_rule(tmp_path):
     assert info.value.field == "scenario" and "(./short for the file of that name)" in info.value.line()
     path.write_text(path.read_text().replace('scenario = "short"', 'scenario = "./short"'))
     assert load_study(path).scenario.duration == 2.0
+
+
+def test_kill_9_leaves_no_temporary_directory_that_a_later_run_does_not_remove(tmp_path):
+    """Item 16: `kill -9` of a study left `omr-fmu-*` (each FMU instance's extraction)
+    and `omr-study-fmus-*` (each worker's FMU files) in $TMPDIR, and no later run
+    removed them. They now carry their process's PID and the tool's marker, as the
+    verbs' scratch directories do: after the kill they are there (the case is real),
+    and the next run (`--resume`, which completes the study) removes every one of
+    them, leaving nothing of the tool's in $TMPDIR once it ends (Dask's own
+    dask-scratch-space is Dask's to manage)."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    path = write_study(tmp_path, samples=48, duration=10.0)
+    out = tmp_path / "out"
+    proc = procs.popen([str(BIN / "omr-codegen"), "study", str(path), "--out", str(out), "--workers", "2"],
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (out / PARTS).is_dir() and list((out / PARTS).glob("*.parquet")):
+                break
+            time.sleep(0.05)
+        tree = [proc.pid] + [c.pid for c in psutil.Process(proc.pid).children(recursive=True)]
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait(30) == -signal.SIGKILL
+        gone, alive = psutil.wait_procs([psutil.Process(p) for p in tree[1:] if psutil.pid_exists(p)], timeout=60)
+        assert not alive, alive  # Dask ends a LocalCluster's workers when the study dies
+    finally:
+        procs.stop([proc])
+    left = sorted(p.name for p in tmp.iterdir())
+    assert any(n.startswith("omr-fmu-") for n in left) and any(n.startswith("omr-study-fmus-") for n in left), left
+    again = subprocess.run([str(BIN / "omr-codegen"), "study", str(path), "--out", str(out), "--workers", "0",
+                            "--resume"], capture_output=True, text=True, env=env, timeout=600)
+    assert again.returncode == 0, again.stderr
+    ours = sorted(p.name for p in tmp.iterdir() if p.name.startswith("omr-"))  # not Dask's dask-scratch-space
+    assert ours == [], ours
+
+
+def test_a_process_a_test_starts_dies_with_the_test_run(tmp_path):
+    """Item 16: a test run killed mid-way left a `dask worker` alive for about an hour.
+    Tests start their processes through procs.popen: here a stand-in for a test run
+    (a Python process) starts `dask scheduler` through it and is killed with SIGKILL;
+    the scheduler goes too (and is killed here if not, failing the test)."""
+    argv = [sys.executable, "-c", "import sys, time; sys.path.insert(0, sys.argv[1]); import procs; "
+            "p = procs.popen([sys.argv[2], 'scheduler', '--port', '0', '--no-dashboard'], stdout=-3, stderr=-3); "
+            "print(p.pid, flush=True); time.sleep(600)", str(Path(__file__).parent), str(BIN / "dask")]
+    runner = procs.popen(argv, stdout=subprocess.PIPE, text=True)
+    child = None
+    try:
+        child = psutil.Process(int(runner.stdout.readline()))
+        assert "scheduler" in " ".join(child.cmdline())
+        runner.send_signal(signal.SIGKILL)
+        runner.wait(30)
+        try:
+            child.wait(30)
+        except psutil.TimeoutExpired:
+            pytest.fail("the scheduler outlived the process that started it")
+    finally:
+        procs.stop([runner])
+        if child is not None and child.is_running():
+            child.kill()

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import ctypes
 import shutil
-import tempfile
 import weakref
 import zipfile
 from dataclasses import dataclass, field
@@ -32,6 +31,7 @@ from fmpy.fmi2 import FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFre
 from fmpy.fmi1 import FMICallException, calloc, free
 
 from omr_codegen.errors import ConfigError, FmuError
+from omr_codegen.fsutil import make_scratch
 from omr_codegen.fmu.spec import DISTURBANCE, POFC_INPUTS, POSE, RAC_INPUTS, REFERENCE, REFERENCE_RATES, \
     VELOCITY, is_motor, shaft_names
 from omr_codegen.scenarios import Reference, Scenario
@@ -67,14 +67,15 @@ class Slave:
     """One FMU instance through FMPy's low-level API, with variables by name.
 
     Log messages are collected in :attr:`messages` as ``(status, text)``. The FMU is
-    extracted into a private temporary directory, removed by :meth:`close`. Instance
+    extracted into a private temporary directory (``omr-fmu-PID-*``,
+    :func:`~omr_codegen.fsutil.make_scratch`), removed by :meth:`close`. Instance
     names are made unique in the process (a suffix ``#N`` where needed), since log
     messages are routed by them.
     """
 
     def __init__(self, fmu: str | Path, instance_name: str | None = None, logging_on: bool = False):
         self.path = Path(fmu)
-        self._tmp = tempfile.mkdtemp(prefix="omr-fmu-")
+        self._tmp = str(make_scratch("fmu"))  # marked with this PID: a later run removes it if we are killed
         with zipfile.ZipFile(self.path) as zf:
             zf.extractall(self._tmp)
         self.md = read_model_description(self._tmp)

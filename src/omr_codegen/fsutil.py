@@ -496,9 +496,56 @@ def write_text(path: Path, text: str) -> None:
 #: The verbs that make scratch directories.
 SCRATCH_STAGES = ("generate", "compile", "fmu", "report", "simulate", "study")
 
+#: Every kind of private temporary directory (:func:`make_scratch`): the verbs' scratch
+#: directories, an FMU instance's extraction (``fmu``, as the verb) and a study
+#: worker's FMU files (``study-fmus``).
+SCRATCH_KINDS = (*SCRATCH_STAGES, "study-fmus")
+
 #: The marker file inside every scratch directory: only a directory holding it is ever
 #: removed as a dead run's leftover (never a user's directory that looks alike).
 SCRATCH_MARK = ".omr-scratch"
+
+
+_SCRATCH_NAME = re.compile(rf"^{SCRATCH_PREFIX}(?:{'|'.join(SCRATCH_KINDS)})-(\d+)-[a-z0-9_]{{8}}$")
+
+
+def _host() -> str:
+    return os.uname().nodename
+
+
+def make_scratch(kind: str) -> Path:
+    """A new private directory ``<tmp>/omr-KIND-PID-XXXXXXXX`` (``kind`` one of
+    :data:`SCRATCH_KINDS`) holding the marker file :data:`SCRATCH_MARK`; the caller
+    removes it. If the process dies first (``kill -9``), :func:`reap_dead_scratch`
+    removes it on a later run. Raises ``OSError`` naming ``$TMPDIR`` where none can be
+    made."""
+    if kind not in SCRATCH_KINDS:
+        raise ValueError(kind)
+    base = Path(tempfile.gettempdir())
+    try:
+        path = Path(tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{kind}-{os.getpid()}-"))
+        (path / SCRATCH_MARK).write_text(_host())
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, f"{base} (the scratch directory, $TMPDIR)") from None
+    return path
+
+
+def reap_dead_scratch() -> None:
+    """Remove every private directory of :func:`make_scratch` whose process is dead:
+    by the PID in its name, holding the marker file written on this machine (never a
+    user's directory that looks alike, nor a live process's)."""
+    try:
+        for entry in Path(tempfile.gettempdir()).iterdir():
+            match = _SCRATCH_NAME.match(entry.name)
+            if not match or _alive(int(match.group(1))) or entry.is_symlink() or not entry.is_dir():
+                continue
+            try:
+                if (entry / SCRATCH_MARK).read_text() == _host():
+                    shutil.rmtree(entry, ignore_errors=True)
+            except OSError:
+                continue
+    except OSError:
+        pass
 
 
 class scratch_directory:
@@ -510,37 +557,15 @@ class scratch_directory:
     (a full ``$TMPDIR``) is re-raised naming the scratch directory.
     """
 
-    _NAME = re.compile(rf"^{SCRATCH_PREFIX}(?:{'|'.join(SCRATCH_STAGES)})-(\d+)-[a-z0-9_]{{8}}$")
-
     def __init__(self, stage: str):
         if stage not in SCRATCH_STAGES:
             raise ValueError(stage)
         self.stage = stage
         self.path: Path | None = None
 
-    @staticmethod
-    def _host() -> str:
-        return os.uname().nodename
-
     def __enter__(self) -> str:
-        base = Path(tempfile.gettempdir())
-        try:
-            for entry in base.iterdir():
-                match = self._NAME.match(entry.name)
-                if not match or _alive(int(match.group(1))) or entry.is_symlink() or not entry.is_dir():
-                    continue
-                try:
-                    if (entry / SCRATCH_MARK).read_text() == self._host():
-                        shutil.rmtree(entry, ignore_errors=True)
-                except OSError:
-                    continue
-        except OSError:
-            pass
-        try:
-            self.path = Path(tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{self.stage}-{os.getpid()}-"))
-            (self.path / SCRATCH_MARK).write_text(self._host())
-        except OSError as exc:
-            raise OSError(exc.errno, exc.strerror, f"{base} (the scratch directory, $TMPDIR)") from None
+        reap_dead_scratch()
+        self.path = make_scratch(self.stage)
         return str(self.path)
 
     def __exit__(self, kind, exc, tb) -> None:

@@ -15,7 +15,6 @@ import atexit
 import hashlib
 import math
 import shutil
-import tempfile
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,7 @@ import numpy as np
 
 from omr_codegen.errors import FmuError
 from omr_codegen.fmu.spec import is_motor
+from omr_codegen.fsutil import make_scratch
 from omr_codegen.scenarios import Reference
 from omr_codegen.sensing import PERFECT, Sensing
 from omr_codegen.study.spec import INDICES, index_columns
@@ -80,7 +80,7 @@ def _instance(sha: str, blobs: Mapping[str, bytes]) -> Any:
                 if hashlib.sha256(data).hexdigest() != sha:
                     raise RuntimeError(f"FMU bytes do not match their digest {sha[:12]}")
                 if not _DIR:
-                    _DIR.append(tempfile.mkdtemp(prefix="omr-study-fmus-"))
+                    _DIR.append(str(make_scratch("study-fmus")))  # a later run removes it if we are killed
                 path = Path(_DIR[0]) / f"{sha}.fmu"
                 path.write_bytes(data)
                 _FILES[sha] = path
