@@ -1070,3 +1070,79 @@ def test_a_process_a_test_starts_dies_with_the_test_run(tmp_path):
         procs.stop([runner])
         if child is not None and child.is_running():
             child.kill()
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _listening(port: int, deadline: float) -> None:
+    import socket
+
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"nothing listens on port {port}")
+
+
+def test_a_scheduler_that_is_no_dask_scheduler_is_refused_within_the_timeout(tmp_path):
+    """Item 1: `--scheduler` on `python3 -m http.server` and on a listener that accepts
+    and stays silent waited forever, despite the 20-s timeout. Both now exit 2 with one
+    line saying the server there is not a Dask scheduler, before any FMU is built and
+    with nothing written; the two run side by side, each bounded by the timeout (a
+    run still waiting well after it fails the test, and is killed)."""
+    import socket
+
+    from omr_codegen.study.executor import SCHEDULER_TIMEOUT
+
+    path = write_study(tmp_path, samples=4)
+    silent = socket.socket()  # the kernel completes every connection; nobody ever reads or writes
+    silent.bind(("127.0.0.1", 0))
+    silent.listen(16)
+    port = _free_port()
+    http = procs.popen([sys.executable, "-m", "http.server", str(port), "--bind", "127.0.0.1"],
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
+    started: dict[str, subprocess.Popen] = {}
+    try:
+        _listening(port, time.monotonic() + 30)
+        for name, where in (("http", port), ("silent", silent.getsockname()[1])):
+            started[name] = procs.popen([str(BIN / "omr-codegen"), "study", str(path), "--out", str(tmp_path / name),
+                                         "--scheduler", f"tcp://127.0.0.1:{where}"],
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name, proc in started.items():
+            try:
+                _, err = proc.communicate(timeout=SCHEDULER_TIMEOUT + 40)
+            except subprocess.TimeoutExpired:
+                pytest.fail(f"`study --scheduler` on the {name} listener still waits {SCHEDULER_TIMEOUT + 40:g} s on")
+            lines = err.strip().splitlines()
+            assert proc.returncode == 2 and len(lines) == 1, (name, err)
+            assert lines[0].startswith("omr-codegen: error: --scheduler = 'tcp://127.0.0.1:"), (name, err)
+            assert f"gave no Dask answer within {SCHEDULER_TIMEOUT:g} s, so it is not one" in lines[0], (name, err)
+            assert not (tmp_path / name).exists()
+    finally:
+        procs.stop([*started.values(), http])
+        silent.close()
+
+
+@pytest.mark.parametrize("address, says", [
+    ("tls://127.0.0.1:1", "tls:// needs Dask's TLS configuration"),
+    ("ucx://127.0.0.1:1", "ucx:// needs Dask's UCX support"),
+    ("http://127.0.0.1:1", "unknown address scheme 'http'"),
+    ("inproc://somewhere", "inproc:// is within one process"),
+])
+def test_a_scheduler_address_dask_cannot_use_is_one_line(tmp_path, cli, address, says):
+    """Item 3: `--scheduler tls://127.0.0.1:1` and `ucx://127.0.0.1:1` ended in a
+    traceback with exit 1 (a TypeError inside Dask's comms). Now exit 2, one line
+    naming --scheduler and what the scheme needs; nothing is built or written."""
+    path = write_study(tmp_path, samples=4)
+    r = cli("study", str(path), "--out", str(tmp_path / "out"), "--scheduler", address)
+    lines = r.err.strip().splitlines()
+    assert r.code == 2 and len(lines) == 1, r.err
+    assert lines[0].startswith(f"omr-codegen: error: --scheduler = '{address}': expected ") and says in lines[0], r.err
+    assert not (tmp_path / "out").exists()

@@ -26,7 +26,7 @@ from omr_codegen.study.design import sample_parameters
 from omr_codegen.study.spec import StudySpec
 from omr_codegen.study.worker import Job, fmu_blobs, run_sample, run_samples
 
-__all__ = ["MAX_CHUNK", "chunks", "local_cluster", "execute"]
+__all__ = ["MAX_CHUNK", "SCHEDULER_TIMEOUT", "chunks", "local_cluster", "execute", "scheduler_problem"]
 
 
 #: Most samples in one Dask task (see :func:`chunks`).
@@ -83,15 +83,86 @@ def _workers_ignore_sigint():
         signal.signal(signal.SIGINT, previous)
 
 
+#: Seconds a ``--scheduler`` has to connect and answer as a Dask scheduler.
+SCHEDULER_TIMEOUT = 20.0
+
+
+def scheduler_problem(address: str, timeout: float = SCHEDULER_TIMEOUT) -> str | None:
+    """Why ``address`` is not a Dask scheduler this process can use, or None if it is.
+
+    Connects with Dask's own comms (the scheme's backend, Dask's security
+    configuration) and asks the server who it is (the ``identity`` call), all within
+    ``timeout`` seconds: a listener that accepts and stays silent, or speaks another
+    protocol (an HTTP server), is found out by the deadline, never waited on. An
+    address Dask cannot parse, a scheme it has no working backend for (``ucx://``
+    without UCX support) and ``tls://`` without a TLS configuration are said in
+    words."""
+    import asyncio
+
+    from distributed.comm import connect
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from distributed.comm.registry import get_backend
+    from distributed.security import Security
+
+    try:
+        scheme, location = parse_address(address)
+        get_backend(scheme)
+        if scheme == "inproc":
+            return "the address of a scheduler in another process (inproc:// is within one process)"
+        host, port = parse_host_port(location)
+    except (ValueError, TypeError) as exc:
+        return f"a scheduler address such as tcp://HOST:8786 ({exc})"
+    if not host or not 0 < int(port) < 65536:
+        return "a scheduler address such as tcp://HOST:8786 (a host name and a port from 1 to 65535)"
+
+    async def identity():
+        comm = await connect(address, timeout=timeout, **Security().get_connection_args("client"))
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    try:
+        # a loop of its own, on a thread of its own: also from inside a running loop (Jupyter)
+        with ThreadPoolExecutor(1) as pool:
+            reply = pool.submit(asyncio.run, asyncio.wait_for(identity(), timeout)).result()
+    except asyncio.TimeoutError:
+        return (f"a Dask scheduler; the server there accepts connections but gave no Dask answer within "
+                f"{timeout:g} s, so it is not one")
+    except OSError as exc:
+        return f"a running Dask scheduler ({exc})"
+    except Exception as exc:  # noqa: BLE001 - whatever a foreign server or a missing backend makes Dask raise
+        if scheme == "tls" and isinstance(exc, TypeError):
+            return ("a Dask scheduler this machine can reach; tls:// needs Dask's TLS configuration "
+                    "(distributed.comm.tls.ca-file, .client.cert and .client.key), and none is set")
+        if scheme == "ucx" and isinstance(exc, TypeError):
+            return ("a Dask scheduler this machine can reach; ucx:// needs Dask's UCX support (the "
+                    "distributed-ucxx package), which is not installed")
+        return f"a Dask scheduler; the server there does not speak Dask's protocol ({type(exc).__name__}: {exc})"
+    if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
+        kind = reply.get("type") if isinstance(reply, dict) else None
+        return f"a Dask scheduler; the server there is {'a Dask ' + str(kind) if kind else 'not one'}"
+    return None
+
+
 def _client(workers: int | None, scheduler: str | None):
-    """A Dask client: on ``scheduler`` (an address), else on a new :func:`local_cluster`."""
+    """A Dask client: on ``scheduler`` (an address, checked first by
+    :func:`scheduler_problem`), else on a new :func:`local_cluster`. Raises
+    :class:`ConfigError` naming ``--scheduler`` for one that cannot be used."""
     from distributed import Client
 
     if scheduler is not None:
+        problem = scheduler_problem(scheduler)
+        if problem is not None:
+            raise ConfigError("--scheduler", scheduler, problem)
         try:
-            return Client(scheduler, timeout="20s"), None
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise ConfigError("--scheduler", scheduler, f"the address of a running Dask scheduler ({exc})") from None
+            return Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT:g}s"), None
+        except Exception as exc:  # noqa: BLE001 - gone between the check and the connection
+            raise ConfigError("--scheduler", scheduler, f"a running Dask scheduler ({type(exc).__name__}: "
+                              f"{exc})") from None
     cluster = local_cluster(workers)
     return Client(cluster), cluster
 
