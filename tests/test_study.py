@@ -1146,3 +1146,30 @@ def test_a_scheduler_address_dask_cannot_use_is_one_line(tmp_path, cli, address,
     assert r.code == 2 and len(lines) == 1, r.err
     assert lines[0].startswith(f"omr-codegen: error: --scheduler = '{address}': expected ") and says in lines[0], r.err
     assert not (tmp_path / "out").exists()
+
+
+def test_more_local_workers_than_the_study_or_the_machine_can_use_are_refused(tmp_path, cli):
+    """Item 5: `--workers 1024` was accepted for an 8-sample study on 2 cores; the run
+    was OOM-killed with 57 workers orphaned. A local cluster of more workers than the
+    study has chunks (here: 1 sample, so 1 chunk, against 2 workers) or than twice the
+    machine's cores is refused in one line naming the limit, before any worker starts
+    or anything is built."""
+    from omr_codegen.study.executor import machine_cores
+
+    cores = machine_cores()
+    one = write_study(tmp_path / "one", samples=1)
+    r = cli("study", str(one), "--out", str(tmp_path / "out"), "--workers", "2")
+    lines = r.err.strip().splitlines()
+    assert r.code == 2 and len(lines) == 1, r.err
+    assert "--workers = 2: expected at most 1 local workers: no more than the study's 1 chunk of samples" in lines[0]
+    assert "core" not in lines[0], r.err  # 2 workers are not more than twice the cores
+    eight = write_study(tmp_path / "eight", samples=8)
+    r = cli("study", str(eight), "--out", str(tmp_path / "out"), "--workers", "1024")
+    lines = r.err.strip().splitlines()
+    limit = min(2 * cores, 8)
+    assert r.code == 2 and len(lines) == 1, r.err
+    assert f"--workers = 1024: expected at most {limit} local workers: no more than twice this machine's {cores} " \
+           f"core{'s' if cores > 1 else ''} ({2 * cores}) and no more than the study's 8 chunks" in lines[0], r.err
+    assert not (tmp_path / "out").exists()
+    r = cli("study", str(eight), "--out", str(tmp_path / "out"), "--workers", str(2 * cores + 1))
+    assert r.code == 2 and f"twice this machine's {cores} core" in r.err, r.err

@@ -26,7 +26,8 @@ from omr_codegen.study.design import sample_parameters
 from omr_codegen.study.spec import StudySpec
 from omr_codegen.study.worker import Job, fmu_blobs, run_sample, run_samples
 
-__all__ = ["MAX_CHUNK", "SCHEDULER_TIMEOUT", "chunks", "local_cluster", "execute", "scheduler_problem"]
+__all__ = ["MAX_CHUNK", "SCHEDULER_TIMEOUT", "chunks", "local_cluster", "execute", "check_workers", "machine_cores",
+           "scheduler_problem"]
 
 
 #: Most samples in one Dask task (see :func:`chunks`).
@@ -45,7 +46,8 @@ def chunks(pending: Sequence[int], threads: int) -> list[list[int]]:
 
 
 def local_cluster(workers: int | None = None):
-    """A Dask ``LocalCluster`` of ``workers`` processes (default: one per core), one
+    """A Dask ``LocalCluster`` of ``workers`` processes (default: one per core,
+    :func:`machine_cores`), one
     thread each, that hands every submitted chunk of samples out at once, its workers
     deaf to a terminal's Ctrl-C (the study handles it)."""
     import logging
@@ -53,7 +55,7 @@ def local_cluster(workers: int | None = None):
     import dask
     from distributed import LocalCluster
 
-    n = workers or os.cpu_count() or 1
+    n = workers or machine_cores()
     # A study submits all its chunks at once, each of about the same cost: without
     # queuing, the scheduler hands them all out, so a worker never waits a round trip
     # for its next chunk (with Dask's default, 1.1 tasks a thread, each worker idles
@@ -85,6 +87,34 @@ def _workers_ignore_sigint():
 
 #: Seconds a ``--scheduler`` has to connect and answer as a Dask scheduler.
 SCHEDULER_TIMEOUT = 20.0
+
+
+def machine_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS says, else
+    ``os.cpu_count()``; at least 1)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def check_workers(workers: int | None, samples: int) -> None:
+    """Refuse a local cluster of ``workers`` processes (None: one per core) that has
+    more workers than twice this machine's cores, or than a study of ``samples``
+    samples has chunks (:func:`chunks`, with a thread a worker): each worker costs
+    tens of MB and a second of start-up, and one without a chunk only idles. Raises
+    :class:`ConfigError` naming ``--workers``, the limit and why."""
+    if not workers:
+        return
+    cores = machine_cores()
+    tasks = len(chunks(range(samples), workers))
+    limits = [(2 * cores, f"twice this machine's {cores} core{'s' if cores > 1 else ''} ({2 * cores})"),
+              (tasks, f"the study's {tasks} chunk{'s' if tasks > 1 else ''} of samples (a worker without one "
+                      "would only idle)")]
+    limit = min(n for n, _ in limits)
+    if workers > limit:
+        why = " and no more than ".join(text for n, text in limits if workers > n)
+        raise ConfigError("--workers", workers, f"at most {limit} local workers: no more than {why}")
 
 
 def scheduler_problem(address: str, timeout: float = SCHEDULER_TIMEOUT) -> str | None:
@@ -182,6 +212,9 @@ def execute(spec: StudySpec, job: Job, values: np.ndarray, pending: list[int], b
         return
     from distributed import as_completed
 
+    if scheduler is None:  # no more local workers than chunks: one without a chunk would only idle
+        n = workers or machine_cores()
+        workers = min(n, len(chunks(pending, n)))
     client, cluster = _client(workers, scheduler)
     try:
         fmus = client.submit(fmu_blobs, blobs, key=f"omr-study-fmus-{digest[:16]}", pure=False)

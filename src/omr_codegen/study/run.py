@@ -29,7 +29,7 @@ from omr_codegen.errors import ConfigError
 from omr_codegen.spec import ControllerSpec
 from omr_codegen.study.analysis import analyse
 from omr_codegen.study.design import design
-from omr_codegen.study.executor import execute, scheduler_problem
+from omr_codegen.study.executor import check_workers, execute, scheduler_problem
 from omr_codegen.study.figures import figures
 from omr_codegen.study.spec import StudySpec
 from omr_codegen.study.store import DEFAULT_STUDY_DIR, PARTS, ResultStore, check_outputs, damaged_parts, \
@@ -144,12 +144,16 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
     samples. ``batch`` samples (default: about 1 % of the study, at least 8)
     or ``flush_seconds`` make a part file. ``fmus`` are prebuilt FMUs
     (:func:`build_study_fmus`' result). Raises :class:`ConfigError`, before anything
-    is built or written, for a ``scheduler`` that is not a Dask scheduler (:func:`~omr_codegen.study.executor.scheduler_problem`); later
+    is built or written, for more local workers than the machine or the study can use
+    (:func:`~omr_codegen.study.executor.check_workers`) or a ``scheduler`` that is not
+    a Dask scheduler (:func:`~omr_codegen.study.executor.scheduler_problem`); later
     for a bad output directory or a refused resume.
     """
     from omr_codegen.fsutil import output_dir, scratch_directory
 
-    if scheduler is not None and (problem := scheduler_problem(scheduler)) is not None:  # before the FMUs are built: within its timeout
+    if scheduler is None:
+        check_workers(workers, spec.samples)
+    elif (problem := scheduler_problem(scheduler)) is not None:  # before the FMUs are built: within its timeout
         raise ConfigError("--scheduler", scheduler, problem)
     root = output_dir(out_dir, DEFAULT_STUDY_DIR)
     t0 = time.perf_counter()
