@@ -476,7 +476,8 @@ def test_results_are_identical_in_process_and_on_local_clusters_of_1_and_2_worke
     outs = {}
     for workers in (0, 1, 2):
         out = tmp_path / f"w{workers}"
-        result = run_study(spec, out, workers=workers, fmus=fmus, batch=2, progress=open(os.devnull, "w"))
+        result = run_study(spec, out, workers=workers, fmus=fmus, batch=2, flush_seconds=math.inf,  # parts by count
+                           progress=open(os.devnull, "w"))
         assert result.ran == 6
         outs[workers] = out
     base = rows_of(outs[0])
@@ -809,8 +810,8 @@ def test_damaged_or_unowned_parts_of_this_study_are_discarded_with_resume_and_fo
 
     spec = load_study(write_study(tmp_path, samples=4))
     clean, out = tmp_path / "clean", tmp_path / "out"
-    run_study(spec, clean, workers=0, fmus=fmus, batch=2, progress=_quiet())
-    run_study(spec, out, workers=0, fmus=fmus, batch=2, progress=_quiet())
+    run_study(spec, clean, workers=0, fmus=fmus, batch=2, flush_seconds=math.inf, progress=_quiet())
+    run_study(spec, out, workers=0, fmus=fmus, batch=2, flush_seconds=math.inf, progress=_quiet())
     first, second = sorted((out / PARTS).iterdir())
     first.write_bytes(first.read_bytes()[:100])                              # damaged
     unowned = out / PARTS / (second.name[:17] + "000099.parquet")
@@ -821,7 +822,8 @@ def test_damaged_or_unowned_parts_of_this_study_are_discarded_with_resume_and_fo
                                           progress=_quiet()))
         assert "--resume --force" in line and "pass --resume to complete it" not in line, line
         assert _on_disk(out) == before
-    result = run_study(spec, out, workers=0, fmus=fmus, resume=True, force=True, batch=2, progress=_quiet())
+    result = run_study(spec, out, workers=0, fmus=fmus, resume=True, force=True, batch=2, flush_seconds=math.inf,
+                       progress=_quiet())
     assert result.resumed == 2 and result.ran == 2
     assert not first.exists() and not unowned.exists()
     assert same(rows_of(out), rows_of(clean))
