@@ -142,7 +142,7 @@ def test_each_pofc_run_s_gain_set_is_recorded_and_stated(embedded, study, fast, 
     from omr_codegen.cli import main
 
     _, page, summary = embedded
-    assert summary["version"] == 2
+    assert summary["version"] == 3
     assert summary["controller"]["pofc"] == PAPER_POFC and summary["controller"]["T_s"] == 0.01
     assert summary["gain_sets"] == [{"run": "pofc", "name": "base", "pofc": PAPER_POFC}]
     text = section(page)
@@ -335,11 +335,13 @@ BROKEN = {
     "not UTF-8": (lambda d: (d / "summary.json").write_bytes(b"\xff\xfe"), "its summary.json is not UTF-8"),
     "not an object": (lambda d: (d / "summary.json").write_text("[1, 2]\n"), "format None version None"),
     "older format": (lambda d: edit_json(d / "summary.json", _drop_format), "format None version None"),
-    "another version": (lambda d: edit_json(d / "summary.json", lambda s: s.update(version=3)),
-                        "format 'omr-codegen study summary' version 3, not"),
+    "another version": (lambda d: edit_json(d / "summary.json", lambda s: s.update(version=4)),
+                        "format 'omr-codegen study summary' version 4, not"),
     "version 1": (lambda d: edit_json(d / "summary.json", lambda s: s.update(version=1)),  # no gain sets
-                  "version 1, not 'omr-codegen study summary' version 2 (another omr-codegen wrote it: rerun the "
+                  "version 1, not 'omr-codegen study summary' version 3 (another omr-codegen wrote it: rerun the "
                   "study with this one)"),
+    "version 2": (lambda d: edit_json(d / "summary.json", lambda s: s.update(version=2)),  # no saturation
+                  "version 2, not 'omr-codegen study summary' version 3"),
     "edited": (lambda d: edit_json(d / "summary.json", lambda s: s["paired"].update(pofc=1.0)),
                "was not written there by `omr-codegen study`, or was edited since"),
     "not the tool's": (lambda d: (d / ".omr-manifest.json").unlink(),

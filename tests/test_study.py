@@ -3,6 +3,7 @@ scheduler with worker processes), streaming, resume, a killed worker, the analys
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -677,6 +678,131 @@ def test_analysis_counts_failures_as_worst_and_pairs_per_sample(tmp_path):
     wins = [(0.0005 if i % 2 == 0 else 0.0055) < 0.001 * (1 + i) for i in range(8)]
     assert s.paired["pofc"] == pytest.approx(sum(wins) / 10)
     assert s.sensitivity["rac"]["m"] == pytest.approx(1.0)
+
+
+def _hand_rows(spec, values, index, status=lambda i, run: "ok", saturation=lambda i, run: 0.0) -> list[dict]:
+    """Result rows of ``spec`` for the design ``values``: every index 1.0 but the
+    headline, ``index(i, run)``; a row whose status is not ok has NaN indices."""
+    rows = []
+    for i in range(len(values)):
+        for run, controller, gain_set in spec.runs:
+            ok = status(i, run) == "ok"
+            rows.append({"sample": i, "run": run, "controller": controller, "gain_set": gain_set,
+                         "status": status(i, run), "message": "", "saturation": saturation(i, run),
+                         **{f"p.{n}": v for n, v in zip(spec.recorded, values[i])},
+                         **{c: 1.0 if ok else math.nan for c in spec.index_columns()},
+                         spec.accuracy.column: index(i, run) if ok else math.nan})
+    return rows
+
+
+def test_saturated_runs_are_counted_and_flagged_with_how_long(tmp_path):
+    """Issue 17, item 5: results.parquet records each run's saturation (the fraction of
+    its samples with a motor clipped at u_max); the summary says how many runs
+    saturate and for how long (median, 95th percentile, longest with its sample, as a
+    share of the run and in seconds), flags the worst run's, and the console line
+    counts them. An FMU error (no saturation recorded) is not counted."""
+    import pandas as pd
+
+    from omr_codegen.study import Summary, analyse, console_lines, markdown
+
+    spec = load_study(write_study(tmp_path, samples=10))
+    clipped = {2: 0.1, 5: 0.4, 7: 0.25}
+    rows = _hand_rows(spec, design(spec), lambda i, run: 0.009 if (run, i) == ("pofc", 5) else 0.001,
+                      status=lambda i, run: "fmu_error" if (run, i) == ("pofc", 9) else "ok",
+                      saturation=lambda i, run: (math.nan if (run, i) == ("pofc", 9) else
+                                                 clipped.get(i, 0.0) if run == "pofc" else 0.0))
+    s = analyse(spec, pd.DataFrame(rows))
+    pofc, rac = s.runs
+    assert (pofc.saturated, pofc.saturation, pofc.saturation_sample) == (3, (0.25, 0.4, 0.4), 5)
+    assert (rac.saturated, rac.saturation, rac.saturation_sample) == (0, (0.0, 0.0, 0.0), -1)
+    assert pofc.worst_sample == 9 and math.isnan(pofc.worst_saturation)  # the failure is the worst
+    page = markdown(spec, s, [], "0" * 64, {})
+    section = page[page.index("## Saturation"):]
+    assert f"u_max = {spec.controller.u_max:g} V" in section and "(2 s)" in section
+    assert "| pofc | 3 of 10 (30.0 %) | 25.0 % / 40.0 % / 40.0 % = 0.8 s (#5) |" in section
+    assert "| rac | 0 of 10 | - |" in section
+    assert [line for line in console_lines(s) if line.strip().startswith("pofc")][0].endswith("1 failed; 3 saturate")
+    rows = [r for r in rows if not (r["run"] == "pofc" and r["sample"] == 9)] + \
+        [{**r, "status": "ok", "saturation": 0.3, spec.accuracy.column: 0.05} for r in rows
+         if r["run"] == "pofc" and r["sample"] == 9]
+    s = analyse(spec, pd.DataFrame(rows))
+    assert s.runs[0].worst_saturation == 0.3 and s.runs[0].saturated == 4
+    assert "- worst pofc (sample 9, ok, at u_max 30.0 % of the run): " in markdown(spec, s, [], "0" * 64, {})
+    record = json.dumps(s.as_dict(), sort_keys=True)  # NaN-safe: rac's constant index has NaN rho
+    assert json.dumps(Summary.from_dict(json.loads(record)).as_dict(), sort_keys=True) == record
+
+
+def test_a_study_records_the_saturation_the_run_had(tmp_path, fmus):
+    """The saturation a study records is the fraction of the run's samples at which a
+    motor's command is at +-u_max, recomputed here from the co-simulation itself (an
+    exact comparison: the controller clips to u_max); a robot twenty times heavier
+    saturates for longer than the nominal one, whose start on this short path
+    already clips."""
+    import hashlib
+
+    from omr_codegen.cosim import closed_loop
+    from omr_codegen.fmu.spec import is_motor
+    from omr_codegen.study import Job, sample_parameters
+
+    spec = load_study(write_study(tmp_path))
+    paths, _ = fmus
+    blobs = {hashlib.sha256(p.read_bytes()).hexdigest(): p.read_bytes() for p in paths.values()}
+    sha = {r: hashlib.sha256(p.read_bytes()).hexdigest() for r, p in paths.items()}
+    job = Job(spec.scenario.reference, spec.scenario.duration, tuple(spec.windows), spec.controller.u_max,
+              spec.rac_velocity, sha["plant"], (("pofc", "pofc", "base", sha["pofc:base"]),))
+    base = sample_parameters(spec, design(spec)[0])
+    heavy = {**base, "m": 20 * base["m"], "I_v": 20 * base["I_v"]}
+    got = {}
+    for name, params in (("nominal", base), ("heavy", heavy)):
+        (row,) = run_sample(job, 0, params, blobs)
+        run = closed_loop(paths["plant"], paths["pofc:base"], "pofc", spec.scenario.reference,
+                          spec.scenario.duration, params, rac_velocity="differenced")
+        u = np.stack([run.data[n] for n in run.data.dtype.names if is_motor(n)])
+        at_limit = np.any(np.abs(u) == spec.controller.u_max, axis=0)
+        assert row["saturation"] == np.count_nonzero(at_limit) / at_limit.size, name
+        got[name] = row["saturation"]
+    assert 0.0 < got["nominal"] < got["heavy"] <= 1.0, got
+
+
+def test_the_sensitivity_sees_a_v_shaped_effect_that_spearman_misses(tmp_path):
+    """Issue 17, item 5: an index that grows with a parameter's distance from its
+    nominal value either way (V-shaped, here |m - 35|: m drawn 0.7-1.3 x the nominal
+    35 kg) has Spearman ~0 with the value, so a summary that led with Spearman said
+    nothing drives it. The distance's Spearman is ~1, PAWN ranks m first (with two
+    failed runs among them: PAWN is computed on ranks, failures worst), and the summary
+    leads with PAWN. Where every run finished, PAWN is SALib's on the values
+    (rank-invariant); a monotone effect (RAC's index = m) keeps Spearman ~1."""
+    import pandas as pd
+    from SALib.analyze import pawn as salib_pawn
+
+    from omr_codegen.study import analyse, markdown
+
+    spec = load_study(write_study(tmp_path, samples=64))
+    values = design(spec)
+    m = values[:, 0]
+    far = set(np.argsort(-np.abs(m - 35.0))[:2].tolist())  # the two farthest fail
+    rows = _hand_rows(spec, values, lambda i, run: abs(m[i] - 35.0) if run == "pofc" else m[i],
+                      status=lambda i, run: "fmu_error" if run == "pofc" and i in far else "ok")
+    s = analyse(spec, pd.DataFrame(rows))
+    assert s.nominal == {"m": 35.0, "c_roll": 0.02, "tau_coulomb": 0.003}
+    assert abs(s.sensitivity["pofc"]["m"]) < 0.15 and s.sensitivity_abs["pofc"]["m"] > 0.95
+    assert max(s.pawn["pofc"], key=s.pawn["pofc"].get) == "m" and s.pawn["pofc"]["m"] > 0.4
+    floor = s.pawn_floor["pofc"]  # what a parameter of no influence gets at 64 samples
+    assert s.pawn["pofc"]["m"] > floor + 0.2
+    assert all(abs(s.pawn["pofc"][n] - floor) < 0.15 for n in ("c_roll", "tau_coulomb"))  # no influence
+    assert s.sensitivity["rac"]["m"] == pytest.approx(1.0) and max(s.pawn["rac"], key=s.pawn["rac"].get) == "m"
+    names = [d.name for d in spec.distributions]
+    problem = {"num_vars": 3, "names": names, "bounds": [[float(values[:, j].min()), float(values[:, j].max())]
+                                                         for j in range(3)]}
+    direct = salib_pawn.analyze(problem, values, m, S=10, seed=spec.seed)["median"]
+    assert [s.pawn["rac"][n] for n in names] == [float(v) for v in direct]
+    page = markdown(spec, s, [], "0" * 64, {})
+    section = page[page.index("## Which parameters drive it"):]
+    assert section.index("PAWN leads") < section.index("Spearman")
+    assert f"- pofc (PAWN of no influence: {floor:.2f}): m (PAWN {s.pawn['pofc']['m']:.2f}; " \
+           f"rho {s.sensitivity['pofc']['m']:+.2f} / " \
+           f"{s.sensitivity_abs['pofc']['m']:+.2f})" in section
+    assert "| x_0 (nominal) | 35 | 0.02 | 0.003 |" in section
 
 
 def test_analysis_reports_the_measured_pose_index_beside_the_true_one(tmp_path):

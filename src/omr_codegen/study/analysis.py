@@ -8,14 +8,22 @@ every statistic a failed run counts as worse than any finished one (an infinite
 index), so a median or a 95th percentile that lands on a failure reads "failed".
 Quantiles are sample values (the inverted empirical CDF), never interpolated.
 
-Sensitivity is computed from the samples themselves (given data): Spearman's rank
-correlation between each sampled parameter and the index (failures rank worst), and,
-where every run finished and there are at least 20 samples, SALib's PAWN index
-(median Kolmogorov-Smirnov distance between conditional and unconditional output
-distributions, 10 slices). Sobol indices would need their own Saltelli design.
+Saturation: per run, how many runs had a motor clipped at ``|u| = u_max`` at some
+sample, and for what fraction of the run (the ``saturation`` column of the results).
+
+Sensitivity is computed from the samples themselves (given data), failures ranking
+worst throughout. The lead is SALib's PAWN index (median Kolmogorov-Smirnov distance
+between the conditional and unconditional distributions of the index, 10 slices;
+computed on ranks, with at least 20 samples): it sees an effect of any shape, and
+beside it stands its no-influence level at this many samples (the median PAWN of
+columns of random numbers). Beside
+it, Spearman's rank correlation of the index with each parameter's value (a
+monotone effect) and with its distance from the nominal value, ``|x - x_0|``, what the
+controllers assume (an effect growing away from it either way: V-shaped, which the
+signed rho misses). Sobol indices would need their own Saltelli design.
 :mod:`.figures` draws these statistics, :mod:`.summary` writes them. Takes a study
-spec duck-typed (``runs``, ``distributions``, ``accuracy``, ``seed``): imports nothing
-else of the package.
+spec duck-typed (``runs``, ``distributions``, ``accuracy``, ``seed``, ``nominal``):
+imports nothing else of the package.
 """
 
 from __future__ import annotations
@@ -26,11 +34,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["RunStats", "Summary", "analyse", "failed_as_inf", "PAWN_MIN_SAMPLES", "as_real", "as_whole", "as_text",
-           "as_mapping"]
+__all__ = ["RunStats", "Summary", "analyse", "failed_as_inf", "PAWN_MIN_SAMPLES", "PAWN_DUMMIES", "as_real",
+           "as_whole", "as_text", "as_mapping"]
 
-#: Fewest finished samples for which PAWN is computed.
+#: Fewest samples for which PAWN is computed.
 PAWN_MIN_SAMPLES = 20
+
+#: Columns of random numbers whose median PAWN index is a target's no-influence level.
+PAWN_DUMMIES = 10
 
 
 @dataclass
@@ -48,6 +59,14 @@ class RunStats:
     worst_status: str
     meeting: float
     indices: dict[str, tuple[float, float]]  # column -> (median, p95)
+    #: Saturation: how many runs had any motor at |u| = u_max (clipped) at some sample
+    #: (an FMU error records none); among those, the fraction of the run's samples so
+    #: clipped as (median, 95th percentile, longest), all 0 when none did, and the
+    #: longest's sample (-1: none); the worst run's own fraction (NaN: not recorded).
+    saturated: int = 0
+    saturation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    saturation_sample: int = -1
+    worst_saturation: float = math.nan
 
 
 @dataclass
@@ -67,6 +86,16 @@ class Summary:
     measured_column: str = ""
     measured: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     measured_paired: dict[str, float] = field(default_factory=dict)
+    #: Spearman's rho with each parameter's distance from its nominal value,
+    #: ``|x - nominal[p]|`` (target -> parameter -> rho): an effect that grows away from
+    #: what the controllers assume, in either direction (V-shaped), which the signed
+    #: rho of ``sensitivity`` misses.
+    sensitivity_abs: dict[str, dict[str, float]] = field(default_factory=dict)
+    nominal: dict[str, float] = field(default_factory=dict)
+    #: Per target with PAWN: the PAWN index of a parameter without influence at this
+    #: many samples (the median over :data:`PAWN_DUMMIES` columns of random numbers): the
+    #: level below which a parameter's PAWN says nothing.
+    pawn_floor: dict[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         def clean(v: Any) -> Any:
@@ -98,7 +127,11 @@ class Summary:
                                            for k, v in as_mapping(r["worst_parameters"]).items()},
                          worst_status=as_text(r["worst_status"]), meeting=as_real(r["meeting"]),
                          indices={as_text(k): pairs(v)  # type: ignore[misc]
-                                  for k, v in as_mapping(r["indices"]).items()})
+                                  for k, v in as_mapping(r["indices"]).items()},
+                         saturated=as_whole(r["saturated"]),
+                         saturation=pairs(r["saturation"]),  # type: ignore[arg-type]
+                         saturation_sample=as_whole(r["saturation_sample"]),
+                         worst_saturation=as_real(r["worst_saturation"]))
                 for r in d["runs"]]
         reals = lambda m: {as_text(k): as_real(v) for k, v in as_mapping(m).items()}  # noqa: E731
         return cls(column=as_text(d["column"]), below=as_real(d["below"]), runs=runs, paired=reals(d["paired"]),
@@ -107,7 +140,9 @@ class Summary:
                    omitted={as_text(k): as_whole(v) for k, v in as_mapping(d["omitted"]).items()},
                    measured_column=as_text(d["measured_column"]),
                    measured={as_text(k): pairs(v) for k, v in as_mapping(d["measured"]).items()},  # type: ignore[misc]
-                   measured_paired=reals(d["measured_paired"]))
+                   measured_paired=reals(d["measured_paired"]),
+                   sensitivity_abs={as_text(k): reals(v) for k, v in as_mapping(d["sensitivity_abs"]).items()},
+                   nominal=reals(d["nominal"]), pawn_floor=reals(d["pawn_floor"]))
 
 
 def as_real(v: Any) -> float:
@@ -154,7 +189,8 @@ def _quantile(v: np.ndarray, q: float) -> float:
 
 def analyse(spec: Any, frame) -> Summary:
     """The statistics of ``frame`` (every result row of ``spec``'s study, a pandas
-    DataFrame) for the study's accuracy index and window."""
+    DataFrame) for the study's accuracy index and window; ``spec.nominal`` gives each
+    sampled parameter's nominal value (what the controllers assume)."""
     from scipy.stats import spearmanr
 
     col, below = spec.accuracy.column, spec.accuracy.below
@@ -169,6 +205,9 @@ def analyse(spec: Any, frame) -> Summary:
         failures = {str(k): int(n) for k, n in f["status"].value_counts().items() if k != "ok"}
         worst_i = int(np.argmax(v)) if len(v) else 0
         worst_row = f.iloc[worst_i] if len(v) else None
+        clipped = f["saturation"].to_numpy(dtype=float)
+        hit = np.flatnonzero(clipped > 0)  # NaN (no record) is not > 0
+        longest = int(hit[np.argmax(clipped[hit])]) if len(hit) else -1
         runs.append(RunStats(
             label=label, samples=len(f), failures=dict(sorted(failures.items())),
             median=_quantile(v, 0.5), p95=_quantile(v, 0.95), worst=float(v[worst_i]) if len(v) else math.nan,
@@ -177,7 +216,12 @@ def analyse(spec: Any, frame) -> Summary:
             worst_status=str(worst_row["status"]) if worst_row is not None else "",
             meeting=float(np.mean(v < below)) if len(v) else math.nan,
             indices={c: (_quantile(failed_as_inf(f, c), 0.5), _quantile(failed_as_inf(f, c), 0.95))
-                     for c in index_cols}))
+                     for c in index_cols},
+            saturated=len(hit),
+            saturation=(_quantile(clipped[hit], 0.5), _quantile(clipped[hit], 0.95), float(clipped[longest]))
+            if len(hit) else (0.0, 0.0, 0.0),
+            saturation_sample=int(f["sample"].iloc[longest]) if len(hit) else -1,
+            worst_saturation=float(clipped[worst_i]) if len(v) else math.nan))
     # the sensitivity's targets: each run's index, and each POFC run's paired log ratio
     # against RAC; with sensing the same on the measured pose, marked " (measured)"
     targets: dict[str, np.ndarray] = {}
@@ -192,26 +236,40 @@ def analyse(spec: Any, frame) -> Summary:
                     for label, v in meas.items()}
         measured_paired = _paired_wins(spec, meas, targets, " (measured)")
     sensitivity: dict[str, dict[str, float]] = {}
+    sensitivity_abs: dict[str, dict[str, float]] = {}
     pawn: dict[str, dict[str, float]] = {}
+    pawn_floor: dict[str, float] = {}
     omitted: dict[str, int] = {}
+    nominal = {d.name: float(spec.nominal[d.name]) for d in spec.distributions}
     if params:
         any_label = spec.runs[0][0]
         X = by_label[any_label][params].to_numpy(dtype=float)
+        distance = np.abs(X - np.array([nominal[p[2:]] for p in params]))
         for target, y in targets.items():
-            keep = ~np.isnan(y)
+            keep = ~np.isnan(y)  # a paired log ratio where both failed
             omitted[target] = int(np.sum(~keep))
-            rho = {}
-            for j, p in enumerate(params):
-                xs, ys = X[keep, j], y[keep]
-                if len(ys) < 3 or np.all(ys == ys[0]) or np.all(xs == xs[0]):
-                    rho[p[2:]] = math.nan
-                else:
-                    rho[p[2:]] = float(spearmanr(xs, ys).statistic)
-            sensitivity[target] = rho
-            if np.all(np.isfinite(y)) and len(y) >= PAWN_MIN_SAMPLES and not np.all(y == y[0]):
-                pawn[target] = _pawn(spec, X, y)
+            sensitivity[target] = _spearman(spearmanr, X[keep], y[keep], params)
+            sensitivity_abs[target] = _spearman(spearmanr, distance[keep], y[keep], params)
+            ys = y[keep]
+            if len(ys) >= PAWN_MIN_SAMPLES and not np.all(ys == ys[0]):
+                pawn[target] = _pawn(spec, X[keep], ys)
+                pawn_floor[target] = _pawn_floor(spec, ys)
     return Summary(col, below, runs, paired, sensitivity, pawn, omitted,
-                   meas_col if measured else "", measured, measured_paired)
+                   meas_col if measured else "", measured, measured_paired, sensitivity_abs, nominal, pawn_floor)
+
+
+def _spearman(spearmanr: Any, X: np.ndarray, y: np.ndarray, params: list[str]) -> dict[str, float]:
+    """Spearman's rho of each column of ``X`` (the parameter ``params[j]``, ``p.NAME``)
+    with ``y`` (failures as +inf rank worst), by name; NaN where fewer than 3 samples
+    or either side is constant."""
+    rho = {}
+    for j, p in enumerate(params):
+        xs = X[:, j]
+        if len(y) < 3 or np.all(y == y[0]) or np.all(xs == xs[0]):
+            rho[p[2:]] = math.nan
+        else:
+            rho[p[2:]] = float(spearmanr(xs, y).statistic)
+    return rho
 
 
 def _paired_wins(spec: Any, values: Mapping[str, np.ndarray], targets: dict[str, np.ndarray],
@@ -234,8 +292,29 @@ def _paired_wins(spec: Any, values: Mapping[str, np.ndarray], targets: dict[str,
     return paired
 
 
-def _pawn(spec: Any, X: np.ndarray, y: np.ndarray) -> dict[str, float]:
+def _pawn_floor(spec: Any, y: np.ndarray) -> float:
+    """The PAWN index a parameter without influence gets for ``y`` at this many
+    samples: the median over :data:`PAWN_DUMMIES` columns of uniform random numbers
+    (seeded by the study's seed), analysed exactly as the parameters are."""
     from SALib.analyze import pawn
+    from scipy.stats import rankdata
+
+    dummies = np.random.default_rng(spec.seed).random((len(y), PAWN_DUMMIES))
+    problem = {"num_vars": PAWN_DUMMIES, "names": [f"dummy{j}" for j in range(PAWN_DUMMIES)],
+               "bounds": [[0.0, 1.0]] * PAWN_DUMMIES}
+    res = pawn.analyze(problem, dummies, rankdata(y), S=10, seed=spec.seed % (2**32))
+    return float(np.median(res["median"]))
+
+
+def _pawn(spec: Any, X: np.ndarray, y: np.ndarray) -> dict[str, float]:
+    """SALib's PAWN index (median KS distance over 10 slices) of each parameter for
+    ``y``, computed on ``y``'s ranks: the Kolmogorov-Smirnov distance depends on the
+    order alone, so it is the same as on the values where every run finished, and a
+    failure (+inf, or -inf in a log ratio) takes its place in that order."""
+    from SALib.analyze import pawn
+    from scipy.stats import rankdata
+
+    y = rankdata(y)
 
     bounds = []
     for j, d in enumerate(spec.distributions):

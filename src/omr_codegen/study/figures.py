@@ -76,7 +76,6 @@ def figures(spec: Any, frame, summary: Summary, out: Path) -> list[tuple[str, st
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    meta = {"Software": None}
     col, below = summary.column, summary.below
     mcol = summary.measured_column
     made = []
@@ -94,23 +93,41 @@ def figures(spec: Any, frame, summary: Summary, out: Path) -> list[tuple[str, st
             made.append((f"paired{suffix}.png", f"{column} of POFC against RAC on the same sample{pose}."))
 
     if summary.sensitivity:
-        names = [d.name for d in spec.distributions]
-        targets = list(summary.sensitivity)
-        fig, ax = plt.subplots(figsize=(7, 0.5 + 0.35 * len(names) * max(1, len(targets)) ** 0.5 + 1))
-        height = 0.8 / len(targets)
-        for k, target in enumerate(targets):
-            rho = [summary.sensitivity[target].get(n, math.nan) for n in names]
-            ax.barh(np.arange(len(names)) + k * height, np.nan_to_num(rho), height=height, color=f"C{k}",
-                    label=target)
-        ax.set_yticks(np.arange(len(names)) + 0.4 - height / 2, names)
-        ax.axvline(0, color="k", lw=0.8)
-        ax.set(xlabel=f"Spearman rank correlation with {col}", xlim=(-1, 1), title="Which parameters drive it")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / "sensitivity.png", dpi=110, metadata=meta)
-        plt.close(fig)
-        made.append(("sensitivity.png", "Spearman rank correlation of each sampled parameter with the index "
-                     "(and with the paired log ratio POFC/RAC)."))
+        _sensitivity(plt, spec, summary, out / "sensitivity.png")
+        made.append(("sensitivity.png", "Which parameters drive each target (the index per run, and the paired log "
+                     "ratio POFC/RAC): PAWN" + (" (where computed)" if summary.pawn else " (not computed: too few "
+                     "samples)") + ", and Spearman's rank correlation with each parameter's value and with its "
+                     "distance from the nominal value."))
     return made
 
 
+def _sensitivity(plt: Any, spec: Any, summary: Summary, path: Path) -> None:
+    """Three panels side by side, one bar per parameter and target: PAWN (0 to 1, any
+    shape of effect; a dotted line per target at its no-influence level), Spearman's
+    rho with the value (-1 to 1, monotone) and with the distance from the nominal value
+    (V-shaped). A panel's missing values (PAWN under 20 samples, a constant parameter)
+    are drawn as no bar."""
+    names = [d.name for d in spec.distributions]
+    targets = list(summary.sensitivity)
+    panels = [("PAWN (median KS distance)", summary.pawn, (0, 1)),
+              ("Spearman rho with the value", summary.sensitivity, (-1, 1)),
+              ("Spearman rho with |x - x_0|", summary.sensitivity_abs, (-1, 1))]
+    fig, axes = plt.subplots(1, 3, sharey=True,
+                             figsize=(12, 0.5 + 0.35 * len(names) * max(1, len(targets)) ** 0.5 + 1))
+    height = 0.8 / len(targets)
+    for ax, (title, table, xlim) in zip(axes, panels):
+        for k, target in enumerate(targets):
+            values = [table.get(target, {}).get(n, math.nan) for n in names]
+            ax.barh(np.arange(len(names)) + k * height, np.nan_to_num(values), height=height, color=f"C{k}",
+                    label=target)
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set(xlabel=title, xlim=xlim)
+    for k, target in enumerate(targets):  # PAWN's no-influence level at this many samples
+        if target in summary.pawn_floor:
+            axes[0].axvline(summary.pawn_floor[target], color=f"C{k}", ls=":", lw=1)
+    axes[0].set_yticks(np.arange(len(names)) + 0.4 - height / 2, names)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"Which parameters drive it ({summary.column})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)

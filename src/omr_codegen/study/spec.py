@@ -255,6 +255,23 @@ class StudySpec:
         return out
 
     @property
+    def nominal(self) -> dict[str, float]:
+        """Each design dimension's nominal value, by name: what the controllers assume,
+        the nominal robot's (a wheel's distance: its contact point's on the nominal
+        robot); for a parameter the robot does not have (the scenario's unmodeled
+        effects, the payload, the initial posture, a sensing option), its base value.
+        The sensitivity analysis ranks each parameter's distance from it."""
+        robot = plant_start_values(self.robot)
+        out = {}
+        for d in self.distributions:
+            wheel = wheel_of_distance(d.name)
+            if wheel is not None:
+                out[d.name] = math.hypot(robot[f"wheel{wheel}_x"], robot[f"wheel{wheel}_y"])
+            else:
+                out[d.name] = float(robot.get(d.name, d.base))
+        return out
+
+    @property
     def windows(self) -> list[tuple[str, float, float]]:
         return self.scenario.all_windows()
 

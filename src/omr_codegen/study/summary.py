@@ -22,7 +22,7 @@ from typing import Any, Mapping, Sequence
 
 from omr_codegen import __version__
 from omr_codegen.spec import ControllerSpec
-from omr_codegen.study.analysis import Summary, as_mapping, as_real, as_text, as_whole
+from omr_codegen.study.analysis import PAWN_MIN_SAMPLES, Summary, as_mapping, as_real, as_text, as_whole
 from omr_codegen.study.spec import wheel_of_distance
 
 __all__ = ["SUMMARY_FORMAT", "SUMMARY_VERSION", "INDEX_UNITS", "sensing_text", "number_text", "value_text",
@@ -34,9 +34,14 @@ __all__ = ["SUMMARY_FORMAT", "SUMMARY_VERSION", "INDEX_UNITS", "sensing_text", "
 #: scenario, robot, controller and figures) to the statistics; version 2 the controller
 #: file itself (``controller``) and each POFC run's gain set (``gain_sets``: the run's
 #: label, the set's name, its POFC gains), without which a run labelled ``pofc`` cannot
-#: say whether it used the controller file's gains or a ``[pofc_gains.NAME]`` table's.
+#: say whether it used the controller file's gains or a ``[pofc_gains.NAME]`` table's;
+#: version 3 each run's saturation (``saturated``, ``saturation``, ``saturation_sample``,
+#: ``worst_saturation``), Spearman's rho with each parameter's distance from its nominal
+#: value (``sensitivity_abs``) and those values (``nominal``), PAWN's no-influence level
+#: per target (``pawn_floor``), and PAWN computed on the index's ranks, so also where
+#: runs failed (before: only where every run finished).
 SUMMARY_FORMAT = "omr-codegen study summary"
-SUMMARY_VERSION = 2
+SUMMARY_VERSION = 3
 
 
 def sensing_text(sensing: Mapping[str, Any]) -> str:
@@ -162,8 +167,10 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
     lines.append("")
     for r in summary.runs:
         if r.worst_parameters:
-            lines.append(f"- worst {r.label} (sample {r.worst_sample}, {r.worst_status}): "
+            clipped = f", at u_max {100 * r.worst_saturation:.1f} % of the run" if r.worst_saturation > 0 else ""
+            lines.append(f"- worst {r.label} (sample {r.worst_sample}, {r.worst_status}{clipped}): "
                          + ", ".join(f"{k} = {v:.4g}" for k, v in r.worst_parameters.items()))
+    lines += _saturation_lines(spec, summary)
     if summary.paired:
         lines += ["", "## POFC against RAC, paired per sample", ""]
         lines += [f"- {label} beats RAC on {col} in {100 * v:.1f} % of the samples (a tie or both failed is not a "
@@ -184,40 +191,104 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
     for r in summary.runs:
         lines.append(f"| {r.label} | " + " | ".join(f"{number_text(r.indices[c][0])} / {number_text(r.indices[c][1])}"
                                                    for c in cols) + " |")
-    if summary.sensitivity:
-        names = [d.name for d in spec.distributions]
-        lines += ["", "## Which parameters drive it", "",
-                  "Spearman rank correlation of each sampled parameter with the index on the true pose "
-                  "(a target marked \"(measured)\": on the measured pose), from the samples "
-                  "themselves (failures rank worst)"
-                  + ("; PAWN median KS in parentheses where every run finished" if summary.pawn else "") + ".", "",
-                  "| target | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
-        for target, rho in summary.sensitivity.items():
-            cells = []
-            for n in names:
-                r = rho.get(n, math.nan)
-                cell = "n/a" if math.isnan(r) else f"{r:+.2f}"
-                if target in summary.pawn:
-                    cell += f" ({summary.pawn[target][n]:.2f})"
-                cells.append(cell)
-            note = f" ({summary.omitted[target]} pairs omitted: both failed)" if summary.omitted.get(target) else ""
-            lines.append(f"| {target}{note} | " + " | ".join(cells) + " |")
+    lines += _sensitivity_lines(spec, summary)
     if figs:
         lines += ["", "## Figures", ""]
         lines += [f"![{cap}]({name})\n\n{cap}\n" for name, cap in figs]
     return "\n".join(lines).rstrip() + "\n"
 
 
+def _saturation_lines(spec: Any, summary: Summary) -> list[str]:
+    """The summary's "Saturation" section: per run, how many runs had a motor clipped
+    at u_max at some sample, and for how long (median, 95th percentile and longest,
+    as a fraction of the run and in seconds)."""
+    duration = spec.scenario.duration
+    lines = ["", "## Saturation", "",
+             f"A run saturates while a motor's |u| is at u_max = {spec.controller.u_max:g} V (the controller clips it "
+             "there); time at u_max is the fraction of the run's samples so clipped, over the whole run "
+             f"({duration:g} s). A run saturated throughout the last window is a failure above (status saturated); "
+             "an FMU error records no saturation.", "",
+             "| run | runs that saturate | time at u_max: median / 95th percentile / longest (sample) |",
+             "|---|---|---|"]
+    for r in summary.runs:
+        share = f"{r.saturated} of {r.samples}" + (f" ({100 * r.saturated / r.samples:.1f} %)" if r.saturated else "")
+        med, p95, top = r.saturation
+        how = (f"{100 * med:.1f} % / {100 * p95:.1f} % / {100 * top:.1f} % = {top * duration:.3g} s "
+               f"(#{r.saturation_sample})" if r.saturated else "-")
+        lines.append(f"| {r.label} | {share} | {how} |")
+    return lines
+
+
+def _ranked(summary: Summary, target: str) -> list[str]:
+    """The parameters of ``target``, most influential first: by PAWN where the study
+    computed it for that target, else by the larger |Spearman rho| of the two."""
+    rho, near = summary.sensitivity[target], summary.sensitivity_abs.get(target, {})
+    pawn = summary.pawn.get(target)
+
+    def weight(n: str) -> float:
+        if pawn is not None:
+            return pawn.get(n, math.nan)
+        return max(abs(rho.get(n, math.nan)), abs(near.get(n, math.nan)))
+
+    return sorted((n for n in rho if not math.isnan(weight(n))), key=lambda n: -weight(n))
+
+
+def _sensitivity_lines(spec: Any, summary: Summary) -> list[str]:
+    """The summary's "Which parameters drive it" section: PAWN first (it sees an
+    effect of any shape), then Spearman's rho with each parameter's value and with its
+    distance from the nominal value; the three most influential parameters per
+    target, then the table of every one."""
+    if not summary.sensitivity:
+        return []
+
+    def rhos(target: str, n: str) -> str:
+        a, b = summary.sensitivity[target].get(n, math.nan), summary.sensitivity_abs.get(target, {}).get(n, math.nan)
+        return " / ".join("n/a" if math.isnan(v) else f"{v:+.2f}" for v in (a, b))
+
+    names = [d.name for d in spec.distributions]
+    lines = ["", "## Which parameters drive it", "",
+             "Per target (each run's index on the true pose; marked \"(measured)\": on the measured pose; "
+             "log(pofc/rac): the paired log ratio, which decides whether POFC beats RAC), from the samples "
+             "themselves, failures ranking worst. PAWN leads: SALib's median Kolmogorov-Smirnov distance between "
+             "the target's distribution with the parameter in one of 10 slices and its whole distribution (0: no "
+             f"influence; it sees an effect of any shape; from {PAWN_MIN_SAMPLES} samples on), with its level for a "
+             "parameter of no influence at this many samples (the median PAWN of columns of random numbers): below "
+             "it, PAWN says nothing. Beside it, Spearman's "
+             "rank correlation with the parameter's value (a monotone effect) / with its distance from the nominal "
+             "value x_0, |x - x_0| (an effect that grows away from what the controllers assume in either "
+             "direction, V-shaped, which the first misses).", ""]
+    for target in summary.sensitivity:
+        top = _ranked(summary, target)[:3]
+        if top:
+            pawn = summary.pawn.get(target, {})
+            floor = f" (PAWN of no influence: {summary.pawn_floor[target]:.2f})" if target in summary.pawn_floor else ""
+            lines.append(f"- {target}{floor}: " + ", ".join(
+                (f"{n} (PAWN {pawn[n]:.2f}; rho {rhos(target, n)})" if n in pawn else f"{n} (rho {rhos(target, n)})")
+                for n in top))
+    lines += ["", "PAWN (Spearman rho with the value / with |x - x_0|):", "",
+              "| target | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for target in summary.sensitivity:
+        pawn = summary.pawn.get(target)
+        cells = [("n/a" if pawn is None or math.isnan(pawn.get(n, math.nan)) else f"{pawn[n]:.2f}")
+                 + f" ({rhos(target, n)})" for n in names]
+        note = f" ({summary.omitted[target]} pairs omitted: both failed)" if summary.omitted.get(target) else ""
+        lines.append(f"| {target}{note} | " + " | ".join(cells) + " |")
+    lines.append("| x_0 (nominal) | " + " | ".join(f"{summary.nominal[n]:.4g}" if n in summary.nominal else "n/a"
+                                                for n in names) + " |")
+    return lines
+
+
 def console_lines(summary: Summary) -> list[str]:
     """What ``omr-codegen study`` prints of ``summary`` when it ends: per run the
     headline index's median, 95th percentile and worst (a failure reads "failed", as
-    in :func:`markdown`), the fraction meeting the accuracy and the failures; then the
-    paired fractions."""
+    in :func:`markdown`), the fraction meeting the accuracy, the failures and the runs
+    that saturate; then the paired fractions."""
     lines = []
     for r in summary.runs:
         failed = sum(r.failures.values())
         lines.append(f"  {r.label:<14} {summary.column}: median {number_text(r.median)}, p95 {number_text(r.p95)}, "
-                     f"worst {number_text(r.worst)}; {100 * r.meeting:.1f} % < {summary.below:g}; {failed} failed")
+                     f"worst {number_text(r.worst)}; {100 * r.meeting:.1f} % < {summary.below:g}; {failed} failed; "
+                     f"{r.saturated} saturate")
     lines += [f"  {label} beats RAC in {100 * v:.1f} % of the samples" for label, v in summary.paired.items()]
     return lines
 
