@@ -1263,11 +1263,13 @@ def test_a_scheduler_that_is_no_dask_scheduler_is_refused_within_the_timeout(tmp
     ("ucx://127.0.0.1:1", "ucx:// needs Dask's UCX support"),
     ("http://127.0.0.1:1", "unknown address scheme 'http'"),
     ("inproc://somewhere", "inproc:// is within one process"),
+    ("tcp://127.0.0.1:1", "nothing accepts connections at 127.0.0.1:1 (Connection refused)"),
 ])
 def test_a_scheduler_address_dask_cannot_use_is_one_line(tmp_path, cli, address, says):
     """Item 3: `--scheduler tls://127.0.0.1:1` and `ucx://127.0.0.1:1` ended in a
     traceback with exit 1 (a TypeError inside Dask's comms). Now exit 2, one line
-    naming --scheduler and what the scheme needs; nothing is built or written."""
+    naming --scheduler and what the scheme needs; nothing is built or written. A port
+    where nothing listens is said at once, not after Dask's 20 s of retries."""
     path = write_study(tmp_path, samples=4)
     r = cli("study", str(path), "--out", str(tmp_path / "out"), "--scheduler", address)
     lines = r.err.strip().splitlines()

@@ -123,11 +123,13 @@ def scheduler_problem(address: str, timeout: float = SCHEDULER_TIMEOUT) -> str |
     Connects with Dask's own comms (the scheme's backend, Dask's security
     configuration) and asks the server who it is (the ``identity`` call), all within
     ``timeout`` seconds: a listener that accepts and stays silent, or speaks another
-    protocol (an HTTP server), is found out by the deadline, never waited on. An
-    address Dask cannot parse, a scheme it has no working backend for (``ucx://``
-    without UCX support) and ``tls://`` without a TLS configuration are said in
-    words."""
+    protocol (an HTTP server), is found out by the deadline, never waited on. Said in
+    words before any connection: an address Dask cannot parse, a scheme it has no
+    working backend for (``ucx://`` without UCX support), ``tls://`` without a TLS
+    configuration; and a port where nothing accepts connections, at once."""
     import asyncio
+    import socket
+    from concurrent.futures import ThreadPoolExecutor
 
     from distributed.comm import connect
     from distributed.comm.addressing import parse_address, parse_host_port
@@ -136,7 +138,7 @@ def scheduler_problem(address: str, timeout: float = SCHEDULER_TIMEOUT) -> str |
 
     try:
         scheme, location = parse_address(address)
-        get_backend(scheme)
+        backend = get_backend(scheme)
         if scheme == "inproc":
             return "the address of a scheduler in another process (inproc:// is within one process)"
         host, port = parse_host_port(location)
@@ -144,33 +146,38 @@ def scheduler_problem(address: str, timeout: float = SCHEDULER_TIMEOUT) -> str |
         return f"a scheduler address such as tcp://HOST:8786 ({exc})"
     if not host or not 0 < int(port) < 65536:
         return "a scheduler address such as tcp://HOST:8786 (a host name and a port from 1 to 65535)"
+    try:
+        backend.get_connector()
+    except Exception as exc:  # noqa: BLE001 - a backend Dask lists but cannot use here
+        if scheme == "ucx":
+            return ("a Dask scheduler this machine can reach; ucx:// needs Dask's UCX support (the "
+                    "distributed-ucxx package), which is not installed")
+        return f"a scheme Dask can connect through here ({scheme}://: {type(exc).__name__}: {exc})"
+    security = Security().get_connection_args("client")
+    if scheme in ("tls", "wss") and security.get("ssl_context") is None:
+        return (f"a Dask scheduler this machine can reach; {scheme}:// needs Dask's TLS configuration "
+                "(distributed.comm.tls.ca-file, .client.cert and .client.key), and none is set")
+    try:  # is anything there? (refused at once, rather than after Dask's retries)
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        return f"a running Dask scheduler; nothing accepts connections at {host}:{port} ({exc.strerror or exc})"
 
     async def identity():
-        comm = await connect(address, timeout=timeout, **Security().get_connection_args("client"))
+        comm = await connect(address, timeout=timeout, **security)
         try:
             await comm.write({"op": "identity", "reply": True})
             return await comm.read()
         finally:
             comm.abort()
 
-    from concurrent.futures import ThreadPoolExecutor
-
     try:
         # a loop of its own, on a thread of its own: also from inside a running loop (Jupyter)
         with ThreadPoolExecutor(1) as pool:
             reply = pool.submit(asyncio.run, asyncio.wait_for(identity(), timeout)).result()
-    except asyncio.TimeoutError:
+    except (asyncio.TimeoutError, OSError):  # connected, but no Dask handshake or answer by the deadline
         return (f"a Dask scheduler; the server there accepts connections but gave no Dask answer within "
                 f"{timeout:g} s, so it is not one")
-    except OSError as exc:
-        return f"a running Dask scheduler ({exc})"
-    except Exception as exc:  # noqa: BLE001 - whatever a foreign server or a missing backend makes Dask raise
-        if scheme == "tls" and isinstance(exc, TypeError):
-            return ("a Dask scheduler this machine can reach; tls:// needs Dask's TLS configuration "
-                    "(distributed.comm.tls.ca-file, .client.cert and .client.key), and none is set")
-        if scheme == "ucx" and isinstance(exc, TypeError):
-            return ("a Dask scheduler this machine can reach; ucx:// needs Dask's UCX support (the "
-                    "distributed-ucxx package), which is not installed")
+    except Exception as exc:  # noqa: BLE001 - whatever a foreign server makes Dask's protocol raise
         return f"a Dask scheduler; the server there does not speak Dask's protocol ({type(exc).__name__}: {exc})"
     if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
         kind = reply.get("type") if isinstance(reply, dict) else None
