@@ -19,9 +19,11 @@ results, the figures and a summary. One module a job, the arrows pointing one wa
   finished study back (:func:`read_study`, for ``omr-codegen report --study``);
 - :mod:`.run`: :func:`run_study`, which composes them.
 
-``spec`` <- ``design`` <- ``worker`` <- ``executor`` <- ``run``; ``store`` <- ``run``;
-``analysis`` <- ``figures``, ``summary`` <- ``run``. This package re-exports each
-module's public names.
+Who imports whom (``a <- b``: b imports a): ``spec`` <- ``design``, ``worker``;
+``spec``, ``design``, ``worker`` <- ``executor``; ``analysis`` <- ``figures``;
+``spec``, ``analysis`` <- ``summary``; everything <- ``run``. ``spec``, ``store`` and
+``analysis`` import nothing else of the package, and no module imports this
+``__init__``, which only re-exports each module's public names.
 """
 
 from omr_codegen.study.analysis import PAWN_MIN_SAMPLES, RunStats, Summary, analyse
