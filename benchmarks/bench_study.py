@@ -93,9 +93,10 @@ def worker_cpu(scheduler: str | None) -> float:
 
 
 def main() -> None:
-    from omr_codegen import native_master, study
+    from omr_codegen import native_master
     from omr_codegen.cosim import Slave
-    from omr_codegen.study import Job, _execute, build_study_fmus, design, load_study, local_cluster
+    from omr_codegen.study import Job, build_study_fmus, design, execute, load_study, local_cluster
+    from omr_codegen.study import worker as study_worker
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.toml"
@@ -117,10 +118,10 @@ def main() -> None:
             """Wall seconds of the study; its CPU seconds (this process's and the
             workers') go to cpu[name]."""
             got = []
-            _execute(spec, job, values, list(range(2)), blobs, lambda i, r: None, workers, scheduler, "warm" * 4)
+            execute(spec, job, values, list(range(2)), blobs, lambda i, r: None, workers, scheduler, "warm" * 4)
             spent = worker_cpu(scheduler)
             start, own = time.perf_counter(), time.process_time()
-            _execute(spec, job, values, list(range(SAMPLES)), blobs, lambda i, r: got.append(i), workers, scheduler,
+            execute(spec, job, values, list(range(SAMPLES)), blobs, lambda i, r: got.append(i), workers, scheduler,
                      "bench" * 4)
             wall = time.perf_counter() - start
             cpu.setdefault(name, []).append(time.process_time() - own + worker_cpu(scheduler) - spent)
@@ -132,9 +133,9 @@ def main() -> None:
         # the baseline: the same study in this process on FMPy's master (the instances a
         # study keeps are FMPy's Slaves for it; closed_loop then runs FMPy's loop)
         def close_instances() -> None:
-            for slave in study._INSTANCES.values():
+            for slave in study_worker._INSTANCES.values():
                 slave.close()
-            study._INSTANCES.clear()
+            study_worker._INSTANCES.clear()
 
         close_instances()
         native_slave, native_master.NativeSlave = native_master.NativeSlave, Slave

@@ -3,6 +3,7 @@ scheduler with worker processes), streaming, resume, a killed worker, the analys
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -13,6 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import procs
 import psutil
 import pyarrow.parquet as pq
 import pytest
@@ -114,6 +116,62 @@ def same(a: list[dict], b: list[dict]) -> bool:
             if u != v:
                 return False
     return True
+
+
+# --------------------------------------------------------------------------- #
+# The package
+# --------------------------------------------------------------------------- #
+
+
+def _package_imports() -> dict[str, set[str]]:
+    """Each module of omr_codegen.study, with the modules of the package it imports
+    (at the top or inside a function: either makes an arrow)."""
+    import ast
+
+    import omr_codegen.study
+
+    root = Path(omr_codegen.study.__file__).parent
+    graph: dict[str, set[str]] = {}
+    for path in sorted(root.glob("*.py")):
+        name = path.stem
+        arrows = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            modules = [node.module or ""] if isinstance(node, ast.ImportFrom) else \
+                [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            for module in modules:
+                if module == "omr_codegen.study" or module.startswith("omr_codegen.study."):
+                    arrows.add(module.removeprefix("omr_codegen.study").lstrip(".") or "__init__")
+        graph[name] = arrows
+    return graph
+
+
+def test_the_study_package_has_one_way_arrows_and_small_modules():
+    """No module of the package imports the package itself (its __init__ only
+    re-exports) or takes part in an import cycle; none is over 900 lines; each opens
+    with a docstring. A cycle would show as a module reachable from itself."""
+    import omr_codegen.study
+
+    graph = _package_imports()
+    assert {"spec", "design", "worker", "executor", "store", "analysis", "figures", "summary", "run"} <= set(graph)
+    assert all("__init__" not in arrows for name, arrows in graph.items() if name != "__init__"), graph
+
+    def reachable(start: str) -> set[str]:
+        seen, todo = set(), list(graph[start])
+        while todo:
+            here = todo.pop()
+            if here not in seen:
+                seen.add(here)
+                todo.extend(graph.get(here, ()))
+        return seen
+
+    cycles = [name for name in graph if name in reachable(name)]
+    assert not cycles, {name: graph[name] for name in cycles}
+    assert graph["spec"] == set() and graph["store"] == set() and graph["analysis"] == set(), graph
+    root = Path(omr_codegen.study.__file__).parent
+    for path in root.glob("*.py"):
+        text = path.read_text()
+        assert len(text.splitlines()) <= 900, path.name
+        assert text.startswith('"""'), path.name
 
 
 # --------------------------------------------------------------------------- #
@@ -234,7 +292,7 @@ def test_a_tie_takes_its_targets_draw_and_is_no_dimension(tmp_path):
     import pandas as pd
 
     from omr_codegen.study import sample_parameters
-    from omr_codegen.study_analysis import analyse
+    from omr_codegen.study import analyse
 
     drawn = ("[parameters.k_t]\ndistribution = \"uniform\"\nlow = 0.9\nhigh = 1.1\nrelative = true\n"
              "[parameters.wheel1_distance]\ndistribution = \"uniform\"\nlow = 0.18\nhigh = 0.2\n")
@@ -420,8 +478,8 @@ def test_results_are_identical_in_process_and_on_local_clusters_of_1_and_2_worke
     outs = {}
     for workers in (0, 1, 2):
         out = tmp_path / f"w{workers}"
-        result = run_study(spec, out, workers=workers, fmus=fmus, batch=2, flush_seconds=600.0,
-                           progress=open(os.devnull, "w"))  # parts by batch alone, however slow the start
+        result = run_study(spec, out, workers=workers, fmus=fmus, batch=2, flush_seconds=math.inf,  # parts by count
+                           progress=open(os.devnull, "w"))
         assert result.ran == 6
         outs[workers] = out
     base = rows_of(outs[0])
@@ -472,8 +530,8 @@ def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_p
     run_study(spec, reference, workers=0, fmus=fmus, progress=open(os.devnull, "w"))
     sched_file = tmp_path / "scheduler.json"
     env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
-    procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--scheduler-file", str(sched_file), "--port", "0",
-                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
+    started = [procs.popen([str(BIN / "dask"), "scheduler", "--scheduler-file", str(sched_file), "--port", "0",
+                            "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
     try:
         deadline = time.monotonic() + 60
         while not sched_file.exists() and time.monotonic() < deadline:
@@ -483,9 +541,9 @@ def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_p
         time.sleep(0.2)
         address = json.loads(sched_file.read_text())["address"]
         for _ in range(2):
-            procs.append(subprocess.Popen([str(BIN / "dask"), "worker", address, "--nthreads", "1", "--no-nanny",
-                                           "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                          env=env))
+            started.append(procs.popen([str(BIN / "dask"), "worker", address, "--nthreads", "1", "--no-nanny",
+                                        "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                       env=env))
         from distributed import Client
 
         with Client(address, timeout="30s") as c:
@@ -498,7 +556,7 @@ def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_p
                 done = len(list((out / PARTS).glob("*.parquet"))) if (out / PARTS).is_dir() else 0
                 if done >= 1:
                     killed["parts_at_kill"] = done
-                    procs[1].send_signal(signal.SIGKILL)
+                    started[1].send_signal(signal.SIGKILL)
                     return
                 time.sleep(0.005)
 
@@ -507,20 +565,13 @@ def test_a_real_scheduler_and_two_worker_processes_even_when_one_is_killed(tmp_p
         result = run_study(spec, out, scheduler=address, fmus=fmus, batch=1, flush_seconds=0.0,
                            progress=open(os.devnull, "w"))
         thread.join()
-        assert procs[1].wait(5) == -signal.SIGKILL and killed["parts_at_kill"] < spec.samples
+        assert started[1].wait(5) == -signal.SIGKILL and killed["parts_at_kill"] < spec.samples
         assert result.ran == 40
         rows = rows_of(out)
         assert [(r["sample"], r["run"]) for r in rows] == [(i, run) for i in range(40) for run in ("pofc", "rac")]
         assert same(rows, rows_of(reference))
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        procs.stop(started)
 
 
 @pytest.mark.slow
@@ -532,9 +583,9 @@ def test_interrupted_study_is_refused_without_resume_and_completed_with_it(tmp_p
     lost, nothing twice."""
     spec_path = write_study(tmp_path, samples=48, duration=30.0)  # long enough to interrupt on the native master
     out = tmp_path / "out"
-    proc = subprocess.Popen([str(BIN / "omr-codegen"), "study", str(spec_path), "--out", str(out), "--workers", "2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = procs.popen([str(BIN / "omr-codegen"), "study", str(spec_path), "--out", str(out), "--workers", "2"],
+                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         if (out / PARTS).is_dir() and list((out / PARTS).glob("*.parquet")):
@@ -604,7 +655,7 @@ def test_analysis_counts_failures_as_worst_and_pairs_per_sample(tmp_path):
     sign of the dependence built in."""
     import pandas as pd
 
-    from omr_codegen.study_analysis import analyse
+    from omr_codegen.study import analyse
 
     spec = load_study(write_study(tmp_path, samples=10))
     rng = np.random.default_rng(3)
@@ -634,13 +685,138 @@ def test_analysis_counts_failures_as_worst_and_pairs_per_sample(tmp_path):
     assert s.sensitivity["rac"]["m"] == pytest.approx(1.0)
 
 
+def _hand_rows(spec, values, index, status=lambda i, run: "ok", saturation=lambda i, run: 0.0) -> list[dict]:
+    """Result rows of ``spec`` for the design ``values``: every index 1.0 but the
+    headline, ``index(i, run)``; a row whose status is not ok has NaN indices."""
+    rows = []
+    for i in range(len(values)):
+        for run, controller, gain_set in spec.runs:
+            ok = status(i, run) == "ok"
+            rows.append({"sample": i, "run": run, "controller": controller, "gain_set": gain_set,
+                         "status": status(i, run), "message": "", "saturation": saturation(i, run),
+                         **{f"p.{n}": v for n, v in zip(spec.recorded, values[i])},
+                         **{c: 1.0 if ok else math.nan for c in spec.index_columns()},
+                         spec.accuracy.column: index(i, run) if ok else math.nan})
+    return rows
+
+
+def test_saturated_runs_are_counted_and_flagged_with_how_long(tmp_path):
+    """Issue 17, item 5: results.parquet records each run's saturation (the fraction of
+    its samples with a motor clipped at u_max); the summary says how many runs
+    saturate and for how long (median, 95th percentile, longest with its sample, as a
+    share of the run and in seconds), flags the worst run's, and the console line
+    counts them. An FMU error (no saturation recorded) is not counted."""
+    import pandas as pd
+
+    from omr_codegen.study import Summary, analyse, console_lines, markdown
+
+    spec = load_study(write_study(tmp_path, samples=10))
+    clipped = {2: 0.1, 5: 0.4, 7: 0.25}
+    rows = _hand_rows(spec, design(spec), lambda i, run: 0.009 if (run, i) == ("pofc", 5) else 0.001,
+                      status=lambda i, run: "fmu_error" if (run, i) == ("pofc", 9) else "ok",
+                      saturation=lambda i, run: (math.nan if (run, i) == ("pofc", 9) else
+                                                 clipped.get(i, 0.0) if run == "pofc" else 0.0))
+    s = analyse(spec, pd.DataFrame(rows))
+    pofc, rac = s.runs
+    assert (pofc.saturated, pofc.saturation, pofc.saturation_sample) == (3, (0.25, 0.4, 0.4), 5)
+    assert (rac.saturated, rac.saturation, rac.saturation_sample) == (0, (0.0, 0.0, 0.0), -1)
+    assert pofc.worst_sample == 9 and math.isnan(pofc.worst_saturation)  # the failure is the worst
+    page = markdown(spec, s, [], "0" * 64, {})
+    section = page[page.index("## Saturation"):]
+    assert f"u_max = {spec.controller.u_max:g} V" in section and "(2 s)" in section
+    assert "| pofc | 3 of 10 (30.0 %) | 25.0 % / 40.0 % / 40.0 % = 0.8 s (#5) |" in section
+    assert "| rac | 0 of 10 | - |" in section
+    assert [line for line in console_lines(s) if line.strip().startswith("pofc")][0].endswith("1 failed; 3 saturate")
+    rows = [r for r in rows if not (r["run"] == "pofc" and r["sample"] == 9)] + \
+        [{**r, "status": "ok", "saturation": 0.3, spec.accuracy.column: 0.05} for r in rows
+         if r["run"] == "pofc" and r["sample"] == 9]
+    s = analyse(spec, pd.DataFrame(rows))
+    assert s.runs[0].worst_saturation == 0.3 and s.runs[0].saturated == 4
+    assert "- worst pofc (sample 9, ok, at u_max 30.0 % of the run): " in markdown(spec, s, [], "0" * 64, {})
+    record = json.dumps(s.as_dict(), sort_keys=True)  # NaN-safe: rac's constant index has NaN rho
+    assert json.dumps(Summary.from_dict(json.loads(record)).as_dict(), sort_keys=True) == record
+
+
+def test_a_study_records_the_saturation_the_run_had(tmp_path, fmus):
+    """The saturation a study records is the fraction of the run's samples at which a
+    motor's command is at +-u_max, recomputed here from the co-simulation itself (an
+    exact comparison: the controller clips to u_max); a robot twenty times heavier
+    saturates for longer than the nominal one, whose start on this short path
+    already clips."""
+    import hashlib
+
+    from omr_codegen.cosim import closed_loop
+    from omr_codegen.fmu.spec import is_motor
+    from omr_codegen.study import Job, sample_parameters
+
+    spec = load_study(write_study(tmp_path))
+    paths, _ = fmus
+    blobs = {hashlib.sha256(p.read_bytes()).hexdigest(): p.read_bytes() for p in paths.values()}
+    sha = {r: hashlib.sha256(p.read_bytes()).hexdigest() for r, p in paths.items()}
+    job = Job(spec.scenario.reference, spec.scenario.duration, tuple(spec.windows), spec.controller.u_max,
+              spec.rac_velocity, sha["plant"], (("pofc", "pofc", "base", sha["pofc:base"]),))
+    base = sample_parameters(spec, design(spec)[0])
+    heavy = {**base, "m": 20 * base["m"], "I_v": 20 * base["I_v"]}
+    got = {}
+    for name, params in (("nominal", base), ("heavy", heavy)):
+        (row,) = run_sample(job, 0, params, blobs)
+        run = closed_loop(paths["plant"], paths["pofc:base"], "pofc", spec.scenario.reference,
+                          spec.scenario.duration, params, rac_velocity="differenced")
+        u = np.stack([run.data[n] for n in run.data.dtype.names if is_motor(n)])
+        at_limit = np.any(np.abs(u) == spec.controller.u_max, axis=0)
+        assert row["saturation"] == np.count_nonzero(at_limit) / at_limit.size, name
+        got[name] = row["saturation"]
+    assert 0.0 < got["nominal"] < got["heavy"] <= 1.0, got
+
+
+def test_the_sensitivity_sees_a_v_shaped_effect_that_spearman_misses(tmp_path):
+    """Issue 17, item 5: an index that grows with a parameter's distance from its
+    nominal value either way (V-shaped, here |m - 35|: m drawn 0.7-1.3 x the nominal
+    35 kg) has Spearman ~0 with the value, so a summary that led with Spearman said
+    nothing drives it. The distance's Spearman is ~1, PAWN ranks m first (with two
+    failed runs among them: PAWN is computed on ranks, failures worst), and the summary
+    leads with PAWN. Where every run finished, PAWN is SALib's on the values
+    (rank-invariant); a monotone effect (RAC's index = m) keeps Spearman ~1."""
+    import pandas as pd
+    from SALib.analyze import pawn as salib_pawn
+
+    from omr_codegen.study import analyse, markdown
+
+    spec = load_study(write_study(tmp_path, samples=64))
+    values = design(spec)
+    m = values[:, 0]
+    far = set(np.argsort(-np.abs(m - 35.0))[:2].tolist())  # the two farthest fail
+    rows = _hand_rows(spec, values, lambda i, run: abs(m[i] - 35.0) if run == "pofc" else m[i],
+                      status=lambda i, run: "fmu_error" if run == "pofc" and i in far else "ok")
+    s = analyse(spec, pd.DataFrame(rows))
+    assert s.nominal == {"m": 35.0, "c_roll": 0.02, "tau_coulomb": 0.003}
+    assert abs(s.sensitivity["pofc"]["m"]) < 0.15 and s.sensitivity_abs["pofc"]["m"] > 0.95
+    assert max(s.pawn["pofc"], key=s.pawn["pofc"].get) == "m" and s.pawn["pofc"]["m"] > 0.4
+    floor = s.pawn_floor["pofc"]  # what a parameter of no influence gets at 64 samples
+    assert s.pawn["pofc"]["m"] > floor + 0.2
+    assert all(abs(s.pawn["pofc"][n] - floor) < 0.15 for n in ("c_roll", "tau_coulomb"))  # no influence
+    assert s.sensitivity["rac"]["m"] == pytest.approx(1.0) and max(s.pawn["rac"], key=s.pawn["rac"].get) == "m"
+    names = [d.name for d in spec.distributions]
+    problem = {"num_vars": 3, "names": names, "bounds": [[float(values[:, j].min()), float(values[:, j].max())]
+                                                         for j in range(3)]}
+    direct = salib_pawn.analyze(problem, values, m, S=10, seed=spec.seed)["median"]
+    assert [s.pawn["rac"][n] for n in names] == [float(v) for v in direct]
+    page = markdown(spec, s, [], "0" * 64, {})
+    section = page[page.index("## Which parameters drive it"):]
+    assert section.index("PAWN leads") < section.index("Spearman")
+    assert f"- pofc (PAWN of no influence: {floor:.2f}): m (PAWN {s.pawn['pofc']['m']:.2f}; " \
+           f"rho {s.sensitivity['pofc']['m']:+.2f} / " \
+           f"{s.sensitivity_abs['pofc']['m']:+.2f})" in section
+    assert "| x_0 (nominal) | 35 | 0.02 | 0.003 |" in section
+
+
 def test_analysis_reports_the_measured_pose_index_beside_the_true_one(tmp_path):
     """With sensing the results carry INDEX_meas@WINDOW: the summary gives its medians,
     how often it meets the accuracy and the paired fraction, from that column (here the
     true-pose index says RAC wins every sample, the measured one that POFC does)."""
     import pandas as pd
 
-    from omr_codegen.study_analysis import analyse, markdown
+    from omr_codegen.study import analyse, markdown
 
     spec = load_study(write_study(tmp_path, samples=4))
     rows = []
@@ -765,8 +941,8 @@ def test_damaged_or_unowned_parts_of_this_study_are_discarded_with_resume_and_fo
 
     spec = load_study(write_study(tmp_path, samples=4))
     clean, out = tmp_path / "clean", tmp_path / "out"
-    run_study(spec, clean, workers=0, fmus=fmus, batch=2, progress=_quiet())
-    run_study(spec, out, workers=0, fmus=fmus, batch=2, progress=_quiet())
+    run_study(spec, clean, workers=0, fmus=fmus, batch=2, flush_seconds=math.inf, progress=_quiet())
+    run_study(spec, out, workers=0, fmus=fmus, batch=2, flush_seconds=math.inf, progress=_quiet())
     first, second = sorted((out / PARTS).iterdir())
     first.write_bytes(first.read_bytes()[:100])                              # damaged
     unowned = out / PARTS / (second.name[:17] + "000099.parquet")
@@ -777,7 +953,8 @@ def test_damaged_or_unowned_parts_of_this_study_are_discarded_with_resume_and_fo
                                           progress=_quiet()))
         assert "--resume --force" in line and "pass --resume to complete it" not in line, line
         assert _on_disk(out) == before
-    result = run_study(spec, out, workers=0, fmus=fmus, resume=True, force=True, batch=2, progress=_quiet())
+    result = run_study(spec, out, workers=0, fmus=fmus, resume=True, force=True, batch=2, flush_seconds=math.inf,
+                       progress=_quiet())
     assert result.resumed == 2 and result.ran == 2
     assert not first.exists() and not unowned.exists()
     assert same(rows_of(out), rows_of(clean))
@@ -792,7 +969,7 @@ def test_a_refused_or_interrupted_study_leaves_no_directory_it_made_empty(tmp_pa
     """A bad --scheduler, a foreign summary.md and a Ctrl-C before the first sample
     finishes: the directories run_study made (OUT's missing parents, OUT, parts/) are
     gone again; a directory that was there before stays, with what was in it."""
-    import omr_codegen.study as study
+    import omr_codegen.study.executor as executor
 
     spec = load_study(write_study(tmp_path, samples=4))
     new = tmp_path / "new" / "out"
@@ -808,7 +985,7 @@ def test_a_refused_or_interrupted_study_leaves_no_directory_it_made_empty(tmp_pa
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(study, "run_sample", interrupted)
+    monkeypatch.setattr(executor, "run_sample", interrupted)  # what the executor calls in this process
     (mine / "summary.md").unlink()
     for out in (new, mine):
         with pytest.raises(KeyboardInterrupt):
@@ -882,7 +1059,7 @@ def test_the_console_summary_says_failed_where_summary_md_does(tmp_path, cli, mo
     import pandas as pd
 
     import omr_codegen.study as study
-    from omr_codegen.study_analysis import analyse, markdown
+    from omr_codegen.study import analyse, markdown
 
     path = write_study(tmp_path, samples=4)
     spec = load_study(path)
@@ -902,3 +1079,232 @@ def test_the_console_summary_says_failed_where_summary_md_does(tmp_path, cli, mo
     pofc = next(line for line in r.out.splitlines() if line.strip().startswith("pofc "))
     assert "p95 failed, worst failed" in pofc and "inf" not in r.out, r.out
     assert "| failed | failed (#" in markdown(spec, summary, [], "0" * 64, {})  # the same word
+
+
+# --------------------------------------------------------------------------- #
+# What a hostile new user found (issue 20, item 5): each case as it was reported
+# --------------------------------------------------------------------------- #
+
+
+def test_a_bare_name_is_the_shipped_study_whatever_the_directory_holds(tmp_path, cli, monkeypatch):
+    """Item 15: `study quick --out quick` worked once, then the rerun with --resume
+    refused ./quick (the output directory shadowed the shipped name). One rule: a
+    bare name is the shipped study; a path with a separator, or a name ending in
+    .toml, is a file. A bare name that is not shipped is refused, saying how to name
+    the file of that name."""
+    from omr_codegen.study import StudyResult, analyse, load_study, shipped_studies
+    import omr_codegen.study as study
+    import pandas as pd
+
+    monkeypatch.chdir(tmp_path)
+    ran = []
+    spec_quick = load_study("quick")
+    rows = [{"sample": 0, "run": run, "controller": run, "gain_set": "base" if run == "pofc" else "", "status": "ok",
+             "message": "", "saturation": 0.0, **{f"p.{n}": 1.0 for n in spec_quick.recorded},
+             **{c: 0.001 for c in spec_quick.index_columns()}} for run in ("pofc", "rac")]
+    summary = analyse(spec_quick, pd.DataFrame(rows))
+    monkeypatch.setattr(study, "run_study", lambda spec, out, **k: ran.append((spec, out)) or
+                        StudyResult(Path(out), "0" * 64, [], 0, 1, 0.0, summary))
+    (tmp_path / "quick").mkdir()  # what `study quick --out quick` left
+    (tmp_path / "quick" / "summary.md").write_text("a finished study\n")
+    r = cli("study", "quick", "--out", "quick", "--resume", "--workers", "0")
+    assert r.code == 0, r.err
+    assert Path(ran[-1][0].where) == Path(study.spec.__file__).parents[1] / "data" / "studies" / "quick.toml"
+    mine = write_study(tmp_path / "mine")
+    (tmp_path / "my_study").write_text(mine.read_text().replace('"short.toml"', '"mine/short.toml"'))
+    r = cli("study", "my_study", "--out", "out", "--workers", "0")
+    lines = r.err.strip().splitlines()
+    assert r.code == 2 and len(lines) == 1 and "study = 'my_study': expected a shipped study (" in lines[0], r.err
+    assert ", ".join(shipped_studies()) in lines[0] and "(./my_study for the file of that name)" in lines[0], r.err
+    for name in ("./my_study", str(tmp_path / "my_study"), "mine/study.toml"):
+        r = cli("study", name, "--out", "out", "--workers", "0")
+        assert r.code == 0 and Path(ran[-1][0].where).resolve() in (tmp_path / "my_study", mine), (name, r.err)
+    (tmp_path / "quick.toml").write_text(mine.read_text().replace('"short.toml"', '"mine/short.toml"'))
+    r = cli("study", "quick.toml", "--out", "out", "--workers", "0")  # the file, not the shipped study
+    assert r.code == 0 and Path(ran[-1][0].where) == Path("quick.toml") and ran[-1][0].samples == 6, r.err
+
+
+def test_a_study_files_scenario_follows_the_same_rule(tmp_path):
+    """Inside a study file, `scenario = "circle"` is the shipped circle even beside a
+    ./circle of the user's; a bare name that is not shipped is refused by key; a name
+    ending in .toml is a file relative to the study file."""
+    from omr_codegen.errors import ConfigError
+
+    path = write_study(tmp_path)
+    (tmp_path / "circle").mkdir()
+    (tmp_path / "short").write_text((tmp_path / "short.toml").read_text())
+    path.write_text(path.read_text().replace('scenario = "short.toml"', 'scenario = "circle"'))
+    assert load_study(path).scenario.name == "circle" and load_study(path).scenario.duration == 30.0
+    path.write_text(path.read_text().replace('scenario = "circle"', 'scenario = "short"'))
+    with pytest.raises(ConfigError) as info:
+        load_study(path)
+    assert info.value.field == "scenario" and "(./short for the file of that name)" in info.value.line()
+    path.write_text(path.read_text().replace('scenario = "short"', 'scenario = "./short"'))
+    assert load_study(path).scenario.duration == 2.0
+
+
+def test_kill_9_leaves_no_temporary_directory_that_a_later_run_does_not_remove(tmp_path):
+    """Item 16: `kill -9` of a study left `omr-fmu-*` (each FMU instance's extraction)
+    and `omr-study-fmus-*` (each worker's FMU files) in $TMPDIR, and no later run
+    removed them. They now carry their process's PID and the tool's marker, as the
+    verbs' scratch directories do: after the kill they are there (the case is real),
+    and the next run (`--resume`, which completes the study) removes every one of
+    them, leaving nothing of the tool's in $TMPDIR once it ends (Dask's own
+    dask-scratch-space is Dask's to manage)."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    path = write_study(tmp_path, samples=48, duration=10.0)
+    out = tmp_path / "out"
+    proc = procs.popen([str(BIN / "omr-codegen"), "study", str(path), "--out", str(out), "--workers", "2"],
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (out / PARTS).is_dir() and list((out / PARTS).glob("*.parquet")):
+                break
+            time.sleep(0.05)
+        tree = [proc.pid] + [c.pid for c in psutil.Process(proc.pid).children(recursive=True)]
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait(30) == -signal.SIGKILL
+        gone, alive = psutil.wait_procs([psutil.Process(p) for p in tree[1:] if psutil.pid_exists(p)], timeout=60)
+        assert not alive, alive  # Dask ends a LocalCluster's workers when the study dies
+    finally:
+        procs.stop([proc])
+    left = sorted(p.name for p in tmp.iterdir())
+    assert any(n.startswith("omr-fmu-") for n in left) and any(n.startswith("omr-study-fmus-") for n in left), left
+    again = subprocess.run([str(BIN / "omr-codegen"), "study", str(path), "--out", str(out), "--workers", "0",
+                            "--resume"], capture_output=True, text=True, env=env, timeout=600)
+    assert again.returncode == 0, again.stderr
+    ours = sorted(p.name for p in tmp.iterdir() if p.name.startswith("omr-"))  # not Dask's dask-scratch-space
+    assert ours == [], ours
+
+
+def test_a_process_a_test_starts_dies_with_the_test_run(tmp_path):
+    """Item 16: a test run killed mid-way left a `dask worker` alive for about an hour.
+    Tests start their processes through procs.popen: here a stand-in for a test run
+    (a Python process) starts `dask scheduler` through it and is killed with SIGKILL;
+    the scheduler goes too (and is killed here if not, failing the test)."""
+    argv = [sys.executable, "-c", "import sys, time; sys.path.insert(0, sys.argv[1]); import procs; "
+            "p = procs.popen([sys.argv[2], 'scheduler', '--port', '0', '--no-dashboard'], stdout=-3, stderr=-3); "
+            "print(p.pid, flush=True); time.sleep(600)", str(Path(__file__).parent), str(BIN / "dask")]
+    runner = procs.popen(argv, stdout=subprocess.PIPE, text=True)
+    child = None
+    try:
+        child = psutil.Process(int(runner.stdout.readline()))
+        assert "scheduler" in " ".join(child.cmdline())
+        runner.send_signal(signal.SIGKILL)
+        runner.wait(30)
+        try:
+            child.wait(30)
+        except psutil.TimeoutExpired:
+            pytest.fail("the scheduler outlived the process that started it")
+    finally:
+        procs.stop([runner])
+        if child is not None and child.is_running():
+            child.kill()
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _listening(port: int, deadline: float) -> None:
+    import socket
+
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"nothing listens on port {port}")
+
+
+def test_a_scheduler_that_is_no_dask_scheduler_is_refused_within_the_timeout(tmp_path):
+    """Item 1: `--scheduler` on `python3 -m http.server` and on a listener that accepts
+    and stays silent waited forever, despite the 20-s timeout. Both now exit 2 with one
+    line saying the server there is not a Dask scheduler, before any FMU is built and
+    with nothing written; the two run side by side, each bounded by the timeout (a
+    run still waiting well after it fails the test, and is killed)."""
+    import socket
+
+    from omr_codegen.study.executor import SCHEDULER_TIMEOUT
+
+    path = write_study(tmp_path, samples=4)
+    silent = socket.socket()  # the kernel completes every connection; nobody ever reads or writes
+    silent.bind(("127.0.0.1", 0))
+    silent.listen(16)
+    port = _free_port()
+    http = procs.popen([sys.executable, "-m", "http.server", str(port), "--bind", "127.0.0.1"],
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
+    started: dict[str, subprocess.Popen] = {}
+    try:
+        _listening(port, time.monotonic() + 30)
+        for name, where in (("http", port), ("silent", silent.getsockname()[1])):
+            started[name] = procs.popen([str(BIN / "omr-codegen"), "study", str(path), "--out", str(tmp_path / name),
+                                         "--scheduler", f"tcp://127.0.0.1:{where}"],
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name, proc in started.items():
+            try:
+                _, err = proc.communicate(timeout=SCHEDULER_TIMEOUT + 40)
+            except subprocess.TimeoutExpired:
+                pytest.fail(f"`study --scheduler` on the {name} listener still waits {SCHEDULER_TIMEOUT + 40:g} s on")
+            lines = err.strip().splitlines()
+            assert proc.returncode == 2 and len(lines) == 1, (name, err)
+            assert lines[0].startswith("omr-codegen: error: --scheduler = 'tcp://127.0.0.1:"), (name, err)
+            assert f"gave no Dask answer within {SCHEDULER_TIMEOUT:g} s, so it is not one" in lines[0], (name, err)
+            assert not (tmp_path / name).exists()
+    finally:
+        procs.stop([*started.values(), http])
+        silent.close()
+
+
+@pytest.mark.parametrize("address, says", [
+    ("tls://127.0.0.1:1", "tls:// needs Dask's TLS configuration"),
+    ("ucx://127.0.0.1:1", "ucx:// needs Dask's UCX support"),
+    ("http://127.0.0.1:1", "unknown address scheme 'http'"),
+    ("inproc://somewhere", "inproc:// is within one process"),
+    ("tcp://127.0.0.1:1", "nothing accepts connections at 127.0.0.1:1 (Connection refused)"),
+])
+def test_a_scheduler_address_dask_cannot_use_is_one_line(tmp_path, cli, address, says):
+    """Item 3: `--scheduler tls://127.0.0.1:1` and `ucx://127.0.0.1:1` ended in a
+    traceback with exit 1 (a TypeError inside Dask's comms). Now exit 2, one line
+    naming --scheduler and what the scheme needs; nothing is built or written. A port
+    where nothing listens is said at once, not after Dask's 20 s of retries."""
+    path = write_study(tmp_path, samples=4)
+    r = cli("study", str(path), "--out", str(tmp_path / "out"), "--scheduler", address)
+    lines = r.err.strip().splitlines()
+    assert r.code == 2 and len(lines) == 1, r.err
+    assert lines[0].startswith(f"omr-codegen: error: --scheduler = '{address}': expected ") and says in lines[0], r.err
+    assert not (tmp_path / "out").exists()
+
+
+def test_more_local_workers_than_the_study_or_the_machine_can_use_are_refused(tmp_path, cli):
+    """Item 5: `--workers 1024` was accepted for an 8-sample study on 2 cores; the run
+    was OOM-killed with 57 workers orphaned. A local cluster of more workers than the
+    study has chunks (here: 1 sample, so 1 chunk, against 2 workers) or than twice the
+    machine's cores is refused in one line naming the limit, before any worker starts
+    or anything is built."""
+    from omr_codegen.study.executor import machine_cores
+
+    cores = machine_cores()
+    one = write_study(tmp_path / "one", samples=1)
+    r = cli("study", str(one), "--out", str(tmp_path / "out"), "--workers", "2")
+    lines = r.err.strip().splitlines()
+    assert r.code == 2 and len(lines) == 1, r.err
+    assert "--workers = 2: expected at most 1 local workers: no more than the study's 1 chunk of samples" in lines[0]
+    assert "core" not in lines[0], r.err  # 2 workers are not more than twice the cores
+    eight = write_study(tmp_path / "eight", samples=8)
+    r = cli("study", str(eight), "--out", str(tmp_path / "out"), "--workers", "1024")
+    lines = r.err.strip().splitlines()
+    limit = min(2 * cores, 8)
+    assert r.code == 2 and len(lines) == 1, r.err
+    assert f"--workers = 1024: expected at most {limit} local workers: no more than twice this machine's {cores} " \
+           f"core{'s' if cores > 1 else ''} ({2 * cores}) and no more than the study's 8 chunks" in lines[0], r.err
+    assert not (tmp_path / "out").exists()
+    r = cli("study", str(eight), "--out", str(tmp_path / "out"), "--workers", str(2 * cores + 1))
+    assert r.code == 2 and f"twice this machine's {cores} core" in r.err, r.err
