@@ -193,7 +193,7 @@ def plant_spec(robot: RobotSpec) -> FmuSpec:
         _param("u_deadband", 0.0, "V", "symmetric dead band of the motor drivers"),
         _param("drive_gain", 1.0, "", "the motor drivers' voltage gain: volts at the motor per volt commanded, "
                "after saturation and dead band (a battery off its nominal voltage; it multiplies eq. 1's B)",
-               strict=True),
+               positive=True),
         _param("h_max", 1e-3, "s", f"largest internal RK4 step; a communication step needing more than "
                f"{MAX_STEPS_PER_CALL} of them is refused", maximum=1e-3, positive=True),
     ]
