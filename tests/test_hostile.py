@@ -13,6 +13,9 @@ from pathlib import Path
 import pytest
 import sympy as sp
 
+#: The built-in data files (the paper's robot and gains).
+DATA = Path(__file__).resolve().parents[1] / "src" / "omr_codegen" / "data"
+
 #: The body and drive train of the paper's robot, for files that add wheel tables.
 SHARED = """schema = 2
 m = 35.0
@@ -221,16 +224,21 @@ def test_verify_in_single_precision_never_drops_a_check(cli, tmp_path):
         text = "\n".join(f"{key} = {value!r}" if line.startswith(f"{key} ") else line for line in text.splitlines())
     robot = tmp_path / "robot.toml"
     robot.write_text(text + "\n")
-    double = cli("verify", "--robot", str(robot), "--json")
-    single = cli("verify", "--robot", str(robot), "--json", "--precision", "single")
-    assert (double.code, single.code) == (0, 1), (double.err, single.err)
+    gains = str(DATA / "controller.toml")  # the paper's gains, whose RAC constants C+D overflow
+    double = cli("verify", "--robot", str(robot), "--controller-config", gains, "--json")
+    single = cli("verify", "--robot", str(robot), "--controller-config", gains, "--json", "--precision", "single")
+    assert single.code == 1, single.err
     d, s = double.json()["checks"], single.json()["checks"]
+    # in double every check holds but the gate: the paper's b_hat = 1 is 1e23 off this M
+    assert {c["name"] for c in d if not c["holds"]} == {"closed loop stable for g in [0.6, 1.6]"}
     assert [c["name"] for c in s] == [c["name"] for c in d]
     failing = {c["name"]: c["detail"] for c in s if not c["holds"]}
     assert failing.pop("constants finite").startswith("not finite (or subnormal) in single precision: C+D")
     assert set(failing) == {"discrete observer stable (x)", "discrete observer stable (y)",
-                            "discrete observer stable (theta)", "kernels finite at the input limits"}
-    assert all(detail.startswith("undecided: not evaluated") for detail in failing.values())
+                            "discrete observer stable (theta)", "kernels finite at the input limits",
+                            "closed loop stable for g in [0.6, 1.6]", "closed-loop model is the emitted POFC"}
+    assert all(detail.startswith("undecided: not evaluated") or detail.startswith("not analysed: ")
+               for detail in failing.values())
 
 
 def test_gains_that_overflow_single_precision_leave_no_check_out():
@@ -516,7 +524,15 @@ def test_report_refuses_a_users_report_md_before_any_work(cli, tmp_path, no_work
     assert (out / "report.md").read_text() == "my notes\n"
 
 
-@pytest.mark.parametrize("where", ["report/report.md", "report/circle_pofc.csv", "build/fmu/omr_rac.fmu",
+def _paper_fmu(role: str) -> str:
+    """The file name of the paper robot's (and gains') FMU of ``role``."""
+    from omr_codegen.fmu import fmu_specs
+    from omr_codegen.spec import load_controller, load_robot
+
+    return next(f"{s.identifier}.fmu" for s in fmu_specs(load_robot(), load_controller()) if s.role == role)
+
+
+@pytest.mark.parametrize("where", ["report/report.md", "report/circle_pofc.csv", f"build/fmu/{_paper_fmu('omr_rac')}",
                                    "build/controller/example"])
 def test_all_refuses_a_users_file_among_its_outputs_before_any_stage(cli, tmp_path, no_work, where):
     """Item 13: ``all`` too, for every output whose name is known before rendering."""
@@ -570,9 +586,12 @@ def test_report_proves_the_models_passivity_once_for_both_controllers(cli, tmp_p
     res = cli("report", "--out", str(tmp_path / "report"))
     assert res.code == 0, res.err
     assert len(proofs) == 1, f"the passivity proof was made {len(proofs)} times"
-    assert [kd for kd, _ in certificates] == [(1.0, 1.0, 1.0), (0.0, 0.0, 0.0)]
-    full, kd0 = (cert for _, cert in certificates)
-    assert [c.name for c in kd0.checks] == [c.name for c in full.checks] and kd0.holds and full.holds
+    # the report's controller, its K_d = 0 experiment, its bandwidth-matched RAC
+    assert [kd for kd, _ in certificates] == [(1.0, 1.0, 1.0), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)]
+    full, kd0, _ = (cert for _, cert in certificates)
+    # K_d = 0 leaves each channel's loop on the unit circle: only the gate fails, which the report says
+    assert [c.name for c in kd0.checks] == [c.name for c in full.checks] and full.holds
+    assert [c.name for c in kd0.failures] == ["closed loop stable for g in [0.6, 1.6]"]
     passivity = real_certify(*proofs[0])
     assert kd0.checks[:len(passivity.checks)] == passivity.checks  # the proof itself, in both
 

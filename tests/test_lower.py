@@ -164,7 +164,7 @@ def test_the_factored_plant_tracks_todays_plant_on_the_circle(model):
     scenario = load_scenario("circle")
     rac = lowered_for(robot, controller).rac
     values = {**plant_start_values(robot), "tau_coulomb": 0.0, "omega_coulomb": 1.0, "c_roll": 0.0, "v_roll": 1e-3,
-              "payload_mass": 0.0, "payload_inertia": 0.0, "u_max": controller.u_max, "u_deadband": 0.0,
+              "payload_mass": 0.0, "payload_inertia": 0.0, "u_max": controller.u_max, "u_deadband": 0.0, "drive_gain": 1.0,
               **scenario.plant}
     assert values["tau_coulomb"] > 0 and values["c_roll"] > 0  # the effects' kernel, not eq. 1's
     p = [values[name] for name in plant_parameters(3)]

@@ -123,7 +123,7 @@ def test_an_fmu_error_is_the_same_line_from_both_masters(fmus, parameters, when)
                         {**sc.plant_parameters(True), **parameters}, master=master)
         lines.append(info.value.line())
     assert lines[0] == lines[1], lines
-    assert ("t = 0 s" in lines[0]) == (when == "initialization") and "omr_plant.fmu" in lines[0]
+    assert ("t = 0 s" in lines[0]) == (when == "initialization") and fmus["omr_plant"].name in lines[0]
 
 
 def test_masters_are_named_and_not_mixed(fmus):

@@ -134,7 +134,8 @@ def test_the_section_names_the_study_and_its_digests(embedded, study):
 
 
 #: The controller file's (the paper's) POFC gains, as summary.json records them.
-PAPER_POFC = {"order": 2, "Lambda": [16.0, 16.0, 4.0], "K_d": [1.0, 1.0, 1.0], "omega_o": [16.0, 16.0, 4.0]}
+PAPER_POFC = {"order": 2, "Lambda": [16.0, 16.0, 4.0], "K_d": [1.0, 1.0, 1.0], "omega_o": [16.0, 16.0, 4.0],
+              "input_gain": "paper"}
 
 
 def test_each_pofc_run_s_gain_set_is_recorded_and_stated(embedded, study, fast, tmp_path):

@@ -98,7 +98,8 @@ def test_the_fmus_with_win64_binaries_are_byte_identical_when_rebuilt(win64_fmus
     again = compile_fmus(lowered, make_stamp(robot, controller, certify_pipeline(lowered)),
                          tmp_path / "elsewhere" / "deeper", only=("omr_plant",), platforms=("linux64", "win64"))
     names = zipfile.ZipFile(again["omr_plant"]).namelist()
-    assert names[-2:] == ["binaries/linux64/omr_plant.so", "binaries/win64/omr_plant.dll"]
+    ident = again["omr_plant"].stem  # the FMU's modelIdentifier, omr_plant_<digest>
+    assert names[-2:] == [f"binaries/linux64/{ident}.so", f"binaries/win64/{ident}.dll"]
     assert again["omr_plant"].read_bytes() == win64_fmus["omr_plant"].read_bytes()
 
 
@@ -112,8 +113,10 @@ def test_without_mingw_the_fmus_carry_linux64_and_say_so(cli, tmp_path, monkeypa
     assert r.code == 0, r.err
     warnings = [line for line in r.err.splitlines() if "warning" in line]
     assert len(warnings) == 1 and "no win64 binary" in warnings[0] and "gcc-mingw-w64-x86-64" in warnings[0]
-    for name in ("omr_plant", "omr_pofc", "omr_rac"):
-        assert not any(n.startswith("binaries/win64/") for n in zipfile.ZipFile(tmp_path / "fmu" / f"{name}.fmu").namelist())
+    built = sorted((tmp_path / "fmu").glob("*.fmu"))
+    assert len(built) == 3
+    for path in built:
+        assert not any(n.startswith("binaries/win64/") for n in zipfile.ZipFile(path).namelist())
     record = json.loads((tmp_path / "fmu" / ".omr-manifest.json").read_text())["stages"]["fmu"]
     assert list(record["platforms"]) == ["linux64"] and record["platforms"]["linux64"].startswith("gcc")
     r = cli("simulate", "--scenario", "circle", "--controller", "rac", "--fmus", str(tmp_path / "fmu"))

@@ -146,7 +146,12 @@ class _Inputs:
         from omr_codegen.pipeline import default_controller
 
         if self._controller is None:
-            self._controller = default_controller(self.model, self.robot, self._file)
+            from omr_codegen.spec import load_controller
+
+            given = None if self._design else (self._file or load_controller())
+            # a controller whose gains are all numbers needs no model (no derivation before the output checks)
+            self._controller = given if given is not None and given.resolved else \
+                default_controller(self.model, self.robot, self._file)
         return self._controller
 
     @property
@@ -616,8 +621,8 @@ def cmd_all(args: argparse.Namespace) -> int:
     # Before any stage runs, the outputs whose names are known without rendering them:
     # a user's report/report.md must not cost the whole pipeline first.
     for sub, stage, names in (("build/controller", "compile", COMPILE_OUTPUTS),
-                              ("build/fmu", "fmu", [f"{s.identifier}.fmu" for s in fmu_specs(inputs.robot,
-                                                                                             inputs.controller)]),
+                              ("build/fmu", "fmu", [f"{s.identifier}.fmu" for s in fmu_specs(
+                                  inputs.robot, inputs.controller, inputs.precision)]),
                               ("report", "report", report_outputs())):
         check_outputs(names, root / sub, stage=stage, force=args.force)
     built: dict[str, Any] = {}

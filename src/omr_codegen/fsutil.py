@@ -572,9 +572,9 @@ def write_text(path: Path, text: str) -> None:
 SCRATCH_STAGES = ("generate", "compile", "fmu", "report", "simulate", "study")
 
 #: Every kind of private temporary directory (:func:`make_scratch`): the verbs' scratch
-#: directories, an FMU instance's extraction (``fmu``, as the verb) and a study
-#: worker's FMU files (``study-fmus``).
-SCRATCH_KINDS = (*SCRATCH_STAGES, "study-fmus")
+#: directories, an FMU instance's extraction (``fmu``, as the verb), a study
+#: worker's FMU files (``study-fmus``) and the native master's build (``master``).
+SCRATCH_KINDS = (*SCRATCH_STAGES, "study-fmus", "master")
 
 #: The marker file inside every scratch directory: only a directory holding it is ever
 #: removed as a dead run's leftover (never a user's directory that looks alike).

@@ -19,7 +19,6 @@ import ctypes
 import os
 import shutil
 import subprocess
-import tempfile
 import threading
 import zipfile
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ from typing import Callable
 import numpy as np
 
 from omr_codegen.errors import BuildError
+from omr_codegen.fsutil import make_scratch
 
 __all__ = ["SOURCE", "NativeSlave", "LoopArrays", "NativeFailure", "compile_master", "master_library", "run",
            "replay", "find_wine", "run_program", "write_run_file", "read_record"]
@@ -93,7 +93,8 @@ class _Sensing(ctypes.Structure):
                 ("nu", ctypes.c_size_t), ("rate", ctypes.c_double), ("latency", ctypes.c_double),
                 ("noise_xy", ctypes.c_double), ("noise_theta", ctypes.c_double), ("frame_draws", ctypes.c_void_p),
                 ("frames", ctypes.c_long), ("true_pose", ctypes.c_void_p), ("odometry", ctypes.c_void_p),
-                ("last_counts", ctypes.c_void_p), ("held", ctypes.c_void_p), ("frame", ctypes.c_long)]
+                ("last_counts", ctypes.c_void_p), ("held", ctypes.c_void_p), ("frame", ctypes.c_long),
+                ("seen", ctypes.c_long)]
 
 
 class _Loop(ctypes.Structure):
@@ -122,7 +123,7 @@ def master_library() -> ctypes.CDLL:
     with _LIBRARY_LOCK:
         if _LIBRARY:
             return _LIBRARY[0]
-        work = tempfile.mkdtemp(prefix="omr-master-")
+        work = make_scratch("master")  # marked with this PID: a later run removes it if we are killed
         try:
             lib = ctypes.CDLL(str(compile_master(Path(work))))
         finally:
@@ -168,7 +169,7 @@ class NativeSlave:
         from fmpy import read_model_description
 
         self.path = Path(fmu)
-        self._tmp = tempfile.mkdtemp(prefix="omr-fmu-")
+        self._tmp = str(make_scratch("fmu"))  # marked with this PID: a later run removes it if we are killed
         self._handle: int | None = None
         try:
             with zipfile.ZipFile(self.path) as zf:

@@ -256,13 +256,14 @@ class PoseSensor:
         """Every random number a run draws, drawn at once from fresh generators of the
         same seeds, in the order :meth:`measure` draws them (for a master that measures
         in C): the encoders' reading noise, (n + 1) x N standard normals (none without
-        noise), and the camera frames', :meth:`frames` x 3."""
+        noise), and the camera frames', one triple for each frame the run sees (at most one
+        new frame a sample: min(:meth:`frames`, n + 1) x 3)."""
         enc_seq, vis_seq = np.random.SeedSequence([self.sensing.seed, *self.stream]).spawn(2)
         enc = self.sensing.encoders
         count = self.wheel_map.shape[0]
         encoders = (np.random.default_rng(enc_seq).standard_normal((self.n + 1) * count).reshape(self.n + 1, count)
                     if enc is not None and enc.noise > 0.0 else np.zeros((0, count)))
-        frames = np.random.default_rng(vis_seq).standard_normal(3 * self.frames()).reshape(-1, 3)
+        frames = np.random.default_rng(vis_seq).standard_normal(3 * min(self.frames(), self.n + 1)).reshape(-1, 3)
         return encoders, frames
 
     def measure(self, k: int, pose: Sequence[float], phi: Sequence[float] | None) -> list[float]:

@@ -300,8 +300,9 @@ static void omr_odometry(omr_sensing *s, long k, const double *phi, double *pose
     pose[2] = odo[2];
 }
 
-/* The newest camera frame available at sample k, held (PoseSensor._vision); 0 if
- * that frame was not drawn. */
+/* The newest camera frame available at sample k, held (PoseSensor._vision): a frame
+ * seen for the first time takes the next triple of draws (frames a faster camera
+ * captures between two samples are never seen and take none); 0 if none is left. */
 static int omr_vision(omr_sensing *s, long k, double T_s, double *pose) {
     double t = (double)k * T_s, newest, smp, w;
     const double *z;
@@ -314,11 +315,11 @@ static int omr_vision(omr_sensing *s, long k, double T_s, double *pose) {
         pose[2] = s->true_pose[2];
         return 1;
     }
-    if (!(newest < (double)s->frames)) {
-        return 0;
-    }
     frame = (long)newest;
     if (frame != s->frame) {
+        if (s->seen >= s->frames) {
+            return 0;
+        }
         smp = (double)frame / s->rate / T_s;
         if (!(smp <= (double)k)) {
             smp = (double)k;
@@ -332,7 +333,8 @@ static int omr_vision(omr_sensing *s, long k, double T_s, double *pose) {
             i = 0;
         }
         w = smp - (double)i;
-        z = s->frame_draws + 3 * frame;
+        z = s->frame_draws + 3 * s->seen;
+        s->seen += 1;
         for (j = 0; j < 3; ++j) {
             double p = k == 0 ? s->true_pose[3 * i + j]
                               : (1.0 - w) * s->true_pose[3 * i + j] + w * s->true_pose[3 * (i + 1) + j];
@@ -410,6 +412,7 @@ int omr_master_start(omr_fmu *plant, omr_fmu *controller, omr_loop *loop, omr_fa
              controller->exit_initialization_mode(controller->instance))
     if (loop->sensing) {
         loop->sensing->frame = -1;
+        loop->sensing->seen = 0;
     }
     return OMR_MASTER_OK;
 }

@@ -55,15 +55,17 @@ typedef struct omr_sensing {
     double latency;
     double noise_xy;
     double noise_theta;
-    const double *frame_draws; /* frames x 3 standard normals */
+    const double *frame_draws; /* frames x 3 standard normals: the m-th triple for the m-th frame seen */
     long frames;
     /* the caller's work arrays: the true pose and the odometry at every sample ((n + 1)
-     * x 3 each), the last counts (nu), the held frame (3); and the held frame's index */
+     * x 3 each), the last counts (nu), the held frame (3); the held frame's index and how
+     * many frames the run has seen */
     double *true_pose;
     double *odometry;
     double *last_counts;
     double *held;
     long frame;
+    long seen;
 } omr_sensing;
 
 /* A run: its samples, the plant's start values, the value references of each transfer
