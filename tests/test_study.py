@@ -395,6 +395,11 @@ BAD = [
     (None, '[mismatch]\nrobot = "missing_robot.toml"', "mismatch.robot"),
     (None, '[pofc_gains.slow]\nomega_o = [8.0, 8.0]', "pofc_gains.slow.omega_o"),
     (None, '[pofc_gains.slow]\nLambda = [16.0, 16.0, -4.0]', "pofc_gains.slow.Lambda[2]"),
+    (None, '[pofc_gains.slow]\ninput_gain = "tuned"', "pofc_gains.slow.input_gain"),
+    (None, '[rac_gains.paper]\nK_p = [16.0, 16.0]', "rac_gains.paper.K_p"),
+    (None, '[rac_gains.paper]\nK_i = [1.0, 1.0, 1.0]', "rac_gains.paper.K_i"),
+    (None, '[rac_gains.2fast]\nK_p = [16.0, 16.0, 16.0]', "rac_gains.2fast"),
+    (None, 'rac_gains = 3', "rac_gains"),
     *((None, tables, key) for tables, key, _ in BAD_SAMPLED),
 ]
 
@@ -863,7 +868,7 @@ def test_a_normal_or_lognormal_without_bounds_is_untruncated_and_has_a_digest(tm
 distribution = "normal"
 mean = 0.0
 std = 0.1
-[parameters.tau_coulomb]  # the FMU takes any value >= 0: an untruncated log-normal stays in range
+[parameters.payload_mass]  # the FMU takes any value >= 0: an untruncated log-normal stays in range
 distribution = "lognormal"
 median = 0.001
 sigma = 0.2

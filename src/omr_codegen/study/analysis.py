@@ -274,21 +274,21 @@ def _spearman(spearmanr: Any, X: np.ndarray, y: np.ndarray, params: list[str]) -
 
 def _paired_wins(spec: Any, values: Mapping[str, np.ndarray], targets: dict[str, np.ndarray],
                 suffix: str) -> dict[str, float]:
-    """Per POFC run with as many samples as RAC: the fraction of samples in which its
-    index (``values``, by run label) is below RAC's on the same sample. Adds to
-    ``targets`` each run's index and each such POFC run's log ratio against RAC, their
-    names followed by ``suffix``."""
+    """Per POFC run with as many samples as RAC (the first RAC gain set's run,
+    ``spec.reference_rac``): the fraction of samples in which its index (``values``, by
+    run label) is below RAC's on the same sample. Adds to ``targets`` each run's index
+    and each such POFC run's log ratio against RAC, their names followed by ``suffix``."""
     paired: dict[str, float] = {}
     for label, _, _ in spec.runs:
         targets[label + suffix] = values[label]
-    rac = values.get("rac")
+    rac = values.get(spec.reference_rac) if spec.reference_rac else None
     if rac is None:
         return paired
     for label, ctl, _ in spec.runs:
         if ctl == "pofc" and len(rac) == len(values[label]):
             paired[label] = float(np.mean(values[label] < rac)) if len(rac) else math.nan
             with np.errstate(divide="ignore", invalid="ignore"):
-                targets[f"log({label}/rac){suffix}"] = np.log(values[label]) - np.log(rac)
+                targets[f"log({label}/{spec.reference_rac}){suffix}"] = np.log(values[label]) - np.log(rac)
     return paired
 
 

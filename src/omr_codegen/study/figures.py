@@ -44,7 +44,7 @@ def _paired(plt: Any, spec: Any, frame, column: str, wins: Mapping[str, float], 
             path: Path) -> None:
     """``column`` of each POFC run against RAC's on the same sample (finished pairs)."""
     fig, ax = plt.subplots(figsize=(5.5, 5))
-    rac = failed_as_inf(frame[frame["run"] == "rac"].sort_values("sample"), column)
+    rac = failed_as_inf(frame[frame["run"] == spec.reference_rac].sort_values("sample"), column)
     lims = []
     for k, label in enumerate(pofc):
         p = failed_as_inf(frame[frame["run"] == label].sort_values("sample"), column)
@@ -59,7 +59,7 @@ def _paired(plt: Any, spec: Any, frame, column: str, wins: Mapping[str, float], 
             ax.set(xscale="log", yscale="log")
     title = f"Paired per sample{pose}\n(below the line: POFC better)" if pose else \
         "Paired per sample (below the line: POFC better)"
-    ax.set(xlabel=f"RAC {column}", ylabel=f"POFC {column}", title=title)
+    ax.set(xlabel=f"{spec.reference_rac} {column}", ylabel=f"POFC {column}", title=title)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110, metadata={"Software": None})
@@ -87,7 +87,7 @@ def figures(spec: Any, frame, summary: Summary, out: Path) -> list[tuple[str, st
         made.append((f"ecdf{suffix}.png", f"Empirical CDF of {column}{pose} per controller and gain set."))
 
     pofc = [label for label, ctl, _ in spec.runs if ctl == "pofc"]
-    if "rac" in [r[0] for r in spec.runs] and pofc:
+    if spec.reference_rac and pofc:
         for column, wins, suffix, pose in poses:
             _paired(plt, spec, frame, column, wins, pofc, pose, out / f"paired{suffix}.png")
             made.append((f"paired{suffix}.png", f"{column} of POFC against RAC on the same sample{pose}."))

@@ -89,30 +89,38 @@ class StudyResult:
 
 
 def build_study_fmus(spec: StudySpec, work: Path, allow_uncertified: bool = False) -> tuple[dict[str, Path], dict]:
-    """Build the plant, RAC and each POFC gain set's FMU once (a gain set whose build
-    digest repeats is built once) in ``work``. Returns ``(FMU path by role, build
-    digests by role)``; roles are ``plant``, ``rac`` and ``pofc:NAME``."""
+    """Build the plant, each RAC and each POFC gain set's FMU once (a gain set whose
+    build digest repeats is built once) in ``work``. Returns ``(FMU path by role, build
+    digests by role)``; roles are ``plant``, ``pofc:NAME`` and ``rac`` (``rac:NAME`` for
+    each of several RAC gain sets: :meth:`StudySpec.role`)."""
     from omr_codegen.certificate import certify_pipeline
     from omr_codegen.emit import make_stamp, require_certificate
     from omr_codegen.fmu import compile_fmus
     from omr_codegen.lower import lower
     from omr_codegen.model import derive
+    from omr_codegen.passivity import certify
 
     model = derive(spec.robot)
     by_digest: dict[str, Path] = {}
     paths: dict[str, Path] = {}
     digests: dict[str, str] = {}
-    wanted: list[tuple[str, ControllerSpec, tuple[str, ...]]] = [("base", spec.controller, ("omr_plant", "omr_rac"))]
+    wanted: list[tuple[str, ControllerSpec, tuple[str, ...]]] = [("base", spec.controller, ("omr_plant",))]
+    if "rac" in spec.controllers:
+        wanted += [(name, c, ("omr_rac",)) for name, c in spec.rac_sets]
     if "pofc" in spec.controllers:
         wanted += [(name, c, ("omr_pofc",)) for name, c in spec.gain_sets]
+    passivity = certify(model, spec.robot)  # gain-independent: one proof for every gain set
+    made: dict[str, tuple] = {}  # by the controller's digest: each lowered and certified once
     for name, controller, only in wanted:
-        lowered = lower(model, spec.robot, controller)
-        cert = certify_pipeline(lowered)
-        if not cert.holds:
-            require_certificate(cert, allow_uncertified)
-        stamp = make_stamp(spec.robot, controller, cert)
+        if controller.digest() not in made:
+            lowered = lower(model, spec.robot, controller)
+            cert = certify_pipeline(lowered, passivity)
+            if not cert.holds:
+                require_certificate(cert, allow_uncertified)
+            made[controller.digest()] = lowered, make_stamp(spec.robot, controller, cert)
+        lowered, stamp = made[controller.digest()]
         for ident in only:
-            role = {"omr_plant": "plant", "omr_rac": "rac"}.get(ident, f"pofc:{name}")
+            role = "plant" if ident == "omr_plant" else spec.role(ident.removeprefix("omr_"), name)
             key = f"{ident}:{stamp.digest}"
             if key not in by_digest:
                 built = compile_fmus(lowered, stamp, work / f"{ident}-{stamp.digest[:16]}",
@@ -196,8 +204,8 @@ def run_study(spec: StudySpec, out_dir: str | Path = DEFAULT_STUDY_DIR, *, worke
             sha = {role: hashlib.sha256(p.read_bytes()).hexdigest() for role, p in paths.items()}
             job = Job(spec.scenario.reference, spec.scenario.duration, tuple(spec.windows), spec.controller.u_max,
                       spec.rac_velocity, sha["plant"],
-                      tuple((label, ctl, gs, sha["rac"] if ctl == "rac" else sha[f"pofc:{gs}"])
-                            for label, ctl, gs in spec.runs), spec.scenario.sensing)
+                      tuple((label, ctl, gs, sha[spec.role(ctl, gs)]) for label, ctl, gs in spec.runs),
+                      spec.scenario.sensing)
             bar = Progress(spec.samples, len(complete), progress)
             size = batch or max(8, math.ceil(spec.samples / 100))
             buffer: list[dict] = []

@@ -2,7 +2,10 @@
 file (TOML) into a :class:`StudySpec`.
 
 A study file names the scenario, the controllers (and optionally several POFC gain
-sets, ``[pofc_gains.NAME]``), the nominal robot the controllers are built from, the
+sets, ``[pofc_gains.NAME]``, and RAC gain sets, ``[rac_gains.NAME]``), the nominal
+robot the controllers are built from (without ``controller_config``: the paper's gains
+for the paper's robot, gains designed for it for any other,
+:func:`omr_codegen.pipeline.default_controller`), the
 plant's true robot (``[mismatch]``: a second robot file and per-parameter factors),
 distributions over any parameter of the plant FMU or sampled sensing option, the
 number of samples, the sampler and its seed, and the stated accuracy. Besides the
@@ -63,7 +66,7 @@ INDICES = ("IAE_xy", "IAE_theta", "MAE_xy", "MAE_theta")
 RESULT_KEYS = ("sample", "run", "controller", "gain_set", "status", "message", "saturation")
 
 _TOP = {"samples", "seed", "sampler", "scenario", "payload", "controllers", "robot", "controller_config",
-        "rac_velocity", "accuracy", "mismatch", "pofc_gains", "parameters", "sensing"}
+        "rac_velocity", "accuracy", "mismatch", "pofc_gains", "rac_gains", "parameters", "sensing"}
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,31}")
 
 
@@ -236,6 +239,33 @@ class StudySpec:
     distributions: tuple[Distribution, ...]
     accuracy: Accuracy
     ties: tuple[Tie, ...] = ()
+    #: RAC's gain sets (``[rac_gains.NAME]``; without: the controller's own, "base").
+    rac_gain_sets: tuple[tuple[str, ControllerSpec], ...] = ()
+    #: Where the controller's gains come from, in words (the summary says it).
+    controller_source: str = "the controller file"
+
+    @property
+    def rac_sets(self) -> tuple[tuple[str, ControllerSpec], ...]:
+        """RAC's gain sets: ``rac_gain_sets``, or the controller's own as "base"."""
+        return self.rac_gain_sets or (("base", self.controller),)
+
+    def rac_controller(self, gain_set: str) -> ControllerSpec:
+        """The controller of the RAC run with ``gain_set`` ("" for the single one)."""
+        return dict(self.rac_sets)[gain_set] if gain_set else self.rac_sets[0][1]
+
+    def role(self, controller: str, gain_set: str) -> str:
+        """The FMU role a run of ``controller`` with ``gain_set`` uses: ``pofc:NAME``;
+        ``rac`` for a single RAC gain set, else ``rac:NAME``."""
+        if controller == "rac" and len(self.rac_sets) == 1:
+            return "rac"
+        return f"{controller}:{gain_set}"
+
+    @property
+    def reference_rac(self) -> str:
+        """The label of the RAC run each POFC run is paired with (the first RAC gain
+        set's), or "" without RAC."""
+        labels = [label for label, ctl, _ in self.runs if ctl == "rac"]
+        return labels[0] if labels else ""
 
     @property
     def recorded(self) -> list[str]:
@@ -251,7 +281,9 @@ class StudySpec:
             for name, _ in self.gain_sets:
                 out.append(("pofc" if len(self.gain_sets) == 1 else f"pofc:{name}", "pofc", name))
         if "rac" in self.controllers:
-            out.append(("rac", "rac", ""))
+            sets = self.rac_sets
+            for name, _ in sets:
+                out.append(("rac" if len(sets) == 1 else f"rac:{name}", "rac", "" if len(sets) == 1 else name))
         return out
 
     @property
@@ -292,6 +324,7 @@ class StudySpec:
                          "plant": sc.plant_parameters(self.payload)},
             "robot": self.robot.as_dict(), "controller": self.controller.as_dict(),
             "gain_sets": [[n, c.as_dict()] for n, c in self.gain_sets], "plant_base": self.plant_base,
+            **({"rac_gain_sets": [[n, c.as_dict()] for n, c in self.rac_gain_sets]} if self.rac_gain_sets else {}),
             "distributions": [_json_bounds(dataclasses.asdict(d)) for d in self.distributions],
             **({"ties": [dataclasses.asdict(t) for t in self.ties]} if self.ties else {}),
             "accuracy": dataclasses.asdict(self.accuracy),
@@ -446,7 +479,8 @@ def load_study(path: str | Path) -> StudySpec:
 
         scenario = dataclasses.replace(scenario, sensing=load_sensing(table["sensing"], where))
     robot = sub("robot", load_robot, None)
-    controller = sub("controller_config", load_controller, None)
+    given = sub("controller_config", load_controller, None) if "controller_config" in table else None
+    controller, controller_source = _study_controller(robot, given)
     sample_count(scenario.duration, controller.T_s, "scenario")
     _named("scenario", lambda: check_sampling(scenario, controller.T_s), where, scen)
 
@@ -466,7 +500,7 @@ def load_study(path: str | Path) -> StudySpec:
             if not isinstance(changes, dict):
                 raise ConfigError(f"pofc_gains.{name}", changes, "a table of POFC gains (order, Lambda, K_d, "
                                   "omega_o)", where)
-            refuse_unknown(changes, {"order", "Lambda", "K_d", "omega_o"}, where, f"pofc_gains.{name}.")
+            refuse_unknown(changes, {"order", "Lambda", "K_d", "omega_o", "input_gain"}, where, f"pofc_gains.{name}.")
             merged = {**controller.as_dict()}
             merged["pofc"] = {**merged["pofc"], **changes}
             try:
@@ -474,7 +508,8 @@ def load_study(path: str | Path) -> StudySpec:
             except ConfigError as exc:
                 raise ConfigError(f"pofc_gains.{name}.{exc.field.removeprefix('pofc.')}", exc.value, exc.expected,
                                   where) from None
-            gain_sets.append((name, spec))
+            gain_sets.append((name, _resolved(robot, spec)))
+    rac_gain_sets = _rac_gain_sets(table.get("rac_gains"), controller, controllers, where)
 
     ranges = plant_parameter_ranges(robot)
     true_robot = robot
@@ -527,7 +562,75 @@ def load_study(path: str | Path) -> StudySpec:
                      samples=samples, seed=seed, sampler=sampler, scenario=scenario, payload=payload,
                      controllers=tuple(controllers), rac_velocity=rac_velocity, robot=robot, controller=controller,
                      gain_sets=tuple(gain_sets), plant_base=plant_base, distributions=tuple(dists),
-                     accuracy=accuracy, ties=tuple(ties))
+                     accuracy=accuracy, ties=tuple(ties), rac_gain_sets=rac_gain_sets,
+                     controller_source=controller_source)
+
+
+def _study_controller(robot: RobotSpec, given: ControllerSpec | None) -> tuple[ControllerSpec, str]:
+    """The study's controller and where its gains come from: the file's (``given``),
+    else the paper's gains for the paper's robot and gains designed for any other
+    (:func:`omr_codegen.pipeline.default_controller`), its input gain in numbers."""
+    from omr_codegen.spec import is_paper_robot
+
+    if given is not None:
+        return _resolved(robot, given), "the controller file"
+    if is_paper_robot(robot):
+        return load_controller(), "the paper's gains (the built-in controller file, for the paper's robot)"
+    from omr_codegen.model import derive
+    from omr_codegen.pipeline import default_controller
+
+    designed = default_controller(derive(robot), robot, None)
+    return _numbers(designed), ("gains designed for the nominal robot (no controller_config; `omr-codegen gains "
+                                "--design --robot FILE` prints them)")
+
+
+def _resolved(robot: RobotSpec, controller: ControllerSpec) -> ControllerSpec:
+    """``controller`` with a rule's input gain ("matched", "centred") computed for
+    ``robot`` (:func:`omr_codegen.design.resolve_controller`) and written as its numbers,
+    so the study's record reads back as a controller file."""
+    if controller.resolved:
+        return controller
+    from omr_codegen.design import resolve_controller
+    from omr_codegen.model import derive
+
+    return _numbers(resolve_controller(derive(robot), robot, controller))
+
+
+def _numbers(controller: ControllerSpec) -> ControllerSpec:
+    """A resolved ``controller`` with its input gain as the numbers it resolved to."""
+    if controller.pofc.input_gain == "paper" or isinstance(controller.pofc.input_gain, tuple):
+        return controller
+    return controller.with_pofc(input_gain=controller.pofc.b_hat)
+
+
+def _rac_gain_sets(raw: Any, controller: ControllerSpec, controllers: Sequence[str],
+                   where: str) -> tuple[tuple[str, ControllerSpec], ...]:
+    """The ``[rac_gains.NAME]`` tables (``K_p``, ``K_d`` replacing the controller's; an
+    empty table keeps them) as ``(name, controller)`` pairs; () without any."""
+    if raw is None:
+        return ()
+    if "rac" not in controllers:
+        raise ConfigError("rac_gains", raw, f'no [rac_gains] table when controllers has no "rac" (it is '
+                          f"{list(controllers)}: the tables would be ignored)", where)
+    if not isinstance(raw, dict) or not raw:
+        raise ConfigError("rac_gains", raw, "tables [rac_gains.NAME] of RAC gains to replace", where)
+    sets = []
+    for name, changes in raw.items():
+        if not _NAME.fullmatch(name):
+            raise ConfigError(f"rac_gains.{name}", changes, "a gain-set name of letters, digits and '_' "
+                              "(at most 32, starting with a letter)", where)
+        if not isinstance(changes, dict):
+            raise ConfigError(f"rac_gains.{name}", changes, "a table of RAC gains (K_p, K_d)", where)
+        refuse_unknown(changes, {"K_p", "K_d"}, where, f"rac_gains.{name}.")
+        merged = {**controller.as_dict()}
+        merged["rac"] = {**merged["rac"], **changes}
+        try:
+            spec = ControllerSpec.from_table(_lists(merged), where)
+        except ConfigError as exc:
+            raise ConfigError(f"rac_gains.{name}.{exc.field.removeprefix('rac.')}", exc.value, exc.expected,
+                              where) from None
+        sets.append((name, spec))
+    return tuple(sets)
 
 
 def _sampled(raw: Mapping[str, Any], ranges: Mapping[str, ParameterRange], plant_base: Mapping[str, float],

@@ -102,6 +102,19 @@ def _gain_set_text(spec: Any, label: str, name: str) -> str:
     return f"- run `{label}`: POFC with {origin}: {gains_text(c)}; {versus}"
 
 
+def _rac_set_text(spec: Any, label: str, name: str) -> str:
+    """The summary page's line on a RAC run's gains (the controller's, or its
+    ``[rac_gains.NAME]`` table's), with their slowest error pole."""
+    import numpy as np
+
+    c = spec.rac_controller(name).rac
+    slowest = min(min(abs(r) for r in np.roots([1.0, kd, kp])) for kp, kd in zip(c.K_p, c.K_d))
+    name = name or spec.rac_sets[0][0]
+    origin = (f"gain set `{name}` (its [rac_gains.{name}] table)" if spec.rac_gain_sets else
+              f"the gains of {spec.controller_source}")
+    return f"- run `{label}`: RAC with {origin}: {gains_text(c)} (slowest error pole {slowest:.3g} 1/s)"
+
+
 def _build_digests_text(fmu_digests: Mapping[str, str]) -> str:
     """Each FMU build digest once, with the FMUs (roles) it builds: ``FMU build digest
     `6150fb1eb69e` (plant, pofc:base, rac)`` (the plant, RAC and the base gains' POFC
@@ -128,7 +141,11 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
              + "; ".join(f"{n} {a:g}-{b:g} s" for n, a, b in spec.windows),
              f"- sensing: {sensing_text(spec.scenario.sensing.as_dict())}",
              f"- controllers: {', '.join(r[0] for r in spec.runs)}; RAC velocity: {spec.rac_velocity}",
+             f"- gains from {spec.controller_source}",
              *(_gain_set_text(spec, label, name) for label, ctl, name in spec.runs if ctl == "pofc"),
+             *(_rac_set_text(spec, label, name) for label, ctl, name in spec.runs if ctl == "rac"),
+             *([f"- \"beats RAC\" and the paired log ratios compare with run `{spec.reference_rac}` (the first RAC "
+                "gain set)"] if len(spec.rac_sets) > 1 and "rac" in spec.controllers else []),
              f"- stated accuracy: {col} < {summary.below:g} {unit}", ""]
     from omr_codegen.lower import plant_start_values
 
@@ -308,8 +325,11 @@ def summary_record(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]],
                          "sensing": sc.sensing.as_dict(), "windows": [list(w) for w in spec.windows]},
             "rac_velocity": spec.rac_velocity, "robot": spec.robot.as_dict(), "robot_sha256": spec.robot.digest(),
             "controller": spec.controller.as_dict(), "controller_sha256": spec.controller.digest(),
-            "gain_sets": [{"run": label, "name": name, "pofc": dataclasses.asdict(gains[name].pofc)}
+            "gain_sets": [{"run": label, "name": name, "pofc": gains[name].as_dict()["pofc"]}
                           for label, ctl, name in spec.runs if ctl == "pofc"],
+            "rac_gain_sets": [{"run": label, "name": name or spec.rac_sets[0][0],
+                               "rac": spec.rac_controller(name).as_dict()["rac"]}
+                              for label, ctl, name in spec.runs if ctl == "rac"],
             "figures": [list(f) for f in figs], **summary.as_dict()}
 
 
@@ -411,7 +431,8 @@ def read_study(directory: str | Path, option: str = "--study") -> FinishedStudy:
                            ControllerSpec.from_table({**record["controller"], "pofc": as_mapping(g["pofc"])}))
                           for g in record["gain_sets"])
         summary = Summary.from_dict(record)
-        if sorted(g[0] for g in gain_sets) != sorted(r.label for r in summary.runs if r.label != "rac"):
+        rac_labels = {r["run"] for r in record.get("rac_gain_sets", [])} or {"rac"}
+        if sorted(g[0] for g in gain_sets) != sorted(r.label for r in summary.runs if r.label not in rac_labels):
             raise ValueError("its gain_sets are not one for each POFC run")
         study = FinishedStudy(
             root=root.resolve(), name=as_text(record["name"]), samples=as_whole(record["samples"]),
