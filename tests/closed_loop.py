@@ -142,7 +142,7 @@ def plant_vector(robot: RobotSpec, controller: ControllerSpec, scenario: Scenari
     """The plant kernel's parameters (:func:`~omr_codegen.lower.plant_parameters`) for a scenario without payload."""
     values = {**plant_start_values(robot), "tau_coulomb": 0.0, "omega_coulomb": 1.0, "c_roll": 0.0, "v_roll": 1e-3,
               "payload_mass": 0.0, "payload_inertia": 0.0, "u_max": controller.u_max, "u_deadband": 0.0,
-              **scenario.plant}
+              "drive_gain": 1.0, **scenario.plant}
     return [float(values[name]) for name in plant_parameters(robot.wheel_count)]
 
 

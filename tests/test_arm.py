@@ -202,7 +202,7 @@ def example_trees(tmp_path_factory):
     for name in EXAMPLES:
         root = tmp_path_factory.mktemp(f"arm-{name}")
         robot = load_robot(resources.files("omr_codegen.data").joinpath(EXAMPLE_ROBOTS[name]))
-        generate_for(robot, load_controller(), root / "gen", precision="single")
+        generate_for(robot, None, root / "gen", precision="single")  # the gains designed for it, as `generate`
         out[name] = root / "gen" / "controller"
     return out
 

@@ -231,8 +231,8 @@ def test_each_robot_tracks_the_circle(robot, fmus, which):
     assert steady.MAE_xy < TRACKS[0] and steady.MAE_theta < TRACKS[1], (steady.MAE_xy, steady.MAE_theta)
 
 
-@pytest.mark.parametrize("controller, rac_velocity", [("pofc", "exact"), ("rac", "exact"), ("rac", "differenced")])
-def test_the_native_master_gives_fmpys_bits(robot, fmus, controller, rac_velocity):
+@pytest.mark.parametrize("which, rac_velocity", [("pofc", "exact"), ("rac", "exact"), ("rac", "differenced")])
+def test_the_native_master_gives_fmpys_bits(robot, fmus, which, rac_velocity):
     """The native master (C) and FMPy's (the reference) on the circle: the same record,
     every signal bit for bit (or, where a run fails, the same error line)."""
     from omr_codegen.errors import FmuError
@@ -241,7 +241,7 @@ def test_the_native_master_gives_fmpys_bits(robot, fmus, controller, rac_velocit
     outcomes = []
     for master in ("native", "fmpy"):
         try:
-            run = simulate(sc, controller, fmus, rac_velocity=rac_velocity, master=master)
+            run = simulate(sc, which, fmus, rac_velocity=rac_velocity, master=master)
             outcomes.append({n: run.data[n].view(np.uint64).tobytes() for n in run.data.dtype.names})
         except FmuError as exc:
             outcomes.append(exc.line())

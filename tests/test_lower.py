@@ -86,7 +86,8 @@ def _plant_points(n: int, seed: int = 7):
     rng = np.random.default_rng(seed)
     names = plant_parameters(3)
     base = {**plant_start_values(load_robot()), "tau_coulomb": 0.004, "omega_coulomb": 1.0, "c_roll": 0.02,
-            "v_roll": 1e-3, "payload_mass": 2.0, "payload_inertia": 0.05, "u_max": 12.0, "u_deadband": 0.3}
+            "v_roll": 1e-3, "payload_mass": 2.0, "payload_inertia": 0.05, "u_max": 12.0, "u_deadband": 0.3,
+            "drive_gain": 1.0}
     for i in range(n):
         p = np.array([base.get(name, 0.1) for name in names]) * rng.uniform(0.8, 1.2, len(names))
         x = rng.normal(size=9) * [1, 1, 3, 1, 1, 2, 50, 50, 50]

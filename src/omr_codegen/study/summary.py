@@ -86,8 +86,11 @@ def gains_by_name(gains: Any) -> dict[str, Any]:
 
 
 def gains_text(gains: Any) -> str:
-    """``"order 2, Lambda [16, 16, 4], K_d [1, 1, 1], omega_o [16, 16, 4]"``."""
-    return ", ".join(f"{k} {value_text(v)}" for k, v in gains_by_name(gains).items())
+    """``"order 2, Lambda [16, 16, 4], K_d [1, 1, 1], omega_o [16, 16, 4]"``: POFC's input
+    gain only where it is not the paper's (``input_gain [b_x, b_y, b_theta]``)."""
+    shown = {k: v for k, v in gains_by_name(gains).items()
+             if k != "b_hat" and not (k == "input_gain" and v == "paper")}
+    return ", ".join(f"{k} {value_text(v)}" for k, v in shown.items())
 
 
 def _gain_set_text(spec: Any, label: str, name: str) -> str:
