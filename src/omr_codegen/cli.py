@@ -225,6 +225,7 @@ def _fmus_for(inputs: _Inputs, args: argparse.Namespace, scratch: str) -> dict[s
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
+    from omr_codegen.schema import with_schema_uri
     from omr_codegen.spec import EXAMPLE_ROBOTS, example_robot_text, robot_text
 
     if args.example is not None:
@@ -232,9 +233,19 @@ def cmd_robot(args: argparse.Namespace) -> int:
             raise ConfigError("--example", args.example, "either --example or --robot, not both")
         if args.example not in EXAMPLE_ROBOTS:
             raise ConfigError("--example", args.example, f"one of {', '.join(EXAMPLE_ROBOTS)}")
-        sys.stdout.write(example_robot_text(args.example))
+        sys.stdout.write(with_schema_uri(example_robot_text(args.example), "robot"))
         return 0
-    sys.stdout.write(robot_text(args.robot))
+    text = robot_text(args.robot)
+    sys.stdout.write(text if args.robot is not None else with_schema_uri(text, "robot"))
+    return 0
+
+
+def cmd_schema(args: argparse.Namespace) -> int:
+    from omr_codegen.schema import KINDS, shipped_schema_text
+
+    if args.kind not in KINDS:
+        raise ConfigError("schema", args.kind, f"one of {', '.join(KINDS)}")
+    sys.stdout.write(shipped_schema_text(args.kind))
     return 0
 
 
@@ -711,6 +722,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--example", metavar="NAME", help="print a built-in robot to start from: paper (the default), "
                    "ssl (a RoboCup Small Size four-wheel omni robot) or mecanum (a four-wheel mecanum base)")
     p.set_defaults(func=cmd_robot)
+
+    p = sub.add_parser("schema", help="print the JSON Schema (draft 2020-12) of a file kind, for editors and "
+                       "checkers: a subset of what the loader checks")
+    p.add_argument("kind", metavar="KIND", help="robot, controller, scenario or study")
+    p.set_defaults(func=cmd_schema)
 
     p = sub.add_parser("derive", help="derive eq. 1 (M, C, D, B) from first principles")
     robot_opt(p)
