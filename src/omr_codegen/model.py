@@ -1,19 +1,21 @@
-"""First-principles dynamic model of the three-wheeled omnidirectional robot.
+"""First-principles dynamic model of an omnidirectional robot on N >= 3 omni or mecanum
+wheels at any mounting layout (the paper's three-wheel robot is one such layout).
 
 The derivation follows Lagrange-d'Alembert for a system with nonholonomic
 rolling constraints:
 
 1. Coordinates: the body pose ``q = (x, y, theta)`` in the world frame and the
-   three motor-shaft angles ``phi_i`` (wheel angle = ``phi_i / n``).
-2. Kinetic energy: body translation and rotation plus the three rotors
+   N motor-shaft angles ``phi_i`` (wheel angle = ``phi_i / n``).
+2. Kinetic energy: body translation and rotation plus the N rotors
    (``I_0``, motor + gear + wheel referred to the motor shaft).
 3. Generalized forces on the motor shafts from the DC motor (armature
    resistance ``R_a``, back-EMF ``k_b``, torque constant ``k_t``; inductance
    neglected, the electrical time constant being far below the mechanical one)
    and viscous friction ``b_0``.
-4. Rolling without slip along each wheel's drive direction,
-   ``(r/n) phidot_i = d_i(theta) . v_contact_i``; the passive rollers leave the
-   perpendicular direction free. These constraints are nonholonomic, so they enter
+4. Rolling without slip along each wheel's traction direction,
+   ``(r/n) phidot_i = t_i(theta) . v_contact_i`` with ``t_i = d_i + tan(roller_i) d_i_perp``
+   from its mounting (:class:`Wheel`); the free rollers leave the other direction free.
+   These constraints are nonholonomic, so they enter
    through Lagrange multipliers: ``E(Q) = A(Q)^T lambda`` with ``A Qdot = 0``.
 5. The multipliers are eliminated by projecting onto the constraint null space
    ``Qdot = S(q) qdot`` (``A S = 0``, hence ``S^T A^T lambda = 0``), with
@@ -21,7 +23,8 @@ rolling constraints:
    matrix ``C`` comes from; substituting the constraints into the Lagrangian first
    (the naive way) loses it.
 
-The reduced equations are divided by ``p2 = n k_t / (r R_a)`` (the wheel-rim force
+The derivation runs once per wheel count on generic geometry symbols; the robot's exact
+geometry goes in at the end (:func:`derive_layout`). The reduced equations are divided by ``p2 = n k_t / (r R_a)`` (the wheel-rim force
 per volt) to give the paper's eq. 1, ``M qdd + C qd + D qd = B(theta) u``.
 """
 

@@ -209,6 +209,9 @@ MAX_MAGNITUDE = 1e6
 
 _SPLINE_KEYS = {"csv", "waypoints", "ends"}
 
+#: A metric window's name (``[windows]``); "whole run" is every run's own.
+WINDOW_NAME = r"[A-Za-z0-9_][A-Za-z0-9_ .+-]{0,39}"
+
 #: Keys a scenario may leave out: ``[plant] h_max``, the plant's largest RK4 step (s;
 #: the plant FMU's default, 1 ms, when absent), for a stiff robot (:func:`check_plant_step`).
 _OPTIONAL = {"h_max"}
@@ -222,6 +225,17 @@ _SECTIONS = {
     "plant": {"tau_coulomb", "omega_coulomb", "c_roll", "v_roll", "u_deadband", "h_max"},
     "payload": {"mass", "inertia", "time"},
 }
+
+
+def scenario_bounds(section: str, key: str) -> tuple[float, bool, float]:
+    """The range a scenario accepts for ``[section] key`` (a key of :data:`_SECTIONS`):
+    ``(minimum, strict, maximum)``, the value ``> minimum`` (``>=`` when not ``strict``)
+    and ``<= maximum``. The loader and the JSON Schema (:mod:`omr_codegen.schema`) read it."""
+    if key == "h_max":
+        return 0.0, True, H_MAX
+    signed = section == "initial" or key == "t_rotate" or key == "rate"
+    positive = key in ("x_period", "y_period", "omega_coulomb", "v_roll", "ax", "ay")
+    return (-MAX_MAGNITUDE if signed else 0.0), positive or signed, MAX_MAGNITUDE
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -266,21 +280,16 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         for key in sorted(keys):
             if key in _OPTIONAL and key not in sub:
                 continue
-            if key == "h_max":
-                sections[section][key] = number(sub, key, where, prefix=f"{section}.", maximum=H_MAX)
-                continue
-            signed = section == "initial" or key == "t_rotate" or key == "rate"
-            positive = key in ("x_period", "y_period", "omega_coulomb", "v_roll", "ax", "ay")
-            value = number(sub, key, where, minimum=-MAX_MAGNITUDE if signed else 0.0,
-                           strict=positive or signed, prefix=f"{section}.", maximum=MAX_MAGNITUDE)
-            sections[section][key] = value
+            minimum, strict, maximum = scenario_bounds(section, key)
+            sections[section][key] = number(sub, key, where, minimum=minimum, strict=strict, prefix=f"{section}.",
+                                            maximum=maximum)
     duration = number(table, "duration", where, maximum=MAX_DURATION)
     raw_windows = table.get("windows", {})
     if not isinstance(raw_windows, dict):
         raise ConfigError("[windows]", raw_windows, "a table of name = [t_start, t_end]", where)
     windows = []
     for wname, span in raw_windows.items():
-        if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_ .+-]{0,39}", wname) or wname == "whole run":
+        if not re.fullmatch(WINDOW_NAME, wname) or wname == "whole run":
             raise ConfigError(f"windows.{wname!r}", span, "a window name of letters, digits, '_', ' ', '.', '+', '-' "
                               "(at most 40, not 'whole run', which every run has)", where)
         if (not isinstance(span, list) or len(span) != 2 or not all(isinstance(v, (int, float)) and

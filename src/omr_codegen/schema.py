@@ -213,28 +213,9 @@ def _sensing() -> dict[str, Any]:
                   **{"not": {"required": sorted(sections)}})
 
 
-#: A metric window's name, as ``scenarios.load_scenario`` matches it ("whole run" is every run's own).
-WINDOW_NAME = r"[A-Za-z0-9_][A-Za-z0-9_ .+-]{0,39}"
-
-
-def scenario_bounds(section: str, key: str) -> tuple[float, bool, float]:
-    """The range ``scenarios.load_scenario`` accepts for ``[section] key``: ``(minimum,
-    strict, maximum)``. The rule is the loader's, restated here because ``scenarios.py``
-    is one of the modules whose bytes enter the build digest (moving it there would
-    change every generated file's header); ``tests/test_schema.py`` drives every scenario
-    key across both ends of its range through the loader and this schema alike."""
-    from omr_codegen.scenarios import H_MAX, MAX_MAGNITUDE
-
-    if key == "h_max":
-        return 0.0, True, H_MAX
-    signed = section == "initial" or key == "t_rotate" or key == "rate"
-    positive = key in ("x_period", "y_period", "omega_coulomb", "v_roll", "ax", "ay")
-    return (-MAX_MAGNITUDE if signed else 0.0), positive or signed, MAX_MAGNITUDE
-
-
 def _scenario() -> dict[str, Any]:
     from omr_codegen.scenarios import (_OPTIONAL, _SECTIONS, _SPLINE_KEYS, MAX_DURATION, MAX_MAGNITUDE, MAX_POSES,
-                                       SPLINE_ENDS)
+                                       SPLINE_ENDS, WINDOW_NAME, scenario_bounds)
 
     def section(name: str, description: str) -> dict[str, Any]:
         keys = _SECTIONS[name]
