@@ -1,13 +1,13 @@
 # The Makefile calls only the CLI (and pip/pytest). Two commands matter:
 #   make all    set up .venv, install, run the whole pipeline on the built-in robot
 #   make test   set up .venv if needed, run the developer tier of the tests (-m "not slow", every core)
-# `make test-all` runs that tier and then the slow one (what .ci/run runs).
+# `make test-all` runs that tier and then the slow one (what .ci/run runs, then `make docs`).
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: all setup test test-slow test-all bench studies regenerate hardening fuzz arm-qemu clean
+.PHONY: all setup test test-slow test-all bench studies regenerate reference docs hardening fuzz arm-qemu clean
 
 all: $(STAMP)
 	$(BIN)/omr-codegen all
@@ -69,10 +69,31 @@ fuzz: $(STAMP)
 	$(BIN)/python tests/hardening_summary.py
 
 # Rewrite generated/ (the built-in robot) and examples/ (the built-in example robots): the golden test's fix.
+# The C API page is generated from generated/'s headers, so the reference pages follow.
 regenerate: $(STAMP)
 	$(BIN)/omr-codegen generate
 	$(BIN)/omr-codegen generate --robot src/omr_codegen/data/examples/ssl.toml --out examples/ssl
 	$(BIN)/omr-codegen generate --robot src/omr_codegen/data/examples/mecanum.toml --out examples/mecanum
+	$(BIN)/python docs/gen_reference.py
+
+# Rewrite the generated reference pages (docs/reference/) and the shipped JSON Schemas
+# (src/omr_codegen/data/schemas/) from the code: tests/test_docs.py's and test_schema.py's fix.
+reference: $(STAMP)
+	$(BIN)/python docs/gen_reference.py
+
+# The docs site, into site/: MkDocs with Material (the docs extra, installed here), offline.
+# The reference pages must match the code (--check writes nothing), and --strict fails the
+# build on any warning: a broken internal link or anchor, a page missing from the nav. Not with
+# --quiet: MkDocs 1.6 does not count the warnings --quiet hides, and --strict then passes.
+DOCS_STAMP := $(VENV)/.docs-stamp
+
+$(DOCS_STAMP): pyproject.toml $(STAMP)
+	$(BIN)/python -m pip install --quiet -e ".[test,docs]"
+	touch $@
+
+docs: $(DOCS_STAMP)
+	$(BIN)/python docs/gen_reference.py --check
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 clean:
-	rm -rf $(VENV) build .pytest_cache
+	rm -rf $(VENV) build .pytest_cache site

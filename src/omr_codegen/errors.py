@@ -4,7 +4,7 @@ Every error carries what the CLI needs to print one line without a traceback:
 the offending field, its value and what was expected (or, for a failure of a
 tool the pipeline drives, what failed and its own message).
 
-Exit statuses (one convention for every verb, documented in the README):
+Exit statuses (one convention for every verb, documented in docs/exit-statuses.md):
 0 success (the certificate holds), 1 a certificate check fails, 2 bad input
 (a file, key, value or option, or a path that cannot be read or written),
 3 a tool the pipeline drives failed (the C compiler, an FMU during co-simulation).

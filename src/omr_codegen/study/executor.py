@@ -60,7 +60,7 @@ def local_cluster(workers: int | None = None):
     # queuing, the scheduler hands them all out, so a worker never waits a round trip
     # for its next chunk (with Dask's default, 1.1 tasks a thread, each worker idles
     # for milliseconds between tasks). A scheduler started by hand gets the same
-    # with DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=inf (see the README).
+    # with DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=inf (see docs/studies.md).
     # Nor do the workers profile themselves (Dask samples their threads' stacks every 10
     # ms for its dashboard, which a study does not open: 7 % of a worker's CPU time here).
     with dask.config.set({"distributed.scheduler.worker-saturation": math.inf,
