@@ -160,12 +160,20 @@ def _type(s: dict[str, Any]) -> str:
             return "tables"
         return f"array of {n + ' ' if n else ''}{_type(items) or 'values'}"
     if t == "object":
-        return "table"
+        keys = list(s.get("properties", {}))
+        return f"a table of {', '.join(keys)} (each optional)" if keys and not s.get("required") else "table"
     if "oneOf" in s:
         return " or ".join(_type(b) for b in s["oneOf"])
     if "$ref" in s:
         return "a distribution table"
     return t
+
+
+def _fmt(x: float | int) -> str:
+    """A bound as a reader writes it: ``1e12``, ``1e-12``, ``0.5``, ``2147483647``."""
+    if isinstance(x, int) or float(x).is_integer() and abs(x) < 1e6:
+        return str(int(x))
+    return f"{x:g}".replace("e+", "e").replace("e-0", "e-").replace("e0", "e")
 
 
 def _range(s: dict[str, Any]) -> str:
@@ -175,11 +183,11 @@ def _range(s: dict[str, Any]) -> str:
             return ""
     parts = []
     if "minimum" in s:
-        parts.append(f">= {s['minimum']:g}")
+        parts.append(f">= {_fmt(s['minimum'])}")
     if "exclusiveMinimum" in s:
-        parts.append(f"> {s['exclusiveMinimum']:g}")
+        parts.append(f"> {_fmt(s['exclusiveMinimum'])}")
     if "maximum" in s:
-        parts.append(f"<= {s['maximum']:g}")
+        parts.append(f"<= {_fmt(s['maximum'])}")
     if "minItems" in s and s.get("type") == "array":
         parts.append(f"{s['minItems']} to {s['maxItems']} items" if "maxItems" in s else f">= {s['minItems']} items")
     if "minLength" in s:
@@ -222,6 +230,22 @@ def _table_md(s: dict[str, Any], prefix: str) -> str:
     extra = s.get("additionalProperties")
     if isinstance(extra, dict) and extra:
         out += f"\nAny other key: {_cell(_type(extra))} {_cell(_range(extra))}.\n"
+    for key, p in s.get("properties", {}).items():
+        names, other = p.get("propertyNames"), p.get("additionalProperties")
+        if not names or not isinstance(other, dict):
+            continue
+        allowed = []
+        for branch in names.get("anyOf", [names]):
+            if "enum" in branch:
+                allowed.append(", ".join(f"`{n}`" for n in branch["enum"]))
+            if "pattern" in branch:
+                allowed.append(f"a name matching `{branch['pattern']}`")
+        out += (f"\nIn `{prefix}{key}`, each key is {' or '.join(allowed)}"
+                + (f" (not `{names['not']['const']}`)" if "not" in names else "")
+                + f"; its value: {_cell(_type(other))}{(' ' + _cell(_range(other))) if _range(other) else ''}.\n")
+    groups = [b.get("required") for b in s.get("oneOf", []) if b.get("required")]
+    if groups:
+        out += "\nExactly one of: " + "; ".join(", ".join(f"`{prefix}{k}`" for k in g) for g in groups) + ".\n"
     for title, sub, sub_prefix in sections:
         out += f"\n### `{title.split(':')[0]}`{(':' + title.split(':', 1)[1]) if ':' in title else ''}\n\n"
         out += _table_md(sub, sub_prefix)

@@ -68,6 +68,13 @@ def test_a_wheel_installed_into_a_fresh_venv_generates(tmp_path):
     quick = subprocess.run([str(python), "-c", "from omr_codegen.study import load_study; "
                             "print(load_study('quick').where)"], cwd=work, capture_output=True, text=True, timeout=600)
     assert quick.returncode == 0 and Path(quick.stdout.strip()).is_relative_to(site), quick.stderr
+    # The JSON Schemas ship, and a printed robot file names the installed one by absolute URI.
+    assert sorted(n.rpartition("/")[2] for n in names if n.startswith("omr_codegen/data/schemas/")) == \
+        ["controller.json", "robot.json", "scenario.json", "study.json"]
+    printed = subprocess.run([str(python), "-m", "omr_codegen", "robot"], cwd=work, capture_output=True, text=True,
+                             timeout=600)
+    schema_file = Path(printed.stdout.splitlines()[0].removeprefix("#:schema file://"))
+    assert schema_file.is_relative_to(site) and schema_file.is_file(), printed.stdout.splitlines()[0]
     proc = subprocess.run([str(python), "-m", "omr_codegen", "generate", "--out", "out"], cwd=work,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr

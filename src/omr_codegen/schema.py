@@ -196,13 +196,21 @@ def _controller() -> dict[str, Any]:
 # --------------------------------------------------------------------------- #
 
 
+#: What each sensing option is, in its unit (``sensing.Encoders`` and ``sensing.Vision``).
+_SENSING_DOCS = {"counts": "encoder counts per motor-shaft turn", "delay": "the odometry's delay (samples)",
+                 "noise": "Gaussian reading noise (counts, std)", "rate": "frames per second (Hz)",
+                 "latency": "each frame's age when it arrives (s)", "noise_xy": "position noise (m, std)",
+                 "noise_theta": "heading noise (rad, std)"}
+
+
 def _sensing() -> dict[str, Any]:
     from omr_codegen.sensing import SAMPLED_KEYS, is_integer_key
 
     sections: dict[str, dict[str, Any]] = {}
     for name, (low, strict, high) in SAMPLED_KEYS.items():
         _, section, key = name.split(".")
-        sections.setdefault(section, {})[key] = _number(low, strict, high, integer=is_integer_key(name))
+        sections.setdefault(section, {})[key] = _number(low, strict, high, _SENSING_DOCS.get(key, ""),
+                                                        integer=is_integer_key(name))
     props: dict[str, Any] = {"seed": _number(0, False, 2**63 - 1, "the noise's seed (a study adds the sample "
                                              "number)", integer=True)}
     docs = {"encoders": "motor-shaft encoders and odometry (counts per turn, delay in samples, noise in counts)",
@@ -217,9 +225,22 @@ def _scenario() -> dict[str, Any]:
     from omr_codegen.scenarios import (_OPTIONAL, _SECTIONS, _SPLINE_KEYS, MAX_DURATION, MAX_MAGNITUDE, MAX_POSES,
                                        SPLINE_ENDS, WINDOW_NAME, scenario_bounds)
 
+    plant = _plant_variables()
+    as_fmu = {"payload": {"mass": "payload_mass", "inertia": "payload_inertia", "time": "payload_time"}}
+    reference_docs = {"ax": "x amplitude (m): x_d = ax cos(2 pi t / x_period)", "x_period": "x period (s)",
+                      "ay": "y amplitude (m): y_d = ay sin(2 pi t / y_period)", "y_period": "y period (s)",
+                      "t_rotate": "when the reference heading starts turning (s)",
+                      "rate": "the reference heading's rate from t_rotate on (rad/s)"}
+
+    def doc(name: str, key: str) -> str:
+        if name == "reference":
+            return reference_docs[key]
+        v = plant.get(as_fmu.get(name, {}).get(key, key))
+        return f"{v.description} ({v.unit or '1'}); the plant FMU's {v.name}" if v is not None else ""
+
     def section(name: str, description: str) -> dict[str, Any]:
         keys = _SECTIONS[name]
-        props = {k: _number(*scenario_bounds(name, k)) for k in sorted(keys)}
+        props = {k: _number(*scenario_bounds(name, k), description=doc(name, k)) for k in sorted(keys)}
         return _table(props, [k for k in keys if k not in _OPTIONAL], description)
 
     magnitude = _number(-MAX_MAGNITUDE, False, MAX_MAGNITUDE)
@@ -234,8 +255,8 @@ def _scenario() -> dict[str, Any]:
         "ends": _enum(SPLINE_ENDS, "the spline's end conditions (default clamped: at rest)"),
     }, (), "a spline through timed poses: csv or waypoints, not both",
         oneOf=[{"required": ["csv"]}, {"required": ["waypoints"]}])
-    sinusoid = section("reference", "the paper's reference: x = ax sin(2 pi t / x_period), y likewise, the "
-                       "heading turning at rate from t_rotate")
+    sinusoid = section("reference", "the paper's reference: x_d = ax cos(2 pi t / x_period), y_d = ay sin(2 pi t "
+                       "/ y_period), the heading held at 0 until t_rotate, then turning at rate")
     body = _table({
         "duration": _number(0.0, True, MAX_DURATION, "the run's length (s)"),
         "reference": {"description": "the reference trajectory: the sinusoid's keys, or a spline (csv or "
@@ -257,13 +278,18 @@ def _scenario() -> dict[str, Any]:
 # --------------------------------------------------------------------------- #
 
 
-def _plant_parameter_names() -> tuple[list[str], list[str]]:
-    """The plant FMU's parameters: those every robot has, and the per-wheel suffixes
-    (``x`` of ``wheel1_x``), read from the paper robot's plant FMU spec."""
+def _plant_variables() -> dict[str, Any]:
+    """The paper robot's plant FMU parameters by name (:func:`omr_codegen.fmu.plant_spec`)."""
     from omr_codegen.fmu import plant_spec
     from omr_codegen.spec import load_robot
 
-    names = [v.name for v in plant_spec(load_robot()).variables if v.causality == "parameter"]
+    return {v.name: v for v in plant_spec(load_robot()).variables if v.causality == "parameter"}
+
+
+def _plant_parameter_names() -> tuple[list[str], list[str]]:
+    """The plant FMU's parameters: those every robot has, and the per-wheel suffixes
+    (``x`` of ``wheel1_x``), read from the paper robot's plant FMU spec."""
+    names = list(_plant_variables())
     wheel = [n.removeprefix("wheel1_") for n in names if n.startswith("wheel1_")]
     return [n for n in names if not n.startswith("wheel")], wheel
 
@@ -322,8 +348,12 @@ def _study() -> dict[str, Any]:
                               "the paper's robot, designed gains for any other)"},
         "rac_velocity": _enum(VELOCITY_SOURCES, "RAC's velocity: the plant's exact one, or the measured pose "
                               "differenced (default exact)"),
-        "accuracy": _table({"index": _enum(INDICES), "window": {"type": "string"},
-                            "below": _number(0.0, True, 1e12)}, ["below"], "the stated accuracy the summary counts"),
+        "accuracy": _table({"index": _enum(INDICES, "the index counted (default MAE_xy)"),
+                            "window": {"type": "string", "description": "one of the scenario's windows (default "
+                                       "its last)"},
+                            "below": _number(0.0, True, 1e12, "the stated accuracy, in the index's unit (m, rad; "
+                                             "IAE in m s, rad s)")},
+                           ["below"], "the stated accuracy the summary counts"),
         "mismatch": _table({"robot": {**file_name, "description": "the plant's true robot"},
                             "factors": {"type": "object", "propertyNames": plant_names,
                                         "additionalProperties": _number(0.0, True, 1e12),
