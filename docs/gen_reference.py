@@ -73,9 +73,22 @@ def _option_rows(parser: argparse.ArgumentParser) -> list[str]:
     return rows
 
 
+def _usage(parser: argparse.ArgumentParser) -> str:
+    """``parser``'s usage line, wrapped at 100 columns whatever the terminal (argparse reads
+    ``COLUMNS``; it is restored after)."""
+    before = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = "100"
+    try:
+        return parser.format_usage().strip()
+    finally:
+        if before is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = before
+
+
 def cli_page() -> str:
     """The CLI reference: every verb of :func:`omr_codegen.cli.build_parser`, its usage and options."""
-    os.environ["COLUMNS"] = "100"  # argparse wraps usage lines at the terminal's width
     from omr_codegen.cli import build_parser
 
     parser = build_parser()
@@ -96,7 +109,7 @@ def cli_page() -> str:
         out += ["Options of `omr-codegen` itself:\n\n", "| option | value | default | | meaning |\n",
                 "|---|---|---|---|---|\n", *(r + "\n" for r in top), "\n"]
     for name, p in sub.choices.items():
-        out.append(f"## {name}\n\n{helps.get(name, '')}\n\n```\n{p.format_usage().strip()}\n```\n\n")
+        out.append(f"## {name}\n\n{helps.get(name, '')}\n\n```\n{_usage(p)}\n```\n\n")
         rows = _option_rows(p)
         if rows:
             out += ["| argument | value | default | | meaning |\n", "|---|---|---|---|---|\n",
