@@ -96,7 +96,7 @@ def cli_page() -> str:
     helps = {a.dest: a.help for a in sub._choices_actions}
     out = [BANNER.format(source="`omr_codegen.cli.build_parser()`"), "# CLI reference\n\n",
            f"{parser.description}\n\n",
-           "Every verb takes `-h`/`--help`. Every verb reads its inputs strictly and exits with one status a kind of failure "
+           "Every verb takes `-h`/`--help`. Every verb reads its inputs strictly and exits with one status per kind of failure "
            "([exit statuses](../exit-statuses.md)). Options common to the verbs: `--robot FILE` (the robot "
            "file; default the paper's prototype), `--controller-config FILE` (the gains; default the paper's, "
            "or gains designed for a robot that is not the paper's), `--out DIR` and `--force` (see "
@@ -106,13 +106,13 @@ def cli_page() -> str:
     out.append("\n")
     top = _option_rows(parser)
     if top:
-        out += ["Options of `omr-codegen` itself:\n\n", "| option | value | default | | meaning |\n",
+        out += ["Options of `omr-codegen` itself:\n\n", "| option | value | default | required | meaning |\n",
                 "|---|---|---|---|---|\n", *(r + "\n" for r in top), "\n"]
     for name, p in sub.choices.items():
         out.append(f"## {name}\n\n{helps.get(name, '')}\n\n```\n{_usage(p)}\n```\n\n")
         rows = _option_rows(p)
         if rows:
-            out += ["| argument | value | default | | meaning |\n", "|---|---|---|---|---|\n",
+            out += ["| argument | value | default | required | meaning |\n", "|---|---|---|---|---|\n",
                     *(r + "\n" for r in rows), "\n"]
     return "".join(out).rstrip("\n") + "\n"
 
