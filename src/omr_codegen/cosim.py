@@ -250,6 +250,10 @@ class Run:
 VELOCITY_SOURCES = ("exact", "differenced")
 
 
+#: The delays :func:`closed_loop` can put on the controller's output, in samples.
+OUTPUT_DELAYS = (0, 1)
+
+
 #: The masters :func:`closed_loop` runs on: the native one (C, the default) and FMPy's.
 MASTERS = ("native", "fmpy")
 
@@ -296,7 +300,7 @@ def closed_loop(plant_fmu: "str | Path | Slave | NativeSlave", controller_fmu: "
                 controller: str, reference: Reference, duration: float,
                 plant_parameters: Mapping[str, float] | None = None, progress: Callable[[float], None] | None = None,
                 rac_velocity: str = "exact", sensing: Sensing | None = None, sensing_stream: Sequence[int] = (),
-                master: str = "native") -> Run:
+                master: str = "native", output_delay: int = 0) -> Run:
     """Co-simulate ``controller`` ("pofc" or "rac") on the plant for ``duration`` seconds.
 
     The sample time is the controller FMU's own (baked into its C). ``plant_parameters``
@@ -309,12 +313,24 @@ def closed_loop(plant_fmu: "str | Path | Slave | NativeSlave", controller_fmu: "
     given). ``sensing`` (:mod:`omr_codegen.sensing`; None or off: the true pose) decides
     the pose the controllers see; the record then has the measured pose beside the true
     one (the errors ``e_*`` stay the true ones), and ``sensing_stream`` are extra seed
-    words for its noise. Returns a :class:`Run`, the same bits from either master.
+    words for its noise. ``output_delay`` (:data:`OUTPUT_DELAYS`, FMPy's master only) is
+    0 for this schedule, or 1 for one sample of delay on the controller's output: the
+    plant steps from t_k with the command the controller gives at t_k before it is
+    given sample k's inputs (its outputs after its step to t_k, with sample k - 1's
+    inputs held; at k = 0 after sample 0's are set), as a master that steps every FMU
+    first and then transfers the values applies it (libcosim's fixed-step algorithm);
+    the record's motor columns are then the commands applied. Returns a :class:`Run`,
+    the same bits from either master.
     """
     check_controller(controller)
     if rac_velocity not in VELOCITY_SOURCES:
         raise ConfigError("rac_velocity", rac_velocity, " or ".join(VELOCITY_SOURCES))
+    if output_delay not in OUTPUT_DELAYS:
+        raise ConfigError("output_delay", output_delay, " or ".join(map(str, OUTPUT_DELAYS)) + " samples")
     kind = master_of(plant_fmu, controller_fmu, master)
+    if output_delay and kind != "fmpy":
+        raise ConfigError("output_delay", output_delay, "0 on the native master (FMPy's master, master='fmpy', "
+                          "runs with a delay)")
     params = dict(plant_parameters or {})
     plant_use, ctrl_use = _reused(plant_fmu, "plant", kind), _reused(controller_fmu, controller, kind)
     with plant_use as plant, ctrl_use as ctrl:
@@ -322,7 +338,7 @@ def closed_loop(plant_fmu: "str | Path | Slave | NativeSlave", controller_fmu: "
         if isinstance(plant, NativeSlave):
             _run_native(plant, ctrl, plan.native_arrays(plant, ctrl), (plant_use.given, ctrl_use.given), progress)
         else:
-            _run_fmpy(plant, ctrl, plan, progress)
+            _run_fmpy(plant, ctrl, plan, progress, output_delay)
     if progress:
         progress(1.0)
     return plan.record()
@@ -461,8 +477,10 @@ def _run_native(plant: NativeSlave, ctrl: NativeSlave, arrays: "native_master.Lo
         raise FmuError(who.path.name, failure.time, failure.function, who.last_error()) from None
 
 
-def _run_fmpy(plant: Slave, ctrl: Slave, plan: LoopPlan, progress: Callable[[float], None] | None) -> None:
-    """The closed loop on FMPy's master (the reference), filling in the plan's arrays."""
+def _run_fmpy(plant: Slave, ctrl: Slave, plan: LoopPlan, progress: Callable[[float], None] | None,
+              output_delay: int = 0) -> None:
+    """The closed loop on FMPy's master (the reference), filling in the plan's arrays;
+    ``output_delay``: see :func:`closed_loop`."""
     params, direct, shafts, motors, inputs, outputs = (plan.params, plan.direct, plan.shafts, plan.motors,
                                                        plan.inputs, plan.outputs)
     y, c_in, c_out, vel_at, sensor, n, T_s = plan.y, plan.c_in, plan.c_out, plan.vel_at, plan.sensor, plan.n, plan.T_s
@@ -498,12 +516,18 @@ def _run_fmpy(plant: Slave, ctrl: Slave, plan: LoopPlan, progress: Callable[[flo
             if vel_at is not None and k > 0:
                 c_in[k, vel_at:vel_at + 3] = (c_in[k, :3] - c_in[k - 1, :3]) / T_s
             who = ctrl
+            delayed = output_delay and k > 0
+            if delayed:  # the command before sample k's inputs reach the controller
+                status = c_get(c_comp, o_vr, o_n, o_at + k * o_row)
+                if status > 1:
+                    cc.failed("fmi2GetReal", status)
             status = c_set(c_comp, i_vr, i_n, i_at + k * i_row)
             if status > 1:
                 cc.failed("fmi2SetReal", status)
-            status = c_get(c_comp, o_vr, o_n, o_at + k * o_row)
-            if status > 1:
-                cc.failed("fmi2GetReal", status)
+            if not delayed:
+                status = c_get(c_comp, o_vr, o_n, o_at + k * o_row)
+                if status > 1:
+                    cc.failed("fmi2GetReal", status)
             if k == n:
                 break
             who = plant
