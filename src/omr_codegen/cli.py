@@ -432,11 +432,14 @@ def cmd_compile(args: argparse.Namespace) -> int:
 
 
 def cmd_fmu(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> int:
-    from omr_codegen.fmu import DEFAULT_FMU_DIR, build_fmus
+    from omr_codegen.fmu import DEFAULT_FMU_DIR, build_fmus, check_variant
 
+    check_variant(args.fmi, args.kind)  # before anything is derived
     inputs = inputs or _Inputs(args)
     built = build_fmus(inputs.lowered, inputs.certificate, output_dir(args.out, DEFAULT_FMU_DIR),
-                       force=args.force, allow_uncertified=args.allow_uncertified)
+                       force=args.force, allow_uncertified=args.allow_uncertified, fmi=args.fmi, interface=args.kind)
+    if args.kind == "me":
+        print("the controllers are sampled: they have no Model Exchange form (build them with --kind cs)")
     _warn_platforms(built)
     for path in built.fmus.values():
         print(f"built {path} ({', '.join(built.platforms)})")
@@ -752,12 +755,15 @@ def build_parser() -> argparse.ArgumentParser:
     out_opt(p, DEFAULT_BUILD)
     p.set_defaults(func=cmd_compile)
 
-    p = sub.add_parser("fmu", help="build the plant, POFC and RAC FMUs (FMI 2.0 Co-Simulation)")
+    p = sub.add_parser("fmu", help="build the plant, POFC and RAC FMUs (FMI 2.0 Co-Simulation; --fmi 3, --kind me)")
     robot_opt(p)
     controller_opt(p)
     out_opt(p, "build/fmu/")
     gate_opt(p)
     precision_opt(p, "inside the controller FMUs (the plant is always double)")
+    p.add_argument("--fmi", default="2", metavar="2|3", help="the FMI version (default: 2, FMI 2.0; 3: FMI 3.0)")
+    p.add_argument("--kind", default="cs", metavar="cs|me", help="Co-Simulation FMUs of all three (cs, the "
+                   "default) or the Model Exchange plant alone (me)")
     p.set_defaults(func=cmd_fmu)
 
     p = sub.add_parser("simulate", help="co-simulate one scenario with one controller through the FMUs")

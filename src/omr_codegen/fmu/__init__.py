@@ -1,4 +1,6 @@
-"""Package the plant and both controllers as FMI 2.0 Co-Simulation FMUs, each named
+"""Package the plant and both controllers as FMI 2.0 Co-Simulation FMUs (or FMI 3.0
+ones, and a Model Exchange plant in either version: :data:`FMI_VERSIONS`,
+:data:`INTERFACES`), each named
 by its modelIdentifier (:func:`model_identifier`: a digest of what it is built from) and
 found by its role (``omr_plant``, ``omr_pofc``, ``omr_rac``).
 
@@ -26,9 +28,10 @@ from omr_codegen.fmu.archive import zip_fmu
 from omr_codegen.fmu.cache import DEFAULT_FMU_DIR, BuiltFmus, build_fmus, compile_fmus, load_fmus
 from omr_codegen.fmu.compiler import CFLAGS, FMI_HEADERS, compile_fmu
 from omr_codegen.fmu.render import RUNTIME, render_fmu_sources
-from omr_codegen.fmu.spec import (MAX_STEPS_PER_CALL, FmuSpec, Variable, fmu_specs, function_prefix,
-                                  model_identifier, motor_names, plant_spec, pofc_spec, rac_spec)
+from omr_codegen.fmu.spec import (FMI_VERSIONS, INTERFACES, MAX_STEPS_PER_CALL, FmuSpec, Variable, check_variant,
+                                  fmu_specs, function_prefix, model_identifier, motor_names, plant_spec, pofc_spec,
+                                  rac_spec)
 
-__all__ = ["CFLAGS", "DEFAULT_FMU_DIR", "FMI_HEADERS", "MAX_STEPS_PER_CALL", "RUNTIME", "BuiltFmus", "FmuSpec",
-           "Variable", "build_fmus", "compile_fmu", "compile_fmus", "fmu_specs", "function_prefix", "load_fmus",
+__all__ = ["CFLAGS", "DEFAULT_FMU_DIR", "FMI_HEADERS", "FMI_VERSIONS", "INTERFACES", "MAX_STEPS_PER_CALL", "RUNTIME", "BuiltFmus", "FmuSpec",
+           "Variable", "build_fmus", "check_variant", "compile_fmu", "compile_fmus", "fmu_specs", "function_prefix", "load_fmus",
            "model_identifier", "motor_names", "plant_spec", "pofc_spec", "rac_spec", "render_fmu_sources", "zip_fmu"]

@@ -13,9 +13,9 @@ from omr_codegen import __version__
 from omr_codegen.emit import Stamp, build_digest, make_stamp, require_certificate
 from omr_codegen.errors import ConfigError
 from omr_codegen.fmu.archive import zip_fmu
-from omr_codegen.fmu.compiler import available_platforms, compile_fmu, compiler_version, host_platform
+from omr_codegen.fmu.compiler import FMI3_PLATFORM_TUPLES, available_platforms, compile_fmu, compiler_version, host_platform
 from omr_codegen.fmu.render import render_fmu_sources
-from omr_codegen.fmu.spec import fmu_specs
+from omr_codegen.fmu.spec import check_variant, fmu_specs
 from omr_codegen.fsutil import MANIFEST, owned_files, publish, scratch_directory, stage_record
 from omr_codegen.lower import Lowered
 from omr_codegen.passivity import Certificate
@@ -38,19 +38,21 @@ class BuiltFmus:
 
 
 def compile_fmus(lowered: Lowered, stamp: Stamp, work: Path, only: tuple[str, ...] | None = None,
-                 platforms: tuple[str, ...] = ("linux64",)) -> dict[str, Path]:
+                 platforms: tuple[str, ...] = ("linux64",), fmi: str = "2", interface: str = "cs") -> dict[str, Path]:
     """Render, compile and zip the FMUs of ``lowered`` (all three, or the roles in ``only``:
     ``omr_plant``, ``omr_pofc``, ``omr_rac``) inside the scratch directory ``work``, each
     with a binary for every one of ``platforms`` (:data:`~omr_codegen.fmu.compiler.PLATFORMS`;
     the default, linux64, is what a co-simulation here runs); returns ``{role: path of the
     .fmu}``, each file named ``<modelIdentifier>.fmu``. The compilers run side by side,
-    one a core. Raises :class:`BuildError` if one fails."""
+    one a core. ``fmi`` and ``interface``: the FMI version and interface
+    (:func:`~omr_codegen.fmu.spec.fmu_specs`: FMI 2.0 Co-Simulation by default; Model
+    Exchange builds the plant only). Raises :class:`BuildError` if one fails."""
     from concurrent.futures import ThreadPoolExecutor
 
-    specs = [spec for spec in fmu_specs(lowered.robot, lowered.controller, lowered.precision)
+    specs = [spec for spec in fmu_specs(lowered.robot, lowered.controller, lowered.precision, fmi, interface)
              if only is None or spec.role in only]
     sources = work / "sources"
-    render_fmu_sources(lowered, sources, stamp, tuple(s.role for s in specs))
+    render_fmu_sources(lowered, sources, stamp, tuple(s.role for s in specs), fmi=fmi, interface=interface)
     jobs = [(spec.identifier, platform) for spec in specs for platform in platforms]
     with ThreadPoolExecutor(max_workers=max(1, min(len(jobs), os.cpu_count() or 1))) as pool:
         futures = {job: pool.submit(compile_fmu, sources / job[0], work / "build" / job[0], job[1]) for job in jobs}
@@ -58,12 +60,15 @@ def compile_fmus(lowered: Lowered, stamp: Stamp, work: Path, only: tuple[str, ..
     fmus = {}
     for spec in specs:
         fmus[spec.role] = work / f"{spec.identifier}.fmu"
-        zip_fmu(sources / spec.identifier, {p: binaries[spec.identifier, p] for p in platforms}, fmus[spec.role])
+        folder = (lambda p: FMI3_PLATFORM_TUPLES[p]) if fmi == "3" else (lambda p: p)  # noqa: E731
+        zip_fmu(sources / spec.identifier, {folder(p): binaries[spec.identifier, p] for p in platforms},
+                fmus[spec.role])
     return fmus
 
 
 def build_fmus(lowered: Lowered, certificate: Certificate, out_dir: str | Path = DEFAULT_FMU_DIR, *,
-               force: bool = False, allow_uncertified: bool = False) -> BuiltFmus:
+               force: bool = False, allow_uncertified: bool = False, fmi: str = "2",
+               interface: str = "cs") -> BuiltFmus:
     """Build the plant, POFC and RAC FMUs of ``lowered`` into ``out_dir``, each named
     ``<modelIdentifier>.fmu`` (:func:`~omr_codegen.fmu.spec.model_identifier`).
 
@@ -76,15 +81,19 @@ def build_fmus(lowered: Lowered, certificate: Certificate, out_dir: str | Path =
     ``certificate`` must be the one of that precision. Every FMU carries a binary for
     each platform whose compiler is installed (:func:`available_platforms`: linux64,
     and win64 with mingw-w64); the manifest records them with their compilers' versions.
+    ``fmi`` (``"2"`` or ``"3"``) and ``interface`` (``"cs"``, or ``"me"``: the Model
+    Exchange plant alone) choose the FMI version and interface, recorded in the manifest
+    (:func:`load_fmus` takes FMI 2.0 Co-Simulation builds only: the masters' kind).
     """
 
+    check_variant(fmi, interface)
     require_certificate(certificate, allow_uncertified)
     stamp = make_stamp(lowered.robot, lowered.controller, certificate, lowered.precision)
     platforms = available_platforms()
     with scratch_directory("fmu") as scratch:
-        built = compile_fmus(lowered, stamp, Path(scratch), platforms=platforms)
+        built = compile_fmus(lowered, stamp, Path(scratch), platforms=platforms, fmi=fmi, interface=interface)
         about = {"generator": f"omr_codegen {__version__}", "build_sha256": stamp.digest,
-                 "precision": stamp.precision,
+                 "precision": stamp.precision, "fmi": f"{fmi}.0", "interface": interface,
                  "platforms": {platform: compiler_version(platform) for platform in platforms},
                  "certificate": {"sha256": stamp.certificate_sha256, "holds": certificate.holds,
                                  "summary": stamp.certificate_summary}}
@@ -111,6 +120,10 @@ def load_fmus(directory: str | Path, robot: RobotSpec, controller: ControllerSpe
     if built != expected:
         raise ConfigError(option, str(root), f"FMUs built from these inputs (its manifest has build sha256 "
                           f"{str(built)[:12]}, these inputs give {expected[:12]}): rebuild with `omr-codegen fmu`")
+    variant = (record.get("fmi", "2.0"), record.get("interface", "cs"))
+    if variant != ("2.0", "cs"):
+        raise ConfigError(option, str(root), f"FMI 2.0 Co-Simulation FMUs, which the masters run (its manifest "
+                          f"records FMI {variant[0]} {variant[1]}): build them with `omr-codegen fmu`")
     host = host_platform()
     if host not in (record.get("platforms") or {}):
         raise ConfigError(option, str(root), f"FMUs with {host} binaries (its manifest records "

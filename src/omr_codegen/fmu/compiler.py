@@ -55,6 +55,10 @@ PLATFORMS = {
 }
 
 
+#: FMI 3.0's names of the platforms (its ``binaries/<platform tuple>/`` folders).
+FMI3_PLATFORM_TUPLES = {"linux64": "x86_64-linux", "win64": "x86_64-windows"}
+
+
 def host_platform() -> str:
     """The FMI platform of this Python (FMPy's name for it: ``linux64``, ``win64``, ...)."""
     return fmpy.platform

@@ -11,10 +11,18 @@ identifier, so they link into one binary, and the name says a controller's preci
 A digest rather than a name key in the robot file: it needs nothing from the user, and a
 name could not tell two gain sets or two edits of one robot apart. The identifier names
 the model; the GUID (from the inputs and every source) names the exact build.
+
+FMI versions and interfaces (:data:`FMI_VERSIONS`, :data:`INTERFACES`): the default is
+FMI 2.0 Co-Simulation. FMI 3.0 Co-Simulation FMUs of all three, and a Model Exchange
+plant in either version, come from the same specs; their identifiers carry the variant
+(``omr_plant_fmi3_<digest>``, ``omr_plant_fmi2me_<digest>``, ``omr_pofc_f64_fmi3_<digest>``),
+with the variant in the digest, so no two variants of one model share an identifier
+(and the default identifiers are those of before the variants).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import re
 from dataclasses import dataclass
@@ -22,6 +30,13 @@ from dataclasses import dataclass
 from omr_codegen.health import INPUT_LIMIT
 from omr_codegen.lower import plant_start_values
 from omr_codegen.spec import ROBOT_RANGE, ControllerSpec, RobotSpec
+
+#: The FMI versions an FMU can be built for (the first is the default).
+FMI_VERSIONS = ("2", "3")
+
+#: The FMI interfaces: Co-Simulation (all three FMUs, the default), Model Exchange (the
+#: plant only: the controllers are sampled, they have no continuous-time form).
+INTERFACES = ("cs", "me")
 
 #: The port names the co-simulation connects (the variables below carry them).
 POSE = ["x", "y", "theta"]
@@ -56,7 +71,8 @@ class Variable:
 
     For an output, ``depends`` names the inputs it depends on directly at a communication
     point, and ``initial_depends`` the inputs and parameters it depends on in
-    Initialization Mode (``<ModelStructure>``; empty: none).
+    Initialization Mode (``<ModelStructure>``; empty: none). ``derivative`` (Model
+    Exchange) names the continuous state this variable is the time derivative of.
     """
 
     name: str
@@ -69,6 +85,7 @@ class Variable:
     variability: str = "continuous"
     depends: tuple[str, ...] = ()
     initial_depends: tuple[str, ...] = ()
+    derivative: str | None = None
 
     @property
     def initial(self) -> str | None:
@@ -81,7 +98,8 @@ class Variable:
 
 @dataclass(frozen=True)
 class FmuSpec:
-    """An FMU: identifier, description, model kind and its variables (vr = position)."""
+    """An FMU: identifier, description, model kind and its variables (vr = position),
+    its FMI version (:data:`FMI_VERSIONS`) and interface (:data:`INTERFACES`)."""
 
     identifier: str
     description: str
@@ -90,6 +108,19 @@ class FmuSpec:
     sources: tuple[str, ...]
     stop_time: float = 30.0
     step_size: float = 0.01
+    fmi: str = "2"
+    interface: str = "cs"
+
+    @property
+    def states(self) -> list[str]:
+        """Model Exchange: the continuous states, in the kernel's order (the variables
+        some ``derivative`` names)."""
+        return [v.derivative for v in self.variables if v.derivative]
+
+    @property
+    def derivatives(self) -> list[str]:
+        """Model Exchange: the state derivatives, in the order of :attr:`states`."""
+        return [v.name for v in self.variables if v.derivative]
 
     @property
     def role(self) -> str:
@@ -144,11 +175,14 @@ def shaft_names(count: int) -> list[str]:
     return [f"phi{i}" for i in range(1, count + 1)]
 
 
-def plant_spec(robot: RobotSpec) -> FmuSpec:
+def plant_spec(robot: RobotSpec, fmi: str = "2", interface: str = "cs") -> FmuSpec:
     """The plant FMU of ``robot``: eq. 1 plus the effects it leaves out (all defaulting
     to off), with every physical parameter and each wheel's geometry a parameter whose
     start value is the robot file's, so a study can vary the true robot without
-    recompiling."""
+    recompiling. For FMI version ``fmi`` and ``interface`` (Model Exchange: the pose,
+    velocity and shaft-angle outputs are the continuous states, and the accelerations
+    ``ax``, ``ay``, ``alpha`` and shaft rates ``phidot1 ..`` are added as their
+    derivatives, after every other variable)."""
     from dataclasses import fields
 
     count = robot.wheel_count
@@ -197,8 +231,44 @@ def plant_spec(robot: RobotSpec) -> FmuSpec:
         _param("h_max", 1e-3, "s", f"largest internal RK4 step; a communication step needing more than "
                f"{MAX_STEPS_PER_CALL} of them is refused", maximum=1e-3, positive=True),
     ]
-    return FmuSpec(model_identifier("plant", robot), f"{count}-wheeled omnidirectional robot, eq. 1 plus unmodeled effects (RK4)",
-                   "plant", tuple(variables), ("fmi2_glue.c", "model_plant.c"))
+    if interface == "me":
+        derivative = {"vx": "x", "vy": "y", "omega": "theta"}
+        variables = [dataclasses.replace(v, derivative=derivative[v.name]) if v.name in derivative else v
+                     for v in variables]
+        variables += [Variable(n, "local", d, u, derivative=of) for n, u, d, of in (
+            ("ax", "m/s2", "x acceleration, world frame", "vx"), ("ay", "m/s2", "y acceleration, world frame", "vy"),
+            ("alpha", "rad/s2", "angular acceleration", "omega"))]
+        variables += [Variable(f"phidot{i}", "local", f"rate of motor shaft {i}", "rad/s", derivative=f"phi{i}")
+                      for i in range(1, count + 1)]
+        sources = (_glue(fmi), "model_plant.c", "model_plant_me.c")
+        what = "right-hand side for Model Exchange"
+    else:
+        sources, what = (_glue(fmi), "model_plant.c"), "RK4"
+    return FmuSpec(model_identifier("plant", robot, fmi=fmi, interface=interface),
+                   f"{count}-wheeled omnidirectional robot, eq. 1 plus unmodeled effects ({what})",
+                   "plant", tuple(variables), sources, fmi=fmi, interface=interface)
+
+
+def _glue(fmi: str) -> str:
+    """The invariant FMI runtime of FMI version ``fmi``."""
+    return f"fmi{fmi}_glue.c"
+
+
+def check_variant(fmi: str, interface: str) -> None:
+    """Raise :class:`~omr_codegen.errors.ConfigError` unless ``fmi`` is one of
+    :data:`FMI_VERSIONS` and ``interface`` one of :data:`INTERFACES`."""
+    from omr_codegen.errors import ConfigError
+
+    if fmi not in FMI_VERSIONS:
+        raise ConfigError("--fmi", fmi, " or ".join(FMI_VERSIONS))
+    if interface not in INTERFACES:
+        raise ConfigError("--kind", interface, " or ".join(INTERFACES))
+
+
+def variant_tag(fmi: str = "2", interface: str = "cs") -> str:
+    """The identifiers' mark of an FMI version and interface: "" for the default (FMI 2.0
+    Co-Simulation), else ``fmi3``, ``fmi2me``, ``fmi3me``."""
+    return "" if (fmi, interface) == ("2", "cs") else f"fmi{fmi}{'me' if interface == 'me' else ''}"
 
 
 def _input(name: str, description: str, unit: str) -> Variable:
@@ -212,7 +282,7 @@ def _pose_inputs(suffix: str, what: str) -> list[Variable]:
     return [_input(f"{n}{suffix}", f"{what} {n}", u) for n, u in zip(("x", "y", "theta"), units)]
 
 
-def pofc_spec(controller: ControllerSpec, count: int = 3, identifier: str = "omr_pofc") -> FmuSpec:
+def pofc_spec(controller: ControllerSpec, count: int = 3, identifier: str = "omr_pofc", fmi: str = "2") -> FmuSpec:
     """The POFC controller FMU for ``count`` motors, sampled at T_s, outputs depending
     directly on inputs; ``identifier`` is its modelIdentifier (:func:`model_identifier`)."""
     variables = _pose_inputs("", "measured") + _pose_inputs("_d", "reference")
@@ -224,11 +294,11 @@ def pofc_spec(controller: ControllerSpec, count: int = 3, identifier: str = "omr
     variables += [Variable("T_s", "local", "sample time (baked into the controller)", "s", controller.T_s,
                            variability="constant")]
     return FmuSpec(identifier, "Passivity-based output-feedback controller (POFC) with GPI observer", "pofc",
-                   tuple(variables), ("fmi2_glue.c", "model_pofc.c"),
-                   step_size=controller.T_s)
+                   tuple(variables), (_glue(fmi), "model_pofc.c"),
+                   step_size=controller.T_s, fmi=fmi)
 
 
-def rac_spec(controller: ControllerSpec, count: int = 3, identifier: str = "omr_rac") -> FmuSpec:
+def rac_spec(controller: ControllerSpec, count: int = 3, identifier: str = "omr_rac", fmi: str = "2") -> FmuSpec:
     """The RAC baseline controller FMU (state feedback) for ``count`` motors."""
     variables = _pose_inputs("", "measured")
     variables += [_input(n, d, u) for n, u, d in (
@@ -244,7 +314,7 @@ def rac_spec(controller: ControllerSpec, count: int = 3, identifier: str = "omr_
                            initial_depends=inputs) for u in motor_names(count)]
     variables += [Variable("T_s", "local", "sample time", "s", controller.T_s, variability="constant")]
     return FmuSpec(identifier, "Resolved acceleration control (RAC) on the nominal model", "rac",
-                   tuple(variables), ("fmi2_glue.c", "model_rac.c"), step_size=controller.T_s)
+                   tuple(variables), (_glue(fmi), "model_rac.c"), step_size=controller.T_s, fmi=fmi)
 
 
 def function_prefix(identifier: str) -> str:
@@ -254,21 +324,32 @@ def function_prefix(identifier: str) -> str:
 
 
 def model_identifier(kind: str, robot: RobotSpec, controller: ControllerSpec | None = None,
-                     precision: str = "double") -> str:
-    """The modelIdentifier of the ``kind`` FMU (``plant``, ``pofc`` or ``rac``): see the
-    module docstring. The plant's depends on ``robot`` only."""
+                     precision: str = "double", fmi: str = "2", interface: str = "cs") -> str:
+    """The modelIdentifier of the ``kind`` FMU (``plant``, ``pofc`` or ``rac``) for FMI
+    version ``fmi`` and ``interface``: see the module docstring. The plant's depends on
+    ``robot`` only."""
+    tag = variant_tag(fmi, interface)
+    mark = f"{tag}_" if tag else ""
     if kind == "plant":
-        return f"omr_plant_{hashlib.sha256(f'plant:{robot.digest()}'.encode()).hexdigest()[:8]}"
+        blob = f"plant:{robot.digest()}" + (f":{tag}" if tag else "")
+        return f"omr_plant_{mark}{hashlib.sha256(blob.encode()).hexdigest()[:8]}"
     if controller is None:
         raise ValueError(f"the {kind} FMU's identifier needs the controller")
     width = {"double": "f64", "single": "f32"}[precision]
-    blob = f"{kind}:{robot.digest()}:{controller.digest()}:{precision}"
-    return f"omr_{kind}_{width}_{hashlib.sha256(blob.encode()).hexdigest()[:8]}"
+    blob = f"{kind}:{robot.digest()}:{controller.digest()}:{precision}" + (f":{tag}" if tag else "")
+    return f"omr_{kind}_{width}_{mark}{hashlib.sha256(blob.encode()).hexdigest()[:8]}"
 
 
-def fmu_specs(robot: RobotSpec, controller: ControllerSpec, precision: str = "double") -> list[FmuSpec]:
+def fmu_specs(robot: RobotSpec, controller: ControllerSpec, precision: str = "double", fmi: str = "2",
+              interface: str = "cs") -> list[FmuSpec]:
     """The plant, POFC and RAC FMUs of ``robot`` and ``controller`` with controllers in
-    ``precision``."""
+    ``precision``, for FMI version ``fmi`` (:data:`FMI_VERSIONS`); with ``interface``
+    ``me`` (:data:`INTERFACES`) the Model Exchange plant alone. Raises
+    :class:`~omr_codegen.errors.ConfigError` for another version or interface."""
+    check_variant(fmi, interface)
     count = robot.wheel_count
-    return [plant_spec(robot), pofc_spec(controller, count, model_identifier("pofc", robot, controller, precision)),
-            rac_spec(controller, count, model_identifier("rac", robot, controller, precision))]
+    if interface == "me":
+        return [plant_spec(robot, fmi, interface)]
+    return [plant_spec(robot, fmi),
+            pofc_spec(controller, count, model_identifier("pofc", robot, controller, precision, fmi), fmi),
+            rac_spec(controller, count, model_identifier("rac", robot, controller, precision, fmi), fmi)]

@@ -1,7 +1,9 @@
 /*
- * omr_codegen's invariant FMI 2.0 Co-Simulation runtime: the state machine, argument
- * checks, logging, variable access by value reference, FMU state snapshots, and the
- * Model Exchange entry points (refused: these FMUs are Co-Simulation only).
+ * omr_codegen's invariant FMI 2.0 runtime: the state machine, argument checks, logging,
+ * variable access by value reference, FMU state snapshots, and the Model Exchange entry
+ * points: refused by the Co-Simulation FMUs; compiled with OMR_MODEL_EXCHANGE (config.h)
+ * those of the Model Exchange plant, whose event and continuous-time modes are the
+ * running state OMR_STEP_COMPLETE with data.me_continuous telling them apart.
  * Copied unchanged into every FMU's sources/; the model-specific part is model_<kind>.c.
  *
  * Memory: fmi2Instantiate allocates the instance (with its name); fmi2GetFMUstate
@@ -23,6 +25,14 @@
 #include <string.h>
 
 #include "omr_fmu.h"
+#if defined(OMR_MODEL_EXCHANGE)
+#include "omr_fmu_me.h"
+#define OMR_INTERFACE fmi2ModelExchange
+#define OMR_INTERFACE_NAME "Model Exchange"
+#else
+#define OMR_INTERFACE fmi2CoSimulation
+#define OMR_INTERFACE_NAME "Co-Simulation"
+#endif
 
 #define OMR_ANY_STATE (OMR_INSTANTIATED | OMR_INITIALIZATION | OMR_STEP_COMPLETE | OMR_TERMINATED | OMR_ERROR)
 
@@ -122,9 +132,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                           "fmi2Instantiate: missing instance name");
         return NULL;
     }
-    if (fmuType != fmi2CoSimulation) {
+    if (fmuType != OMR_INTERFACE) {
         functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
-                          "fmi2Instantiate: %s supports Co-Simulation only", OMR_MODEL_IDENTIFIER);
+                          "fmi2Instantiate: %s supports " OMR_INTERFACE_NAME " only", OMR_MODEL_IDENTIFIER);
         return NULL;
     }
     if (!fmuGUID || strcmp(fmuGUID, OMR_MODEL_GUID) != 0) {
@@ -228,6 +238,10 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
         m->state = OMR_INITIALIZATION;
         return fmi2Error;
     }
+#if defined(OMR_MODEL_EXCHANGE)
+    m->data.me_continuous = 0; /* Model Exchange continues in event mode */
+    m->data.me_payload_on = omr_me_payload_on(m, m->time);
+#endif
     return fmi2OK;
 }
 
@@ -282,6 +296,12 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
      * debugging, as FMI 2.0 allows) those of the last read before the error. */
     if (m->state & (OMR_INITIALIZATION | OMR_STEP_COMPLETE)) {
         omr_model_outputs(m);
+#if defined(OMR_MODEL_EXCHANGE)
+        if (omr_me_outputs(m, m->state == OMR_INITIALIZATION ? omr_me_payload_on(m, m->time)
+                                                               : m->data.me_payload_on) != fmi2OK) {
+            return fmi2Error;
+        }
+#endif
     }
     for (i = 0; i < nvr; ++i) {
         value[i] = m->r[vr[i]];
@@ -514,6 +534,11 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     fmi2Status status;
     OMR_BEGIN(OMR_STEP_COMPLETE)
     (void)noSetFMUStatePriorToCurrentPoint;
+#if defined(OMR_MODEL_EXCHANGE)
+    (void)status;
+    omr_log(m, fmi2Error, "fmi2DoStep: %s supports Model Exchange only", OMR_MODEL_IDENTIFIER);
+    return fmi2Error;
+#endif
     if (!isfinite(communicationStepSize) || communicationStepSize <= 0.0) {
         omr_log(m, fmi2Error, "fmi2DoStep: communicationStepSize = %g: expected a finite value > 0",
                 communicationStepSize);
@@ -607,6 +632,135 @@ fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2Stri
     return fmi2Error;
 }
 
+#if defined(OMR_MODEL_EXCHANGE)
+/* ------------------------------------------------------------------------------------ */
+/* Model Exchange: the plant's right-hand side, the payload as a time event             */
+/* ------------------------------------------------------------------------------------ */
+
+/* A Model Exchange call: running (OMR_STEP_COMPLETE), in event mode (OMR_ME_EVENT),
+ * continuous-time mode (OMR_ME_CONTINUOUS) or either. */
+#define OMR_ME_EVENT 1
+#define OMR_ME_CONTINUOUS 2
+#define OMR_ME_BEGIN(modes)                                                                                 \
+    OMR_BEGIN(OMR_STEP_COMPLETE)                                                                            \
+    if (!((m->data.me_continuous ? OMR_ME_CONTINUOUS : OMR_ME_EVENT) & (modes))) {                          \
+        omr_log(m, fmi2Error, "%s: not allowed in %s mode", __func__,                                       \
+                m->data.me_continuous ? "continuous-time" : "event");                                       \
+        return fmi2Error;                                                                                   \
+    }
+#define OMR_NX_CHECK(n)                                                                                     \
+    if ((n) != (size_t)OMR_ME_NX) {                                                                         \
+        omr_log(m, fmi2Error, "%s: %s = %lu: expected %d", __func__, #n, (unsigned long)(n), OMR_ME_NX);  \
+        return fmi2Error;                                                                                   \
+    }
+
+fmi2Status fmi2EnterEventMode(fmi2Component c) {
+    OMR_ME_BEGIN(OMR_ME_EVENT | OMR_ME_CONTINUOUS)
+    m->data.me_continuous = 0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *fmi2eventInfo) {
+    double when = 0.0;
+    int defined;
+    OMR_ME_BEGIN(OMR_ME_EVENT)
+    OMR_NOT_NULL(fmi2eventInfo)
+    m->data.me_payload_on = omr_me_payload_on(m, m->time);
+    defined = omr_me_next_event(m, m->time, &when);
+    fmi2eventInfo->newDiscreteStatesNeeded = fmi2False;
+    fmi2eventInfo->terminateSimulation = fmi2False;
+    fmi2eventInfo->nominalsOfContinuousStatesChanged = fmi2False;
+    fmi2eventInfo->valuesOfContinuousStatesChanged = fmi2False; /* the payload changes the dynamics, not the state */
+    fmi2eventInfo->nextEventTimeDefined = defined ? fmi2True : fmi2False;
+    fmi2eventInfo->nextEventTime = defined ? when : 0.0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
+    OMR_ME_BEGIN(OMR_ME_EVENT)
+    m->data.me_continuous = 1;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation) {
+    OMR_ME_BEGIN(OMR_ME_CONTINUOUS)
+    (void)noSetFMUStatePriorToCurrentPoint;
+    OMR_NOT_NULL(enterEventMode)
+    OMR_NOT_NULL(terminateSimulation)
+    *enterEventMode = fmi2False;
+    *terminateSimulation = fmi2False;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
+    OMR_ME_BEGIN(OMR_ME_EVENT | OMR_ME_CONTINUOUS)
+    if (!isfinite(time)) {
+        omr_log(m, fmi2Error, "fmi2SetTime: time = %g: expected a finite value", time);
+        return fmi2Error;
+    }
+    m->time = time;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
+    size_t i;
+    OMR_ME_BEGIN(OMR_ME_CONTINUOUS)
+    OMR_NX_CHECK(nx)
+    OMR_NOT_NULL(x)
+    for (i = 0; i < nx; ++i) {
+        if (!isfinite(x[i])) {
+            omr_log(m, fmi2Error, "fmi2SetContinuousStates: x[%lu] = %g: expected a finite value", (unsigned long)i,
+                    x[i]);
+            return fmi2Error;
+        }
+    }
+    for (i = 0; i < nx; ++i) {
+        m->data.x[i] = x[i];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx) {
+    OMR_ME_BEGIN(OMR_ME_EVENT | OMR_ME_CONTINUOUS)
+    OMR_NX_CHECK(nx)
+    OMR_NOT_NULL(derivatives)
+    return omr_me_derivatives(m, m->data.me_payload_on, derivatives);
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni) {
+    OMR_ME_BEGIN(OMR_ME_EVENT | OMR_ME_CONTINUOUS)
+    (void)eventIndicators;
+    if (ni != 0) {
+        omr_log(m, fmi2Error, "fmi2GetEventIndicators: ni = %lu: expected 0 (the payload is a time event)",
+                (unsigned long)ni);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
+    size_t i;
+    OMR_ME_BEGIN(OMR_ME_EVENT | OMR_ME_CONTINUOUS)
+    OMR_NX_CHECK(nx)
+    OMR_NOT_NULL(x)
+    for (i = 0; i < nx; ++i) {
+        x[i] = m->data.x[i];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
+    size_t i;
+    OMR_ME_BEGIN(OMR_ME_EVENT | OMR_ME_CONTINUOUS)
+    OMR_NX_CHECK(nx)
+    OMR_NOT_NULL(x_nominal)
+    for (i = 0; i < nx; ++i) {
+        x_nominal[i] = 1.0;
+    }
+    return fmi2OK;
+}
+#else
 /* ------------------------------------------------------------------------------------ */
 /* Model Exchange: refused, these FMUs are Co-Simulation only                           */
 /* ------------------------------------------------------------------------------------ */
@@ -668,3 +822,4 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal
     (void)nx;
     return omr_no_model_exchange(c, __func__);
 }
+#endif

@@ -1,6 +1,7 @@
 /*
- * omr_codegen's invariant FMI 2.0 Co-Simulation runtime: the instance type and the
- * hooks each model implements. Copied unchanged into every FMU's sources/.
+ * omr_codegen's invariant FMI runtime: the instance type and the hooks each model
+ * implements (the FMI 2.0 runtime's, which the FMI 3.0 one wraps). Copied unchanged
+ * into every FMU's sources/.
  */
 #ifndef OMR_FMU_H
 #define OMR_FMU_H
@@ -36,6 +37,10 @@ typedef struct omr_model_data {
     double c[OMR_PLANT_NC]; /* omr_plant_constants at payload flag c_on and substep c_h, if c_valid */
     double c_on, c_h;
     int c_valid;
+#if defined(OMR_MODEL_EXCHANGE)
+    int me_continuous;    /* FMI 2.0 Model Exchange: in continuous-time mode (else event mode), when running */
+    double me_payload_on; /* FMI 2.0 Model Exchange: the payload flag, a discrete state */
+#endif
 } omr_model_data;
 #elif defined(OMR_MODEL_POFC)
 /* The generated controller's functions, compiled into model_pofc.c (which includes
