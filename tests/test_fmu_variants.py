@@ -230,3 +230,68 @@ def test_cli_refuses_an_unknown_fmi_version_or_kind_in_one_line(tmp_path, argv, 
     assert len(proc.stderr.strip().splitlines()) == 1 and field in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "x").exists()
+
+
+def _fmi3_instance(path: Path, kind: str):
+    """An FMI 3.0 instance of ``path`` through FMPy (``kind`` "cs" or "me"), its value
+    references by name and its extracted directory."""
+    from fmpy import extract
+    from fmpy.fmi3 import FMU3Model
+
+    md = read_model_description(str(path))
+    where = extract(str(path))
+    identifier = (md.coSimulation or md.modelExchange).modelIdentifier
+    cls = FMU3Slave if kind == "cs" else FMU3Model
+    return cls(guid=md.guid, unzipDirectory=where, modelIdentifier=identifier), \
+        {v.name: v.valueReference for v in md.modelVariables}, where
+
+
+def test_fmi3_plant_state_get_set_round_trips(variants):
+    """fmi3GetFMUState / fmi3SetFMUState: stepping on from a restored state repeats the
+    same trajectory bit for bit; a state taken by another instance is refused."""
+    import shutil
+
+    fmu, vr, where = _fmi3_instance(variants["3", "cs", "omr_plant"], "cs")
+    other, _, where2 = _fmi3_instance(variants["3", "cs", "omr_plant"], "cs")
+    try:
+        fmu.instantiate()
+        other.instantiate()
+        fmu.enterInitializationMode(startTime=0.0)
+        fmu.exitInitializationMode()
+        fmu.setFloat64([vr["u1"], vr["u2"], vr["u3"]], [6.0, -3.0, 1.5])
+
+        def steps(k0):
+            for k in range(k0, k0 + 50):
+                fmu.doStep(currentCommunicationPoint=k * 0.01, communicationStepSize=0.01)
+            return fmu.getFloat64([vr[s] for s in POSE + ["vx", "vy", "omega"]])
+
+        steps(0)
+        state = fmu.getFMUState()
+        first = steps(50)
+        fmu.setFMUState(state)
+        assert steps(50) == first
+        assert abs(first[0]) > 1e-3
+        with pytest.raises(Exception):
+            other.setFMUState(state)
+        fmu.freeFMUState(state)
+    finally:
+        for instance, directory in ((fmu, where), (other, where2)):
+            instance.freeInstance()
+            shutil.rmtree(directory, ignore_errors=True)
+
+
+def test_fmi3_model_exchange_plant_refuses_co_simulation_and_the_cs_plant_model_exchange(variants):
+    import shutil
+
+    for path, good, bad in ((variants["3", "me", "omr_plant"], "me", "cs"),
+                            (variants["3", "cs", "omr_plant"], "cs", "me")):
+        fmu, _, where = _fmi3_instance(path, good)
+        wrong, _, where2 = _fmi3_instance(path, bad)
+        try:
+            fmu.instantiate()
+            fmu.freeInstance()
+            with pytest.raises(Exception, match="Failed to instantiate"):
+                wrong.instantiate()
+        finally:
+            shutil.rmtree(where, ignore_errors=True)
+            shutil.rmtree(where2, ignore_errors=True)
