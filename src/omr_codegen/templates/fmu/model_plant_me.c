@@ -69,7 +69,7 @@ int omr_me_next_event(const omr_instance *m, double t, double *when) {
 }
 
 fmi2Status omr_me_outputs(omr_instance *m, double on) {
-    double xdot[OMR_ME_NX], keep[OMR_ME_NX];
+    double xdot[OMR_ME_NX] = {0.0}, keep[OMR_ME_NX];
     int i, initializing = (m->state & (OMR_INSTANTIATED | OMR_INITIALIZATION)) != 0;
     fmi2Status status;
     if (initializing) { /* the state the plant will start from: at rest at (x0, y0, theta0) */
