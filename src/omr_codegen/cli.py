@@ -125,12 +125,22 @@ class _Inputs:
         self.precision = getattr(args, "precision", "double")
         self._model = self._controller = self._lowered = self._certificate = self._passivity = None
 
+    def _key(self, controller: bool = False, **more: Any) -> dict[str, Any]:
+        """A cache key's parts (:mod:`omr_codegen.cache`): the robot, and with
+        ``controller`` the controller file and the precision, then ``more``."""
+        parts: dict[str, Any] = {"robot": self.robot.as_dict()}
+        if controller:
+            parts.update(controller=self._file.as_dict() if self._file is not None else None, design=self._design,
+                         precision=self.precision)
+        return {**parts, **more}
+
     @property
     def model(self):
+        from omr_codegen import cache
         from omr_codegen.model import derive
 
         if self._model is None:
-            self._model = derive(self.robot)
+            self._model = cache.memo("model", self._key(), lambda: derive(self.robot))
         return self._model
 
     @property
@@ -143,6 +153,7 @@ class _Inputs:
     @property
     def controller(self):
         """The controller spec, its input gain in numbers (:func:`~omr_codegen.pipeline.default_controller`)."""
+        from omr_codegen import cache
         from omr_codegen.pipeline import default_controller
 
         if self._controller is None:
@@ -150,8 +161,8 @@ class _Inputs:
 
             given = None if self._design else (self._file or load_controller())
             # a controller whose gains are all numbers needs no model (no derivation before the output checks)
-            self._controller = given if given is not None and given.resolved else \
-                default_controller(self.model, self.robot, self._file)
+            self._controller = given if given is not None and given.resolved else cache.memo(
+                "controller", self._key(controller=True), lambda: default_controller(self.model, self.robot, self._file))
         return self._controller
 
     @property
@@ -165,25 +176,54 @@ class _Inputs:
     @property
     def passivity(self):
         """The model's passivity proof: gain-independent, so made once for every controller."""
+        from omr_codegen import cache
         from omr_codegen.passivity import certify
 
         if self._passivity is None:
-            self._passivity = certify(self.model, self.robot)
+            self._passivity = cache.memo("passivity", self._key(), lambda: certify(self.model, self.robot))
         return self._passivity
 
     @property
     def certificate(self):
+        from omr_codegen import cache
         from omr_codegen.certificate import certify_pipeline
 
         if self._certificate is None:
-            self._certificate = certify_pipeline(self.lowered, self.passivity)
+            self._certificate = self.certificate_of(self.controller, lambda: certify_pipeline(self.lowered,
+                                                                                               self.passivity))
         return self._certificate
+
+    def certificate_of(self, controller, make: Callable[[], Any]):
+        """The certificate ``make()`` gives for this robot with ``controller`` (cached)."""
+        from omr_codegen import cache
+
+        return cache.memo("certificate", self._key(controller=True, resolved=controller.as_dict()), make)
+
+    @property
+    def lowered_later(self):
+        """:attr:`lowered`, made only when more than its robot, controller and precision is
+        asked of it: a stage whose product is in the cache never derives or lowers."""
+        return _LoweredLater(self)
 
     def lowered_for(self, controller):
         """The same robot's model lowered with another controller (e.g. K_d = 0)."""
         from omr_codegen.lower import lower
 
         return lower(self.model, self.robot, controller, self.precision)
+
+
+class _LoweredLater:
+    """Stands in for ``inputs.lowered`` (:attr:`_Inputs.lowered_later`)."""
+
+    def __init__(self, inputs: _Inputs):
+        from omr_codegen import precision as precisions
+
+        self.robot, self.controller = inputs.robot, inputs.controller
+        self.precision = precisions.get(inputs.precision).name
+        self._inputs = inputs
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inputs.lowered, name)
 
 
 def _check_plant(inputs: _Inputs, scenarios: list[Any], args: argparse.Namespace, fixed: str = "") -> None:
@@ -193,8 +233,11 @@ def _check_plant(inputs: _Inputs, scenarios: list[Any], args: argparse.Namespace
     from omr_codegen.scenarios import check_plant_step
 
     robot_where = getattr(args, "robot", None) or "<built-in robot.toml>"
-    for scenario in scenarios:
-        check_plant_step(scenario, inputs.model, inputs.robot, inputs.T_s, robot_where, fixed)
+    from omr_codegen import cache
+
+    for scenario in scenarios:  # a refusal raises, so only a pass is cached
+        cache.memo("plant-step", inputs._key(scenario=scenario.digest(), T_s=inputs.T_s),
+                   lambda: check_plant_step(scenario, inputs.model, inputs.robot, inputs.T_s, robot_where, fixed))
 
 
 #: What the report says when its (shipped) scenarios need a smaller plant step.
@@ -216,7 +259,7 @@ def _fmus_for(inputs: _Inputs, args: argparse.Namespace, scratch: str) -> dict[s
                          precision=inputs.precision)
     require_certificate(inputs.certificate, args.allow_uncertified)
     stamp = make_stamp(inputs.robot, inputs.controller, inputs.certificate, inputs.precision)
-    return compile_fmus(inputs.lowered, stamp, Path(scratch) / "fmu")
+    return compile_fmus(inputs.lowered_later, stamp, Path(scratch) / "fmu")
 
 
 # --------------------------------------------------------------------------- #
@@ -356,9 +399,10 @@ def _design(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot)
     base = load_controller(args.controller_config) if args.controller_config is not None else None
     out = output_dir(args.out, "") if args.out is not None else None
+    from omr_codegen import cache
     from omr_codegen.model import derive
 
-    design = design_gains(derive(robot), robot, base)
+    design = design_gains(cache.memo("model", {"robot": robot.as_dict()}, lambda: derive(robot)), robot, base)
     robot_where = args.robot if args.robot is not None else "<built-in robot.toml>"
     base_where = args.controller_config if args.controller_config is not None else "<built-in controller.toml>"
     text = controller_toml(design, robot_where, robot.digest(), base_where)
@@ -396,7 +440,7 @@ def cmd_generate(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> i
 
     inputs = inputs or _Inputs(args)
     out = output_dir(args.out, DEFAULT_OUT)
-    paths = generate_tree(inputs.lowered, inputs.certificate, out, force=args.force,
+    paths = generate_tree(inputs.lowered_later, inputs.certificate, out, force=args.force,
                           allow_uncertified=args.allow_uncertified)
     print(f"wrote {len(paths.files)} files to {paths.root} (build sha256 {paths.inputs_sha256[:12]}; "
           f"certificate {inputs.certificate.summary()})")
@@ -435,7 +479,7 @@ def cmd_fmu(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> int:
     from omr_codegen.fmu import DEFAULT_FMU_DIR, build_fmus
 
     inputs = inputs or _Inputs(args)
-    built = build_fmus(inputs.lowered, inputs.certificate, output_dir(args.out, DEFAULT_FMU_DIR),
+    built = build_fmus(inputs.lowered_later, inputs.certificate, output_dir(args.out, DEFAULT_FMU_DIR),
                        force=args.force, allow_uncertified=args.allow_uncertified)
     _warn_platforms(built)
     for path in built.fmus.values():
@@ -512,9 +556,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def _headroom(inputs: _Inputs, scenario, payload: bool, allow: bool):
     """The voltage ``scenario``'s reference needs on the robot: refused when beyond u_max
     (:class:`~omr_codegen.actuator.SaturationError`), or a warning with ``allow``."""
+    from omr_codegen import cache
     from omr_codegen.actuator import check_headroom, required_voltages
 
-    headroom = required_voltages(inputs.lowered, scenario, payload=payload)
+    headroom = cache.memo("headroom", inputs._key(controller=True, resolved=inputs.controller.as_dict(),
+                                                  scenario=scenario.digest(), payload=bool(payload)),
+                          lambda: required_voltages(inputs.lowered, scenario, payload=payload))
     warning = check_headroom(headroom, allow)
     if warning:
         _warn(warning)
@@ -551,7 +598,7 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
     with scratch_directory("report") as scratch:
         fmus = fmus or _fmus_for(inputs, args, scratch)
         kd0 = inputs.lowered_for(inputs.controller.with_pofc(K_d=(0.0, 0.0, 0.0)))
-        kd0_cert = certify_pipeline(kd0, inputs.passivity)  # the same model: its proof is not made again
+        kd0_cert = inputs.certificate_of(kd0.controller, lambda: certify_pipeline(kd0, inputs.passivity))
         # the paper's K_d = 0 experiment: with nothing damping the sliding variable its linearised
         # loop is only marginally stable, which the report says; it is run, never emitted
         require_certificate(Certificate(tuple(c for c in kd0_cert.checks if c.name != CLOSED_LOOP_CHECKS[0])),
@@ -561,7 +608,7 @@ def cmd_report(args: argparse.Namespace, inputs: "_Inputs | None" = None, fmus: 
                                only=("omr_pofc",))["omr_pofc"]
         matched = inputs.lowered_for(dataclasses.replace(inputs.controller,
                                                          rac=bandwidth_matched_rac(inputs.controller.pofc.Lambda)))
-        matched_cert = certify_pipeline(matched, inputs.passivity)
+        matched_cert = inputs.certificate_of(matched.controller, lambda: certify_pipeline(matched, inputs.passivity))
         require_certificate(matched_cert, args.allow_uncertified)
         matched_fmu = compile_fmus(matched, make_stamp(inputs.robot, matched.controller, matched_cert,
                                                        matched.precision), Path(scratch) / "rac_matched",
@@ -600,6 +647,39 @@ def cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _size(n: int) -> str:
+    for unit, shift in (("GiB", 30), ("MiB", 20), ("KiB", 10)):
+        if n >= 1 << shift:
+            return f"{n / (1 << shift):.1f} {unit}"
+    return f"{n} B"
+
+
+def cmd_cache(args: argparse.Namespace) -> int:
+    """``cache info``: where the cache is, its entries by kind and its size; ``cache
+    clear``: remove every entry."""
+    from omr_codegen import cache
+
+    if args.action == "clear":
+        removed = cache.clear()
+        print(f"removed {removed} entr{'y' if removed == 1 else 'ies'} from {cache.cache_root()}")
+        return 0
+    found = cache.info()
+    if args.json:
+        _print_json({"directory": str(found.root), "entries": found.count, "bytes": found.total,
+                     "limit_bytes": found.limit,
+                     "kinds": {k: {"entries": n, "bytes": b} for k, (n, b) in found.kinds.items()}})
+        return 0
+    where = f" (${cache.CACHE_ENV})" if os.environ.get(cache.CACHE_ENV) is not None else ""
+    print(f"directory: {found.root}{where}")
+    print(f"size: {_size(found.total)} in {found.count} entr{'y' if found.count == 1 else 'ies'} "
+          f"(bound {_size(found.limit)}, least recently used removed first; ${cache.LIMIT_ENV} sets it)")
+    if found.kinds:
+        rows = [("kind", "entries", "size")]
+        rows += [(kind, str(n), _size(b)) for kind, (n, b) in found.kinds.items()]
+        print(_table(rows))
+    return 0
+
+
 def cmd_all(args: argparse.Namespace) -> int:
     """The whole pipeline on the given (default: built-in) robot, a line per stage.
 
@@ -630,7 +710,7 @@ def cmd_all(args: argparse.Namespace) -> int:
     def fmu_stage() -> int:
         from omr_codegen.fmu import build_fmus
 
-        result = build_fmus(inputs.lowered, inputs.certificate, root / "build" / "fmu", force=args.force,
+        result = build_fmus(inputs.lowered_later, inputs.certificate, root / "build" / "fmu", force=args.force,
                             allow_uncertified=args.allow_uncertified)
         _warn_platforms(result)
         built.update(result.fmus)
@@ -702,6 +782,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--precision", choices=tuple(PRECISIONS), default="double",
                        help=f"real type of the controller C {what} (default: double; single: float throughout)")
 
+    def cache_opt(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--no-cache", action="store_true", help="neither read nor fill the cache of derived models, "
+                       "certificates and built FMUs (`omr-codegen cache info` says where it is)")
+
     def fmus_opt(p: argparse.ArgumentParser) -> None:
         p.add_argument("--fmus", metavar="DIR", help="use the FMUs `omr-codegen fmu` built in DIR (checked to "
                        "match these inputs) instead of building them afresh")
@@ -715,6 +799,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("derive", help="derive eq. 1 (M, C, D, B) from first principles")
     robot_opt(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    cache_opt(p)
     p.set_defaults(func=cmd_derive)
 
     p = sub.add_parser("verify", help="the certificate: passivity, the observer polynomial, numerical health")
@@ -722,6 +807,7 @@ def build_parser() -> argparse.ArgumentParser:
     controller_opt(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     precision_opt(p, "whose numerical health is checked")
+    cache_opt(p)
     p.set_defaults(func=cmd_verify)
 
     p = sub.add_parser("gains", help="GPI observer gains for an order and a pole location; with --design, every "
@@ -737,6 +823,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite a controller.toml there that the tool did "
                    "not write")
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    cache_opt(p)
     p.set_defaults(func=cmd_gains)
 
     p = sub.add_parser("generate", help="emit the POFC and RAC controller C and the FMU sources")
@@ -745,6 +832,7 @@ def build_parser() -> argparse.ArgumentParser:
     out_opt(p, "generated/")
     gate_opt(p)
     precision_opt(p, "emitted")
+    cache_opt(p)
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("compile", help="build the generated controller C (static library + example)")
@@ -758,6 +846,7 @@ def build_parser() -> argparse.ArgumentParser:
     out_opt(p, "build/fmu/")
     gate_opt(p)
     precision_opt(p, "inside the controller FMUs (the plant is always double)")
+    cache_opt(p)
     p.set_defaults(func=cmd_fmu)
 
     p = sub.add_parser("simulate", help="co-simulate one scenario with one controller through the FMUs")
@@ -778,6 +867,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--master", default="native", metavar="native|fmpy",
                    help="the co-simulation master: native (C through the FMI C API, the default: the same bits as "
                    "FMPy's, several times faster) or fmpy (FMPy's, the reference)")
+    cache_opt(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("report", help="reproduce the paper's Tables 2 and 3 and Figs. 4, 6, 7 as one report")
@@ -789,6 +879,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--study", action="append", metavar="DIR", help="embed the finished study in DIR (the --out of "
                    "`omr-codegen study`, of this robot): its headline figures, parameters and plots; repeatable")
     saturation_opt(p)
+    cache_opt(p)
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("study", help="a robustness study: many co-simulations over uncertain robots, on Dask")
@@ -801,6 +892,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="complete an interrupted study in --out: keep its "
                    "finished samples, run the rest")
     gate_opt(p)
+    cache_opt(p)
     p.set_defaults(func=cmd_study)
 
     p = sub.add_parser("all", help="run the whole pipeline on the robot, a line per stage")
@@ -809,7 +901,15 @@ def build_parser() -> argparse.ArgumentParser:
     out_opt(p, "the working directory: generated/, build/controller/, build/fmu/, report/ under it")
     gate_opt(p)
     saturation_opt(p)
+    cache_opt(p)
     p.set_defaults(func=cmd_all)
+
+    p = sub.add_parser("cache", help="the cache of derived models, certificates and built FMUs: where it is and "
+                       "its size (info), or empty it (clear)")
+    p.add_argument("action", choices=("info", "clear"), help="info: the directory, entries and size; clear: remove "
+                   "every entry")
+    p.add_argument("--json", action="store_true", help="machine-readable output (info)")
+    p.set_defaults(func=cmd_cache)
     return parser
 
 
@@ -860,7 +960,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         try:
             args = build_parser().parse_args(argv)
-            status = args.func(args)
+            from omr_codegen import cache
+
+            with cache.use(not getattr(args, "no_cache", False), _warn):
+                status = args.func(args)
             sys.stdout.flush()
             return status
         except OmrError as exc:

@@ -123,9 +123,14 @@ def master_library() -> ctypes.CDLL:
     with _LIBRARY_LOCK:
         if _LIBRARY:
             return _LIBRARY[0]
+        from omr_codegen import cache
+
         work = make_scratch("master")  # marked with this PID: a later run removes it if we are killed
-        try:
-            lib = ctypes.CDLL(str(compile_master(Path(work))))
+        try:  # a product of the cache: its key covers the package's source (omr_master.c) and the compiler
+            compiler = os.environ.get("OMR_CC", "gcc")
+            cache.files("native-master", {"compiler": cache.compiler_identity(compiler), "cflags": MASTER_CFLAGS},
+                        Path(work), lambda: compile_master(Path(work)), ["libomr_master.so"])
+            lib = ctypes.CDLL(str(Path(work) / "libomr_master.so"))
         finally:
             shutil.rmtree(work, ignore_errors=True)
         lib.omr_fmu_open.restype = ctypes.c_void_p

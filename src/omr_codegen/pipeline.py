@@ -60,10 +60,20 @@ def generated_stages(T_s: float) -> dict[str, Any]:
 
 
 def generate_tree(lowered: Lowered, certificate, out_dir: str | Path, **options: Any):
-    """:func:`omr_codegen.emit.generate` with the standard subtrees."""
+    """:func:`omr_codegen.emit.generate` with the standard subtrees, each a product of
+    the cache (:mod:`omr_codegen.cache`, keyed by the subtree and the stamp: the build
+    digest and the certificate), so a hit neither lowers nor renders."""
+    import dataclasses
+
+    from omr_codegen import cache
     from omr_codegen.emit import generate
 
-    return generate(lowered, certificate, out_dir, stages=generated_stages(lowered.controller.T_s), **options)
+    def cached(sub: str, stage: Any) -> Any:
+        return lambda lowered, out, stamp: cache.files(f"generated-{sub}", dataclasses.asdict(stamp), out,
+                                                       lambda: stage(lowered, out, stamp))
+
+    stages = {sub: cached(sub, stage) for sub, stage in generated_stages(lowered.controller.T_s).items()}
+    return generate(lowered, certificate, out_dir, stages=stages, **options)
 
 
 def generate_for(robot: RobotSpec, controller: ControllerSpec | None, out_dir: str | Path, *, precision: str = "double",

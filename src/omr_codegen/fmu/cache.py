@@ -44,7 +44,30 @@ def compile_fmus(lowered: Lowered, stamp: Stamp, work: Path, only: tuple[str, ..
     with a binary for every one of ``platforms`` (:data:`~omr_codegen.fmu.compiler.PLATFORMS`;
     the default, linux64, is what a co-simulation here runs); returns ``{role: path of the
     .fmu}``, each file named ``<modelIdentifier>.fmu``. The compilers run side by side,
-    one a core. Raises :class:`BuildError` if one fails."""
+    one a core. Raises :class:`BuildError` if one fails.
+
+    The FMUs are a product of the content-addressed cache (:mod:`omr_codegen.cache`):
+    its key covers ``stamp`` (the build digest and the certificate), the roles, the
+    platforms and each one's compiler (its path, ``--version`` and ``OMR_EXTRA_CFLAGS``);
+    on a hit the very bytes of the first build are written to ``work``."""
+    import dataclasses
+
+    from omr_codegen import cache
+    from omr_codegen.fmu.compiler import PLATFORMS
+
+    specs = [spec for spec in fmu_specs(lowered.robot, lowered.controller, lowered.precision)
+             if only is None or spec.role in only]
+    compilers = {p: cache.compiler_identity(PLATFORMS[p].command()) for p in platforms}
+    parts = {"stamp": dataclasses.asdict(stamp), "roles": [s.role for s in specs], "compilers": compilers,
+             "extra_cflags": os.environ.get("OMR_EXTRA_CFLAGS", "")}
+    names = [f"{spec.identifier}.fmu" for spec in specs]
+    cache.files("fmus", parts, work, lambda: _compile_fmus(lowered, stamp, work, only, platforms), names)
+    return {spec.role: work / name for spec, name in zip(specs, names)}
+
+
+def _compile_fmus(lowered: Lowered, stamp: Stamp, work: Path, only: tuple[str, ...] | None,
+                  platforms: tuple[str, ...]) -> dict[str, Path]:
+    """:func:`compile_fmus` without the cache."""
     from concurrent.futures import ThreadPoolExecutor
 
     specs = [spec for spec in fmu_specs(lowered.robot, lowered.controller, lowered.precision)
