@@ -25,6 +25,27 @@ from omr_codegen.cli import main
 from omr_codegen.model import derive
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _session_cache(tmp_path_factory):
+    """The content-addressed cache (:mod:`omr_codegen.cache`) of the session's shared
+    fixtures, in this run's temporary directory: never the user's own cache."""
+    from omr_codegen.cache import CACHE_ENV
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv(CACHE_ENV, str(tmp_path_factory.mktemp("omr-cache-session")))
+        patch.delenv("OMR_CODEGEN_CACHE_SIZE", raising=False)
+        yield
+
+
+@pytest.fixture(autouse=True)
+def _test_cache(tmp_path_factory, monkeypatch):
+    """Each test's own empty cache directory (in this run's temporary directory, beside
+    its tmp_path), so no test depends on another's cache state or order."""
+    from omr_codegen.cache import CACHE_ENV
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path_factory.mktemp("omr-cache")))
+
+
 @pytest.fixture(scope="session")
 def model():
     return derive()

@@ -109,6 +109,9 @@ class ReportResult:
     indices: dict[str, list[Indices]]
     wall_time: dict[str, float] = field(default_factory=dict)
     robot_time: dict[str, float] = field(default_factory=dict)
+    #: True when the runs and figures came from the cache (``wall_time`` is then that of
+    #: the runs that filled it).
+    cached: bool = False
 
 
 def run_record(scenario: Scenario, controller_name: str, payload: bool, robot: RobotSpec, robot_where: str,
@@ -190,22 +193,12 @@ def make_report(model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
     matched = {**fmus, "omr_rac": matched_rac_fmu}
     with scratch_directory("report") as scratch:
         tmp = Path(scratch)
-        runs: dict[str, Run] = {}
         result = ReportResult(Path(out_dir).resolve(), [], {})
-        for i, spec in enumerate(RUNS, 1):
-            scenario = scenarios[spec.scenario]
-            start = time.perf_counter()
-            which = kd0 if spec.zero_damping else matched if spec.matched_rac else fmus
-            runs[spec.key] = simulate(scenario, spec.controller, which, spec.payload)
-            wall = time.perf_counter() - start
-            result.wall_time[spec.key], result.robot_time[spec.key] = wall, scenario.duration
-            result.indices[spec.key] = run_indices(runs[spec.key].data, scenario.all_windows())
-            write_run_csv(runs[spec.key], tmp / f"{spec.key}.csv")
-            say(f"[{i}/{len(RUNS)}] {spec.label}: {scenario.duration:g} s in {wall:.2f} s "
-                f"({scenario.duration / wall:,.0f}x real time)")
-        start = time.perf_counter()
-        figures = plot_figures(runs, scenarios, tmp)
-        say(f"figures in {time.perf_counter() - start:.2f} s")
+        made, result.cached = _runs_and_figures(fmus, kd0, matched, scenarios, say, tmp)
+        result.indices.update(made["indices"])
+        result.wall_time.update(made["wall_time"])
+        result.robot_time.update(made["robot_time"])
+        figures = made["figures"]
         folders = study_folders(studies)
         for study, folder in zip(studies, folders):
             for name, _, data in study.figures:
@@ -223,6 +216,57 @@ def make_report(model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
         published = publish(files, out_dir, stage="report", force=force, prune=True, about=about)
         result.root, result.files = published.root, list(published.files)
     return result
+
+
+def _runs_and_figures(fmus: Mapping[str, Path], kd0: Mapping[str, Path], matched: Mapping[str, Path],
+                      scenarios: Mapping[str, Scenario], say: Callable[[str], None],
+                      tmp: Path) -> tuple[dict[str, Any], bool]:
+    """The report's co-simulations (:data:`RUNS`) on these FMUs, their CSVs and figures
+    written into the empty directory ``tmp``, and their indices: ``({"files": {name:
+    bytes}, "indices", "wall_time", "robot_time", "figures"}, from_cache)``. A product of the cache (:mod:`omr_codegen.cache`), keyed by the
+    SHA-256 of every FMU file, the scenarios' digests and the native master's compiler:
+    the same FMUs and scenarios give the same bytes, so a hit runs nothing (its
+    ``wall_time`` is that of the runs that made the entry)."""
+    import hashlib
+    import os
+
+    from omr_codegen import cache
+
+    def digests(which: Mapping[str, Path]) -> dict[str, str]:
+        return {role: hashlib.sha256(Path(path).read_bytes()).hexdigest() for role, path in sorted(which.items())}
+
+    def make() -> dict[str, Any]:
+        runs: dict[str, Run] = {}
+        out: dict[str, Any] = {"indices": {}, "wall_time": {}, "robot_time": {}}
+        for i, spec in enumerate(RUNS, 1):
+            scenario = scenarios[spec.scenario]
+            start = time.perf_counter()
+            which = kd0 if spec.zero_damping else matched if spec.matched_rac else fmus
+            runs[spec.key] = simulate(scenario, spec.controller, which, spec.payload)
+            wall = time.perf_counter() - start
+            out["wall_time"][spec.key], out["robot_time"][spec.key] = wall, scenario.duration
+            out["indices"][spec.key] = run_indices(runs[spec.key].data, scenario.all_windows())
+            write_run_csv(runs[spec.key], tmp / f"{spec.key}.csv")
+            say(f"[{i}/{len(RUNS)}] {spec.label}: {scenario.duration:g} s in {wall:.2f} s "
+                f"({scenario.duration / wall:,.0f}x real time)")
+        start = time.perf_counter()
+        out["figures"] = plot_figures(runs, scenarios, tmp)
+        say(f"figures in {time.perf_counter() - start:.2f} s")
+        out["files"] = {name: path.read_bytes() for name, path in sorted(read_tree(tmp).items())}
+        made.append(True)
+        return out
+
+    made: list[bool] = []
+    parts = {"fmus": digests(fmus), "kd0": digests(kd0), "matched": digests(matched),
+             "scenarios": {name: sc.digest() for name, sc in sorted(scenarios.items())},
+             "runs": [spec.key for spec in RUNS],
+             "master": cache.compiler_identity(os.environ.get("OMR_CC", "gcc"))}
+    found = cache.memo("report-runs", parts, make)
+    if not made:
+        for name, data in found["files"].items():
+            (tmp / name).write_bytes(data)
+        say(f"{len(RUNS)} runs and their figures from the cache (the same FMUs and scenarios)")
+    return found, not made
 
 
 # --------------------------------------------------------------------------- #
