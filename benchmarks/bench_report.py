@@ -2,10 +2,18 @@
 whole report, 10 runs, in under 10 s), beside a pure NumPy/SciPy simulation of the same
 closed loop (the NumPy POFC of tests/reference.py on eq. 1 integrated by solve_ivp,
 sample by sample), measured in the same run.
+
+Then the cache (issue 18): `report` and one `simulate` run, each in a fresh process, from
+an empty cache (cold) and from a warm one, as ratios to the bare import time of sympy +
+casadi + fmpy + numpy + matplotlib.pyplot measured in the same run (targets: report
+within 2.5x, simulate within 1.5x). The caches are temporary directories
+(OMR_CODEGEN_CACHE), never the user's own.
 """
 
 from __future__ import annotations
 
+import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -44,22 +52,53 @@ def numpy_closed_loop(duration: float) -> float:
     return time.perf_counter() - start
 
 
+def timed(argv: list[str], cache_dir: Path | None) -> float:
+    """Wall time of ``argv`` in a fresh process, with OMR_CODEGEN_CACHE=``cache_dir``."""
+    env = {**os.environ, "OMR_CODEGEN_CACHE": str(cache_dir)} if cache_dir else dict(os.environ)
+    start = time.perf_counter()
+    subprocess.run(argv, check=True, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    return time.perf_counter() - start
+
+
+def cache_figures(tmp: Path, repeats: int = 3) -> float:
+    """Print the cold- and warm-cache times of `report` and `simulate` (fresh processes)
+    beside the bare imports; returns the report's cold-cache time."""
+    imports = statistics.median(timed([sys.executable, "-c", "import sympy, casadi, fmpy, numpy, matplotlib.pyplot"],
+                                      None) for _ in range(repeats))
+    cli = [sys.executable, "-m", "omr_codegen"]
+    simulate = [*cli, "simulate", "--scenario", "circle", "--controller", "pofc"]
+    sim_cold = timed(simulate, tmp / "cache-simulate")
+    sim_warm = statistics.median(timed(simulate, tmp / "cache-simulate") for _ in range(repeats))
+    rep_cold = timed([*cli, "report", "--out", str(tmp / "cold")], tmp / "cache-report")
+    rep_warm = statistics.median(timed([*cli, "report", "--out", str(tmp / f"warm{i}")], tmp / "cache-report")
+                                 for i in range(repeats))
+    print(f"bare imports (sympy, casadi, fmpy, numpy, matplotlib.pyplot), fresh process: {imports:.2f} s "
+          f"(median of {repeats})")
+    print(f"report, fresh process, warm cache: {rep_warm:.2f} s = {rep_warm / imports:.2f}x the imports (target "
+          f"<= 2.5x); cold cache: {rep_cold:.2f} s = {rep_cold / imports:.1f}x")
+    print(f"simulate (circle, POFC, one run), fresh process, warm cache: {sim_warm:.2f} s = "
+          f"{sim_warm / imports:.2f}x the imports (target <= 1.5x); cold cache: {sim_cold:.2f} s = "
+          f"{sim_cold / imports:.1f}x")
+    return rep_cold
+
+
 def main() -> int:
+    from omr_codegen import cache
+
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "omr_codegen", "report", "--out", str(Path(tmp) / "cold")], check=True,
-                       cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        cold = time.perf_counter() - start
+        cold = cache_figures(Path(tmp))
         start = time.perf_counter()
         sys.path.insert(0, str(ROOT / "tests"))
         from test_report import report_fmus
 
-        result = make_report(derive(), load_robot(), load_controller(), *report_fmus(Path(tmp)), Path(tmp) / "warm")
+        with cache.use(False):  # the runs themselves are measured here, never taken from a cache
+            result = make_report(derive(), load_robot(), load_controller(), *report_fmus(Path(tmp)),
+                                 Path(tmp) / "warm")
         warm = time.perf_counter() - start
     robot_time = sum(result.robot_time.values())
-    print(f"whole report, cold process (imports, derivation, FMU builds, 10 runs, figures): {cold:.2f} s "
+    print(f"whole report, cold process, empty cache (imports, derivation, FMU builds, 10 runs, figures): {cold:.2f} s "
           f"(target < 10 s) for {robot_time:g} s of robot time")
-    print(f"whole report, in a warm process: {warm:.2f} s")
+    print(f"whole report, in a warm process (cache bypassed): {warm:.2f} s")
     for spec in RUNS:
         w, r = result.wall_time[spec.key], result.robot_time[spec.key]
         print(f"  {spec.label:<45} {r:5.0f} s robot time in {w:5.2f} s: {r / w:6,.0f}x real time")

@@ -103,7 +103,7 @@ def test_a_hit_gives_the_bytes_of_a_miss_for_report(cli, tmp_path, monkeypatch):
     assert second.code == 0, second.err
     assert "10 runs and their figures from the cache" in second.err
     assert tree(tmp_path / "hit") == tree(tmp_path / "miss")
-    assert second.out.replace("hit", "miss") == first.out
+    assert second.out.replace(str(tmp_path / "hit"), str(tmp_path / "miss")) == first.out
 
 
 def test_a_damaged_entry_is_rebuilt_with_one_warning(cli, tmp_path):
