@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -86,6 +87,13 @@ def test_no_cache_gives_the_same_bytes_and_leaves_the_cache_alone(cli, tmp_path)
     bypassed = run_verbs(cli, tmp_path / "bypassed", "--no-cache")
     assert tree(cache.cache_root()) == before
     assert bypassed == miss
+    # a model from the cache (another controller file of the same robot finds only it):
+    # what is lowered from the unpickled model is byte for byte what a fresh derivation gives
+    for entry in entries():
+        if json.loads((entry / "entry.json").read_text())["kind"] not in ("model", "passivity"):
+            shutil.rmtree(entry)
+    partial = run_verbs(cli, tmp_path / "partial")
+    assert partial == miss
 
 
 @pytest.mark.slow
@@ -187,8 +195,6 @@ def test_least_recently_used_entries_go_first(monkeypatch):
 
 
 def test_the_key_covers_the_specs_the_source_and_the_versions(tmp_path, monkeypatch):
-    import shutil
-
     from omr_codegen.emit import TEMPLATES
 
     base = cache.entry_key("k", {"robot": {"L_0": "0.2"}})

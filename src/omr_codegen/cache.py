@@ -213,12 +213,14 @@ def _read_entry(directory: Path) -> dict[str, bytes] | None:
 
 
 def _discard(root: Path, directory: Path) -> None:
-    """Remove an entry: renamed away first (atomic), then deleted."""
-    trash = Path(tempfile.mkdtemp(prefix="discard-", dir=_tmp(root)))
+    """Remove an entry: renamed away first (atomic), then deleted (a cache that cannot
+    be written keeps it: the next read finds it damaged again)."""
     try:
-        os.rename(directory, trash / "entry")
+        trash = Path(tempfile.mkdtemp(prefix="discard-", dir=_tmp(root)))
     except OSError:
-        pass
+        return
+    with contextlib.suppress(OSError):
+        os.rename(directory, trash / "entry")
     shutil.rmtree(trash, ignore_errors=True)
 
 
