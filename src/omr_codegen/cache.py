@@ -6,8 +6,9 @@ robot and controller specs as :meth:`~omr_codegen.spec.RobotSpec.as_dict` gives 
 whatever else shapes it, such as the precision or a scenario's digest), of the whole
 installed package (:func:`source_digest`: every file under the package directory,
 its code, templates and data, found by walking it rather than from a list), and of
-the SymPy, CasADi and Python versions. A changed input, a changed line of the tool
-or another SymPy is another key: nothing stale is ever found.
+the versions of Python, SymPy, CasADi and the other libraries whose output enters a
+product (NumPy, SciPy, python-flint, Jinja2, FMPy, Matplotlib). A changed input, a
+changed line of the tool or another SymPy is another key: nothing stale is ever found.
 
 Where it lives: ``OMR_CODEGEN_CACHE`` when set, else the user's cache directory
 (:func:`platformdirs.user_cache_dir`, ``~/.cache/omr-codegen`` on Linux). It is the one
@@ -143,8 +144,11 @@ def source_digest() -> str:
 def _versions() -> dict[str, str]:
     from importlib.metadata import version
 
-    return {"omr_codegen": __version__, "sympy": version("sympy"), "casadi": version("casadi"),
-            "python": sys.version.split()[0]}
+    # SymPy and CasADi shape the model and the C; the others what is computed or drawn from
+    # them (the closed loop's numbers, the interval proofs, the templates, FMPy's FMI
+    # headers, the figures): another version of any is another key
+    names = ("sympy", "casadi", "numpy", "scipy", "python-flint", "jinja2", "fmpy", "matplotlib")
+    return {"omr_codegen": __version__, "python": sys.version.split()[0], **{n: version(n) for n in names}}
 
 
 @lru_cache(maxsize=None)

@@ -185,7 +185,6 @@ class _Inputs:
 
     @property
     def certificate(self):
-        from omr_codegen import cache
         from omr_codegen.certificate import certify_pipeline
 
         if self._certificate is None:
