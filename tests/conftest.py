@@ -34,6 +34,7 @@ def _session_cache(tmp_path_factory):
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv(CACHE_ENV, str(tmp_path_factory.mktemp("omr-cache-session")))
         patch.delenv("OMR_CODEGEN_CACHE_SIZE", raising=False)
+        patch.delenv("OMR_CODEGEN_NO_CACHE", raising=False)
         yield
 
 

@@ -238,3 +238,15 @@ def test_bad_cache_settings_are_one_line(cli, monkeypatch):
     monkeypatch.setenv(cache.CACHE_ENV, " ")
     result = cli("derive", "--json")
     assert result.code == 2 and len(result.err.splitlines()) == 1 and cache.CACHE_ENV in result.err
+
+
+def test_processes_started_under_no_cache_bypass_it_too():
+    import subprocess
+    import sys
+
+    probe = [sys.executable, "-c", "from omr_codegen import cache; print(cache.enabled())"]
+    with cache.use(False):
+        assert not cache.enabled()
+        assert subprocess.run(probe, capture_output=True, text=True, check=True).stdout.strip() == "False"
+    assert cache.enabled() and cache.BYPASS_ENV not in os.environ
+    assert subprocess.run(probe, capture_output=True, text=True, check=True).stdout.strip() == "True"

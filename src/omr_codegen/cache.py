@@ -53,7 +53,7 @@ from omr_codegen import __version__
 from omr_codegen.errors import ConfigError
 from omr_codegen.fsutil import _alive
 
-__all__ = ["CACHE_ENV", "DEFAULT_LIMIT", "LIMIT_ENV", "CacheInfo", "cache_root", "clear", "compiler_identity",
+__all__ = ["BYPASS_ENV", "CACHE_ENV", "DEFAULT_LIMIT", "LIMIT_ENV", "CacheInfo", "cache_root", "clear", "compiler_identity",
            "enabled", "entry_key",
            "files", "info", "memo", "size_limit", "source_digest", "use"]
 
@@ -78,22 +78,35 @@ def _default_warn(line: str) -> None:
     print(f"omr-codegen: warning: {line}", file=sys.stderr)
 
 
+#: Set (to 1) while the cache is bypassed, so that the processes a run starts (a study's
+#: Dask workers) bypass it too.
+BYPASS_ENV = "OMR_CODEGEN_NO_CACHE"
+
+
 @contextlib.contextmanager
 def use(enabled: bool = True, warn: Callable[[str], None] | None = None) -> Iterator[None]:
-    """Within the block, read and fill the cache (``enabled``) or bypass it; ``warn``
-    prints a damaged entry's warning line (default: to stderr)."""
-    before = dict(_state)
+    """Within the block, read and fill the cache (``enabled``) or bypass it (in the
+    processes started meanwhile too, through ``OMR_CODEGEN_NO_CACHE``); ``warn`` prints a
+    damaged entry's warning line (default: to stderr)."""
+    before, bypass = dict(_state), os.environ.get(BYPASS_ENV)
     _state.update(enabled=enabled, warn=warn)
+    if not enabled:
+        os.environ[BYPASS_ENV] = "1"
     try:
         yield
     finally:
         _state.clear()
         _state.update(before)
+        if bypass is None:
+            os.environ.pop(BYPASS_ENV, None)
+        else:
+            os.environ[BYPASS_ENV] = bypass
 
 
 def enabled() -> bool:
-    """Whether the products are read from and written to the cache (not ``--no-cache``)."""
-    return bool(_state["enabled"])
+    """Whether the products are read from and written to the cache (not ``--no-cache``,
+    in this process or the one that started it)."""
+    return bool(_state["enabled"]) and not os.environ.get(BYPASS_ENV)
 
 
 def cache_root() -> Path:
