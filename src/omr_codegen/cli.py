@@ -390,6 +390,35 @@ def _gate() -> tuple[float, float]:
     return GATE
 
 
+def cmd_identify(args: argparse.Namespace) -> int:
+    """``identify``: the robot identified from a log of voltages and encoder angles
+    (:func:`omr_codegen.identify.identify`), printed or written to ``--out DIR/robot.toml``."""
+    from omr_codegen.fsutil import check_outputs, publish
+    from omr_codegen.identify import identify, parse_fixes, read_log
+    from omr_codegen.spec import load_controller, load_robot
+
+    robot = load_robot(args.robot)
+    u_max = load_controller(args.controller_config).u_max
+    fixes = parse_fixes(args.fix or [])
+    out = output_dir(args.out, "") if args.out is not None else None
+    if out is not None:
+        check_outputs(["robot.toml"], out, stage="identify", force=args.force)
+    log = read_log(args.log, robot.wheel_count, u_max)
+    result = identify(log, robot, fixes=fixes)
+    text = result.robot_toml()
+    if args.json:
+        _print_json({**result.as_dict(), "robot_toml": text})
+    elif out is None:
+        sys.stdout.write(text)
+    if out is not None:
+        published = publish({"robot.toml": text}, out, stage="identify", force=args.force, prune=False,
+                            about={"generator": f"{PROG} {__version__}", "nominal": robot.digest(),
+                                   "log_sha256": log.sha256})
+        if not args.json:
+            print(f"wrote {published.root / 'robot.toml'}")
+    return 0
+
+
 def cmd_generate(args: argparse.Namespace, inputs: "_Inputs | None" = None) -> int:
     from omr_codegen.emit import DEFAULT_OUT
     from omr_codegen.pipeline import generate_tree
@@ -738,6 +767,22 @@ def build_parser() -> argparse.ArgumentParser:
                    "not write")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_gains)
+
+    p = sub.add_parser("identify", help="identify the robot from a log of its motor voltages and encoder angles: "
+                       "eq. 1's identifiable combinations, each value's 95 % interval, what the log cannot see")
+    p.add_argument("--robot", metavar="NOMINAL", required=True, help="the nominal robot file to start from (its "
+                   "wheel geometry is taken as known)")
+    p.add_argument("--log", metavar="LOG.csv", required=True, help="CSV with t (s), u1..uN (V, held between rows), "
+                   "phi1..phiN (rad, motor-shaft angles), optionally x, y, theta")
+    p.add_argument("--controller-config", metavar="FILE", help="the controller file whose u_max the drivers clip "
+                   "at (default: the built-in one's)")
+    p.add_argument("--fix", metavar="KEY=VALUE", action="append", help="pin a measured parameter (a weighed m, a "
+                   "measured R_a); repeatable")
+    p.add_argument("--out", metavar="DIR", help="write DIR/robot.toml instead of printing it (the tool replaces only "
+                   "files it wrote there)")
+    p.add_argument("--force", action="store_true", help="overwrite a robot.toml there that the tool did not write")
+    p.add_argument("--json", action="store_true", help="machine-readable output (the robot file as robot_toml)")
+    p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("generate", help="emit the POFC and RAC controller C and the FMU sources")
     robot_opt(p)

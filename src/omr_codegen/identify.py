@@ -1,0 +1,876 @@
+"""Identify the robot from its own log: eq. 1's parameters from logged motor voltages
+and encoder angles, with what the log can and cannot determine (issue 21).
+
+Three steps, one function each:
+
+1. :func:`read_log` reads and checks the log (CSV: ``t``, ``u1..uN``, ``phi1..phiN``,
+   optional ``x, y, theta``); a log that cannot determine the model is refused in one
+   line (:class:`~omr_codegen.errors.ConfigError`).
+2. :func:`structural_identifiability` works out, with SymPy on the derived model, which
+   combinations of the nine parameters eq. 1 depends on when only ``u`` and ``phi`` are
+   seen and the wheel geometry is known: written in the body frame on the measured
+   motor speeds, eq. 1 holds the parameters only through ``m/p2``, ``I_v/p2``,
+   ``p0/p2``, ``p1/p2`` and ``r/n`` (five of nine), and the four directions that leave
+   all five unchanged are named and proven to span what the log cannot see.
+3. :func:`identify` fits those combinations by **equation error on filtered
+   derivatives**: the motor angles and the voltages pass through the same state-variable
+   filter ``F(s) = w_f^3 / (s + w_f)^3`` (exact discretisation: first-order hold for the
+   sampled angles, zero-order hold for the held voltages), the body-frame twist comes
+   from the filtered wheel speeds through the nominal kinematics, and eq. 1 (plus the
+   plant's Coulomb friction and rolling resistance) is linear in the unknowns, so one
+   weighted linear least-squares solve gives them. Output error on ``phi`` over a
+   whole log drifts and is non-convex; equation error is convex, needs no initial
+   guess, and its residual is what the held-out part is scored against besides a
+   simulation of the identified model. Intervals come from the Gauss-Newton covariance
+   with a Newey-West sandwich (the filter makes the residuals correlated in time; the
+   plain ``s^2 (J^T J)^-1`` would be too narrow). The combinations are then mapped back
+   to a physical parameter set with the unidentifiable ones at their nominal values
+   (or the ``--fix`` values).
+
+The fit is linear for a given ``r/n``; ``r/n`` is held at its nominal value (its only
+trace in the log is the Coriolis term, tiny beside D), and the log's Fisher
+information for it is reported. Not done here (issue 21): the refinement of ``r/n``,
+the external pose in the fit (the columns are read and checked), experiment design, the
+bootstrap check of the intervals and study draws from them.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import sympy as sp
+
+from omr_codegen.errors import ConfigError, ModelError
+from omr_codegen.spec import RobotSpec
+
+__all__ = ["Log", "read_log", "Identifiability", "structural_identifiability", "Identification", "identify",
+           "parse_fixes", "COMBINATIONS", "HELD_SMOOTHING", "HOLDOUT", "MIN_SAMPLES"]
+
+#: The plant's smoothing constants, held (not fitted): ``omega_coulomb`` (rad/s at the
+#: motor shaft) and ``v_roll`` (m/s), the shipped scenarios' values.
+HELD_SMOOTHING = {"omega_coulomb": 1.0, "v_roll": 1e-3}
+
+#: The fraction of the log held out at its end, scored but never fitted.
+HOLDOUT = 0.2
+
+#: Fewest samples a log may have (5 s at 100 Hz): the fit has six unknowns, the filter
+#: settles over 20 / w_f, and the hold-out takes a fifth.
+MIN_SAMPLES = 500
+
+#: Largest log read, bytes (an hour at 100 Hz of eight wheels is about 60 MiB).
+MAX_LOG_BYTES = 256 << 20
+
+#: The state-variable filter's bandwidth as a fraction of the Nyquist frequency.
+FILTER_FRACTION = 0.2
+
+#: A voltage channel counts as excited when its standard deviation is at least this
+#: fraction of u_max.
+MIN_EXCITATION = 0.01
+
+#: Standard gravity, m/s^2 (the plant's normal load: :data:`omr_codegen.lower.GRAVITY`).
+from omr_codegen.lower import GRAVITY  # noqa: E402
+
+#: The identifiable combinations of eq. 1, by name (:func:`structural_identifiability`).
+COMBINATIONS = ("m/p2", "I_v/p2", "p0/p2", "p1/p2", "r/n")
+
+#: The unknowns of the linear fit: the first four combinations, then the Coulomb torque
+#: per rim force ``tau_coulomb/p2`` (m) and the rolling resistance ``c_roll m/p2``.
+UNKNOWNS = ("m/p2", "I_v/p2", "p0/p2", "p1/p2", "tau_coulomb/p2", "c_roll*m/p2")
+
+#: The 95 % two-sided normal quantile.
+Z95 = 1.959963984540054
+
+
+# --------------------------------------------------------------------------- #
+# The log
+# --------------------------------------------------------------------------- #
+
+
+@dataclass(frozen=True)
+class Log:
+    """A checked log: ``t`` (n,), s, uniformly sampled; ``u`` (n, N) V, each held from its
+    row to the next; ``phi`` (n, N) rad at the motor shafts; ``pose`` (n, 3) or None;
+    ``sha256`` the file's digest; ``where`` its path."""
+
+    t: np.ndarray
+    u: np.ndarray
+    phi: np.ndarray
+    pose: np.ndarray | None
+    sha256: str
+    where: str
+
+    @property
+    def T_s(self) -> float:
+        """The sample step, s."""
+        return float((self.t[-1] - self.t[0]) / (len(self.t) - 1))
+
+
+def _columns(count: int) -> list[str]:
+    return ["t", *(f"u{i}" for i in range(1, count + 1)), *(f"phi{i}" for i in range(1, count + 1))]
+
+
+def read_log(path: str | Path, wheel_count: int, u_max: float) -> Log:
+    """Read and check the log at ``path`` for a robot of ``wheel_count`` motors whose
+    drivers clip at ``u_max`` (V).
+
+    Returns a :class:`Log`. Raises :class:`ConfigError` (one line: the column or row,
+    its value, what was expected) for a file that cannot be read, a missing or unknown
+    column, a value that is not a finite number, times that do not increase by a
+    constant step, fewer than :data:`MIN_SAMPLES` rows, a voltage beyond ``u_max`` (the
+    driver clips there, so the voltage applied is not the one logged), or a motor whose
+    voltage never varies (its channel is not excited).
+    """
+    p = Path(path)
+    where = str(p)
+    try:
+        if not p.is_file():
+            raise ConfigError("--log", where, "an existing regular file (the CSV log)")
+        data = p.read_bytes() if p.stat().st_size <= MAX_LOG_BYTES else None
+    except OSError as exc:
+        raise ConfigError("--log", where, f"a readable file ({exc.strerror or exc.__class__.__name__})") from None
+    if data is None:
+        raise ConfigError("--log", where, f"a log of at most {MAX_LOG_BYTES >> 20} MiB")
+    try:
+        text = data.decode("utf-8").removeprefix("\ufeff")
+    except UnicodeDecodeError:
+        raise ConfigError("--log", where, "a UTF-8 CSV file") from None
+    rows = list(csv.reader(io.StringIO(text)))
+    while rows and not any(cell.strip() for cell in rows[-1]):
+        rows.pop()
+    if not rows:
+        raise ConfigError("header", "<empty file>", f"a CSV header with {', '.join(_columns(wheel_count))}", where)
+    header = [cell.strip() for cell in rows[0]]
+    needed = _columns(wheel_count)
+    pose_cols = ["x", "y", "theta"]
+    for name in needed:
+        if name not in header:
+            raise ConfigError(f"column {name}", "<missing>", f"the columns {', '.join(needed)} (and optionally "
+                              "x, y, theta)", where)
+    for name in header:
+        if name not in needed and name not in pose_cols:
+            raise ConfigError(f"column {name}", "<unknown>", f"one of {', '.join(needed + pose_cols)}", where)
+        if header.count(name) > 1:
+            raise ConfigError(f"column {name}", "<repeated>", "each column once", where)
+    given_pose = [c for c in pose_cols if c in header]
+    if given_pose and len(given_pose) != 3:
+        missing = next(c for c in pose_cols if c not in header)
+        raise ConfigError(f"column {missing}", "<missing>", "x, y and theta together (an external pose) or none",
+                          where)
+    values = np.empty((len(rows) - 1, len(header)))
+    for i, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise ConfigError(f"row {i}", f"{len(row)} fields", f"{len(header)} fields, one per column", where)
+        for j, cell in enumerate(row):
+            try:
+                value = float(cell)
+            except ValueError:
+                value = math.nan
+            if not math.isfinite(value):
+                raise ConfigError(f"{header[j]} at row {i}", cell.strip()[:40], "a finite number", where)
+            values[i - 2, j] = value
+    col = {name: values[:, header.index(name)] for name in header}
+    n = len(values)
+    if n < MIN_SAMPLES:
+        raise ConfigError("log", f"{n} samples", f"at least {MIN_SAMPLES} samples (the fit holds out "
+                          f"{HOLDOUT:.0%} and its filter settles first): the log is too short", where)
+    t = col["t"]
+    steps = np.diff(t)
+    bad = np.flatnonzero(steps <= 0)
+    if bad.size:
+        k = int(bad[0])
+        raise ConfigError(f"t at row {k + 3}", float(t[k + 1]), f"a time after the previous row's {t[k]:g} s "
+                          "(times must increase)", where)
+    T_s = (t[-1] - t[0]) / (n - 1)
+    off = np.flatnonzero(np.abs(steps - T_s) > 0.01 * T_s)
+    if off.size:
+        k = int(off[0])
+        raise ConfigError(f"t at row {k + 3}", float(t[k + 1]), f"a constant sample step ({T_s:g} s on average, "
+                          "within 1 %)", where)
+    u = np.stack([col[f"u{i}"] for i in range(1, wheel_count + 1)], axis=1)
+    phi = np.stack([col[f"phi{i}"] for i in range(1, wheel_count + 1)], axis=1)
+    beyond = np.argwhere(np.abs(u) > u_max * (1 + 1e-9))
+    if beyond.size:
+        k, i = (int(v) for v in beyond[0])
+        raise ConfigError(f"u{i + 1} at row {k + 2}", float(u[k, i]), f"|u| <= u_max = {u_max:g} V (the driver "
+                          "clips there, so the voltage applied is not the one logged: the log is saturated)", where)
+    for i in range(wheel_count):
+        if np.std(u[:, i]) < MIN_EXCITATION * u_max:
+            raise ConfigError(f"u{i + 1}", f"std {np.std(u[:, i]):.3g} V", f"a voltage that varies by at least "
+                              f"{MIN_EXCITATION * u_max:g} V (std): motor {i + 1} is never excited", where)
+        if np.ptp(phi[:, i]) == 0.0:
+            raise ConfigError(f"phi{i + 1}", f"{phi[0, i]:g} throughout", f"an angle that moves: motor {i + 1} "
+                              "never turns", where)
+    pose = np.stack([col[c] for c in pose_cols], axis=1) if given_pose else None
+    return Log(t=t, u=u, phi=phi, pose=pose, sha256=hashlib.sha256(data).hexdigest(), where=where)
+
+
+# --------------------------------------------------------------------------- #
+# Structural identifiability
+# --------------------------------------------------------------------------- #
+
+#: The symbols of the combinations (:data:`COMBINATIONS`).
+THETA = sp.symbols("theta_m theta_I theta_0 theta_1", real=True)
+S_RN = sp.Symbol("s_rn", positive=True)
+
+#: The four directions (in the logarithms of the parameters; b_0 against k_b in the
+#: parameters themselves, as a sum) that leave every combination unchanged.
+INVISIBLE = (
+    ("k_t against R_a", "scaling k_t and R_a together leaves p2 and k_t k_b/R_a unchanged"),
+    ("b_0 against k_b", "only b_0 + k_t k_b/R_a enters (the damping p1)"),
+    ("r against n", "scaling r and n together leaves r/n, p0, p1 and p2 unchanged"),
+    ("a common scale of (m, I_v, I_0, b_0) against k_t/R_a",
+     "eq. 1 divided by p2: scaling the masses, the friction and the force per volt together"),
+)
+
+
+#: What a fifth null direction is, when the layout leaves one (the paper's does).
+RN_DIRECTION = ("r/n against the split of M(0) between m and the rotors (p0)",
+                "the accelerations give (r/n) M(0) and the Coriolis term only (r/n)^2 m/p2")
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """What a log of ``u`` and ``phi`` determines (geometry known).
+
+    ``combinations`` maps each of :data:`COMBINATIONS` to its expression in the
+    parameters; ``rank`` is the rank of the Jacobian of eq. 1's coefficients (in the
+    measured signals) with respect to the nine parameters at the nominal robot, and
+    ``rank_rn_known`` the rank with ``r`` and ``n`` known; ``rn_identifiable`` whether
+    the gradient of ``log(r/n)`` lies in that Jacobian's row space; ``invisible`` names the
+    directions that leave every coefficient unchanged (9 - ``rank`` of them), each
+    proven to lie in that Jacobian's null space; ``equations`` is eq. 1 in the body
+    frame written on the measured speeds ``dphi`` and accelerations ``ddphi`` with only
+    the combinations as parameters (``theta_m, theta_I, theta_0, theta_1, s_rn``).
+    """
+
+    combinations: dict[str, sp.Expr]
+    rank: int
+    rank_rn_known: int
+    rn_identifiable: bool
+    invisible: tuple[tuple[str, str], ...]
+    equations: sp.Matrix
+
+    def identifiable(self) -> list[str]:
+        """The names of the combinations the log determines when ``r/n`` is known
+        (and ``r/n`` itself when it determines that too)."""
+        four = list(COMBINATIONS[:4]) if self.rank_rn_known == 4 else []
+        return four + (["r/n"] if self.rn_identifiable else [])
+
+    def lines(self) -> list[str]:
+        """The statement, one line each, for the robot file's comments and the CLI."""
+        out = [f"structural identifiability (SymPy, eq. 1 on the encoders, geometry known): rank {self.rank} of "
+               f"{len(RobotSpec.shared_names())} parameters; with r/n known, "
+               f"{', '.join(self.identifiable()) or 'nothing'} are determined"]
+        if not self.rn_identifiable:
+            out.append("r/n: not identifiable from u and phi (held at its nominal value)")
+        for name, why in self.invisible:
+            out.append(f"not separable: {name} ({why})")
+        return out
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"combinations": {k: sp.sstr(v) for k, v in self.combinations.items()},
+                "identifiable_with_rn_known": self.identifiable(), "rn_identifiable": self.rn_identifiable,
+                "rank": self.rank, "rank_rn_known": self.rank_rn_known,
+                "not_separable": [{"what": n, "why": w} for n, w in self.invisible]}
+
+
+def _body_frame(model) -> tuple[sp.Matrix, sp.Matrix, sp.Matrix, sp.Matrix]:
+    """``M(0)``, ``(C + D)(0)`` on the body-frame twist, ``B(0)`` and the body-frame
+    wheel map ``W(0)`` of ``model``."""
+    from omr_codegen.lower import NU
+    from omr_codegen.model import DQ, Q
+
+    at_0 = {Q[2]: 0}
+    body = dict(zip(DQ, NU))
+    return (model.M.subs(at_0), (model.C + model.D).subs(at_0).xreplace(body), model.B.subs(at_0),
+            model.wheel_map.subs(at_0))
+
+
+def _in_combinations(expr: sp.Expr) -> sp.Expr:
+    """``expr`` (in the physical parameters) with m, I_v, I_0, b_0 and r written through
+    the combinations (:data:`THETA`, :data:`S_RN`)."""
+    from omr_codegen.model import PARAMS as P
+
+    p2 = P["n"] * P["k_t"] / (P["r"] * P["R_a"])
+    s = S_RN
+    subs = {P["m"]: THETA[0] * p2, P["I_v"]: THETA[1] * p2, P["I_0"]: THETA[2] * p2 * s**2,
+            P["b_0"]: THETA[3] * p2 * s**2 - P["k_t"] * P["k_b"] / P["R_a"]}
+    return sp.expand(expr.xreplace(subs).xreplace({P["r"]: s * P["n"]}))
+
+
+def structural_identifiability(model, robot: RobotSpec) -> Identifiability:
+    """Work out which combinations of the nine parameters eq. 1 of ``model`` (derived
+    for ``robot``'s layout) depends on, seen through ``u`` and the motor angles.
+
+    Eq. 1 in the body frame is ``M(0) (nudot + omega S nu) + (C + D)(0) nu = B(0) u``,
+    and the encoders give ``nu = W(0)^+ dphi`` with ``W(0) = (n/r) J(0)``. Written on
+    ``dphi``, ``ddphi`` and ``u``, its coefficients are proven (SymPy, exactly) to hold
+    the parameters only through ``m/p2, I_v/p2, p0/p2, p1/p2`` and ``r/n``; the rank of
+    their Jacobian with respect to the nine parameters, at ``robot``'s values, is how
+    many the log determines; and each direction of :data:`INVISIBLE` is proven to leave
+    every coefficient unchanged. Raises :class:`ModelError` if a proof fails (a model
+    this module does not understand).
+    """
+    from omr_codegen.model import PARAMS as P
+    from omr_codegen.model import canonical
+
+    M0, CD0, B0, W0 = _body_frame(model)
+    count = B0.cols
+    dphi = sp.Matrix(sp.symbols(f"dphi1:{count + 1}", real=True))
+    ddphi = sp.Matrix(sp.symbols(f"ddphi1:{count + 1}", real=True))
+    u = sp.Matrix(sp.symbols(f"u1:{count + 1}", real=True))
+    geometry = {P["L_0"]: sp.Rational(str(robot.L_0))} if robot.L_0 is not None else {}
+    J0 = (W0 * P["r"] / P["n"]).applyfunc(canonical).xreplace(geometry)
+    K = (J0.T * J0).inv() * J0.T  # J0's least-squares inverse (its inverse for three wheels)
+    from omr_codegen.lower import NU
+
+    nu = S_RN * K * dphi
+    nudot = S_RN * K * ddphi
+    S = sp.Matrix([[0, -1, 0], [1, 0, 0], [0, 0, 0]])
+    CDnu = CD0.xreplace(geometry).xreplace(dict(zip(NU, nu))) * nu
+    residual = M0.xreplace(geometry) * (nudot + nu[2] * S * nu) + CDnu - B0.xreplace(geometry) * u
+    equations = residual.applyfunc(_in_combinations)
+    signals = (*dphi, *ddphi, *u)
+    physical = {P[name] for name in RobotSpec.shared_names()}
+    coefficients: list[sp.Expr] = []
+    for row in equations:
+        poly = sp.Poly(row, *signals)
+        for c in poly.coeffs():
+            c = sp.nsimplify(sp.simplify(c)) if c.free_symbols & physical else c
+            if c.free_symbols & physical:
+                raise ModelError("eq. 1 on the encoders", sp.sstr(c), "a function of m/p2, I_v/p2, p0/p2, p1/p2 "
+                                 "and r/n alone")
+            coefficients.append(c)
+    unknowns = (*THETA, S_RN)
+    values = {P[k]: sp.Rational(str(v)) for k, v in robot.parameters().items() if k != "L_0"}
+    p2 = model.p2
+    combos = {"m/p2": P["m"] / p2, "I_v/p2": P["I_v"] / p2, "p0/p2": model.p0 / p2, "p1/p2": model.p1 / p2,
+              "r/n": P["r"] / P["n"]}
+    names = RobotSpec.shared_names()
+    combo_jac = sp.Matrix([[sp.diff(e, P[k]) * P[k] for k in names] for e in combos.values()])
+    at_robot = {**{t: combos[n].xreplace(values) for t, n in zip(THETA, COMBINATIONS)},
+                S_RN: combos["r/n"].xreplace(values)}
+    coeff_jac = sp.Matrix([[sp.diff(c, x) for x in unknowns] for c in coefficients]).xreplace(at_robot)
+    full = coeff_jac * combo_jac.xreplace(values)
+    rank = full.rank()
+    known = [i for i, k in enumerate(names) if k not in ("r", "n")]
+    rank_rn_known = full.extract(list(range(full.rows)), known).rank()
+    rn_row = sp.Matrix([[1 if k == "r" else -1 if k == "n" else 0 for k in names]])
+    rn_identifiable = sp.Matrix.vstack(full, rn_row).rank() == rank
+    # each invisible direction, in the logarithms of the parameters
+    idx = {k: i for i, k in enumerate(names)}
+    kt, kb, Ra, b0 = (values[P[k]] for k in ("k_t", "k_b", "R_a", "b_0"))
+    directions = []
+    for spec in ({"k_t": 1, "R_a": 1}, {"b_0": 1, "k_b": -b0 * Ra / (kt * kb)}, {"r": 1, "n": 1},
+                 {"m": 1, "I_v": 1, "I_0": 1, "b_0": 1, "k_t": 1}):
+        v = sp.zeros(len(names), 1)
+        for k, w in spec.items():
+            v[idx[k]] = w
+        if not (full * v).is_zero_matrix:
+            raise ModelError("invisible direction", spec, "a direction that leaves every coefficient unchanged")
+        directions.append(v)
+    if sp.Matrix.hstack(*directions).rank() != len(directions):
+        raise ModelError("invisible directions", "dependent", "four independent directions")
+    invisible = INVISIBLE
+    extra = len(names) - rank - len(directions)
+    if extra == 1 and rank_rn_known == 4 and not rn_identifiable:
+        invisible = (*INVISIBLE, RN_DIRECTION)
+    elif extra:
+        invisible = (*INVISIBLE, (f"{extra} further direction(s)", "the layout ties more of the coefficients"))
+    return Identifiability(combinations=combos, rank=int(rank), rank_rn_known=int(rank_rn_known),
+                           rn_identifiable=bool(rn_identifiable),
+                           invisible=invisible, equations=equations)
+
+
+# --------------------------------------------------------------------------- #
+# The fit
+# --------------------------------------------------------------------------- #
+
+
+def parse_fixes(items: Sequence[str]) -> dict[str, float]:
+    """``--fix KEY=VALUE`` options as ``{key: value}``: each key one of the robot's nine
+    shared parameters, each value a finite positive number. Raises :class:`ConfigError`."""
+    names = RobotSpec.shared_names()
+    out: dict[str, float] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep:
+            raise ConfigError("--fix", item, "KEY=VALUE (such as m=36.2)")
+        if key not in names:
+            raise ConfigError("--fix", item, f"a key among {', '.join(names)} (the wheel geometry is the nominal "
+                              "robot's)")
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not math.isfinite(value) or value <= 0:
+            raise ConfigError(f"--fix {key}", text.strip()[:40], "a finite number > 0")
+        if key in out:
+            raise ConfigError("--fix", item, f"{key} once")
+        out[key] = value
+    return out
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """The numbers the fit uses: ``W0`` (N x 3, motor speeds per body twist), its
+    least-squares inverse ``K``, ``B0`` (3 x N), the contact Jacobians ``J0_i`` (2 x 3),
+    the matrices ``dM[k]`` (3 x 3) and the functions ``dCD[k](nu)`` (3-vectors: the
+    part of ``(C + D) nu`` per unit of combination k)."""
+
+    W0: np.ndarray
+    K: np.ndarray
+    B0: np.ndarray
+    J0: tuple[np.ndarray, ...]
+    dM: tuple[np.ndarray, ...]
+    dCD: tuple[Any, ...]
+
+
+def _geometry(model, robot: RobotSpec, s: float) -> _Geometry:
+    """The fit's numbers for ``robot`` (derived as ``model``) with ``r/n = s``."""
+    from omr_codegen.lower import NU
+    from omr_codegen.model import PARAMS as P
+    from omr_codegen.model import Q
+
+    M0, CD0, B0, W0 = _body_frame(model)
+    geometry = {P["L_0"]: sp.Rational(str(robot.L_0))} if robot.L_0 is not None else {}
+    rn = {P["r"]: sp.Float(s) * P["n"]}
+    W0n = np.array(sp.N(W0.xreplace(geometry).xreplace(rn)).tolist(), dtype=float)
+    K = np.linalg.pinv(W0n)
+    B0n = np.array(sp.N(B0.xreplace(geometry)).tolist(), dtype=float)
+    J0 = tuple(np.array(sp.N(J.subs(Q[2], 0).xreplace(geometry)).tolist(), dtype=float)
+               for J in model.contact_jacobians)
+    Mth = M0.applyfunc(_in_combinations).xreplace(geometry).xreplace({S_RN: s})
+    CDth = (CD0 * sp.Matrix(NU)).applyfunc(_in_combinations).xreplace(geometry).xreplace({S_RN: s})
+    dM = tuple(np.array(sp.N(Mth.diff(th)).tolist(), dtype=float) for th in THETA)
+    dCD = tuple(sp.lambdify([NU], list(CDth.diff(th)), "numpy") for th in THETA)
+    return _Geometry(W0=W0n, K=K, B0=B0n, J0=J0, dM=dM, dCD=dCD)
+
+
+def _filter_bank(w_f: float, T_s: float) -> tuple[Any, Any]:
+    """The state-variable filter ``F(s) = w_f^3/(s + w_f)^3`` with outputs ``(F, sF, s^2 F)``,
+    discretised exactly at ``T_s``: for a sampled signal (first-order hold) and for a
+    held one (zero-order hold). Returns two ``scipy.signal`` discrete state spaces."""
+    from scipy.signal import cont2discrete
+
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-w_f**3, -3 * w_f**2, -3 * w_f]])
+    B = np.array([[0.0], [0.0], [w_f**3]])
+    C, D = np.eye(3), np.zeros((3, 1))
+    return cont2discrete((A, B, C, D), T_s, method="foh"), cont2discrete((A, B, C, D), T_s, method="zoh")
+
+
+def _apply(system: Any, x: np.ndarray, relative: bool = False) -> np.ndarray:
+    """``system`` (a discrete state space of one input) on each column of ``x`` (n, k),
+    less its first row when ``relative`` (an angle: only its derivatives are used, and
+    from its start value the filter starts at rest): returns (n, 3, k), the filtered
+    signal and its first two derivatives, from rest."""
+    from scipy.signal import dlsim
+
+    Ad, Bd, Cd, Dd, dt = system
+    out = np.empty((x.shape[0], 3, x.shape[1]))
+    for j in range(x.shape[1]):
+        _, y, _ = dlsim((Ad, Bd, Cd, Dd, dt), x[:, j] - (x[0, j] if relative else 0.0))
+        out[:, :, j] = y
+    return out
+
+
+@dataclass(frozen=True)
+class _Regression:
+    """The stacked equations ``y = Phi theta`` (rows: sample-major, channel x, y, theta)."""
+
+    Phi: np.ndarray
+    y: np.ndarray
+
+
+def _regression(geo: _Geometry, dphi: np.ndarray, ddphi: np.ndarray, u: np.ndarray) -> _Regression:
+    """Eq. 1 with the plant's friction, linear in :data:`UNKNOWNS`, at each sample of the
+    (filtered) motor speeds ``dphi``, accelerations ``ddphi`` and voltages ``u`` (n x N)."""
+    nu = dphi @ geo.K.T
+    nudot = ddphi @ geo.K.T
+    a = nudot + nu[:, 2:3] * np.stack([-nu[:, 1], nu[:, 0], np.zeros(len(nu))], axis=1)
+    n = len(nu)
+    cols = []
+    for dM, dCD in zip(geo.dM, geo.dCD):
+        cd = np.array([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in dCD(nu.T)]).T
+        cols.append(a @ dM.T + cd)
+    speed = nu @ geo.W0.T
+    smooth = speed / np.sqrt(speed**2 + HELD_SMOOTHING["omega_coulomb"] ** 2)
+    cols.append(smooth @ geo.W0)  # W0^T sigma(W0 nu): the Coulomb torques' generalized force, sign flipped
+    rolling = np.zeros_like(nu)
+    for J in geo.J0:
+        v = nu @ J.T
+        rolling += (v / np.sqrt((v**2).sum(axis=1, keepdims=True) + HELD_SMOOTHING["v_roll"] ** 2)) @ J
+    cols.append(rolling * GRAVITY / len(geo.J0))
+    Phi = np.stack(cols, axis=2).reshape(n * 3, len(cols))
+    y = (u @ geo.B0.T).reshape(n * 3)
+    return _Regression(Phi=Phi, y=y)
+
+
+def _hac(Phi: np.ndarray, e: np.ndarray, lags: int) -> np.ndarray:
+    """The Newey-West (Bartlett) estimate of the scores' long-run covariance, the
+    scores summed over each sample's three channels."""
+    g = (Phi * e[:, None]).reshape(-1, 3, Phi.shape[1]).sum(axis=1)
+    S = g.T @ g
+    for lag in range(1, lags + 1):
+        w = 1 - lag / (lags + 1)
+        G = g[lag:].T @ g[:-lag]
+        S += w * (G + G.T)
+    return S
+
+
+def _speeds(phi: np.ndarray, T_s: float) -> np.ndarray:
+    """Motor speeds from sampled angles by centred differences (one-sided at the ends)."""
+    return np.gradient(phi, T_s, axis=0)
+
+
+def _simulate_speeds(geo: _Geometry, theta: np.ndarray, u: np.ndarray, nu0: np.ndarray, T_s: float,
+                     substeps: int = 4) -> np.ndarray:
+    """The identified model's body-frame twist driven by the held voltages ``u`` (n x N)
+    from ``nu0``, by RK4 with ``substeps`` per sample: returns the motor speeds (n x N)
+    at the samples."""
+    M = sum(t * dM for t, dM in zip(theta, geo.dM))
+    Minv = np.linalg.inv(M)
+
+    def rate(nu: np.ndarray, force: np.ndarray) -> np.ndarray:
+        reg = _regression(geo, (nu @ geo.W0.T)[None, :], np.zeros((1, geo.W0.shape[0])), np.zeros((1, geo.W0.shape[0])))
+        rest = reg.Phi @ theta  # (C + D) nu - friction, with zero acceleration
+        centrifugal = nu[2] * np.array([-nu[1], nu[0], 0.0])
+        return Minv @ (force - rest) - centrifugal
+
+    h = T_s / substeps
+    nu = nu0.astype(float)
+    out = np.empty((len(u), geo.W0.shape[0]))
+    for k in range(len(u)):
+        out[k] = geo.W0 @ nu
+        force = geo.B0 @ u[k]
+        for _ in range(substeps):
+            k1 = rate(nu, force)
+            k2 = rate(nu + h / 2 * k1, force)
+            k3 = rate(nu + h / 2 * k2, force)
+            k4 = rate(nu + h * k3, force)
+            nu = nu + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return out
+
+
+def _fit_percent(measured: np.ndarray, model: np.ndarray) -> float:
+    """MATLAB's NRMSE fit, percent: ``100 (1 - |y - yhat| / |y - mean y|)``."""
+    spread = np.linalg.norm(measured - measured.mean(axis=0))
+    return float(100 * (1 - np.linalg.norm(measured - model) / spread)) if spread > 0 else float("nan")
+
+
+@dataclass(frozen=True)
+class Identification:
+    """What :func:`identify` found.
+
+    ``robot``: the identified robot (the nominal's geometry); ``values`` its nine shared
+    parameters; ``intervals`` the 95 % half-widths of those estimated (None for one held);
+    ``held`` the parameters held and why; ``theta``/``covariance`` the estimates of
+    :data:`UNKNOWNS` and their covariance; ``friction`` the Coulomb torque (N m) and
+    rolling-resistance coefficient with half-widths; ``matrices`` the diagonals of M(0)
+    and D(0) with half-widths; ``holdout`` the scores on the held-out end;
+    ``split_held`` whether p0/p2 was held because the accelerations do not split M(0)
+    between m and the rotors (the layout's ``J^T J`` is diagonal with equal x and y);
+    ``identifiability`` the structural statement; ``log_sha256``, ``samples``,
+    ``filter_bandwidth`` (rad/s) describe the fit.
+    """
+
+    robot: RobotSpec
+    nominal: RobotSpec
+    values: dict[str, float]
+    intervals: dict[str, float | None]
+    held: dict[str, str]
+    theta: np.ndarray
+    covariance: np.ndarray
+    friction: dict[str, tuple[float, float]]
+    matrices: dict[str, list[tuple[float, float]]]
+    holdout: dict[str, Any]
+    split_held: bool
+    identifiability: Identifiability
+    log_sha256: str
+    samples: dict[str, int]
+    filter_bandwidth: float
+    pose_given: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        """A JSON-ready record of everything above."""
+        return {
+            "robot": self.robot.as_dict(),
+            "intervals_95": self.intervals,
+            "held": self.held,
+            "combinations": {name: {"value": float(v), "half_width_95": float(Z95 * math.sqrt(c))}
+                             for name, v, c in zip(UNKNOWNS, self.theta, np.diag(self.covariance))},
+            "friction": {k: {"value": v, "half_width_95": w} for k, (v, w) in self.friction.items()},
+            "held_smoothing": dict(HELD_SMOOTHING),
+            "M0_diagonal": [{"value": v, "half_width_95": w} for v, w in self.matrices["M0"]],
+            "D0_diagonal": [{"value": v, "half_width_95": w} for v, w in self.matrices["D0"]],
+            "holdout": self.holdout,
+            "r_over_n_held": self.values["r"] / self.values["n"],
+            "p0_split_held": self.split_held,
+            "identifiability": self.identifiability.as_dict(),
+            "log_sha256": self.log_sha256,
+            "samples": self.samples,
+            "filter_bandwidth": self.filter_bandwidth,
+            "external_pose": "given, not used by this fit" if self.pose_given else "not given",
+            "method": "equation error on state-variable-filtered derivatives, weighted linear least squares",
+        }
+
+    def robot_toml(self) -> str:
+        """The identified robot file: every verb accepts it; comments give each value's
+        95 % interval, the log's digest, what was held and why, and the identifiability."""
+        from omr_codegen import __version__
+
+        lines = [f"# Identified by omr-codegen {__version__} identify from a log of u and phi (issue 21).",
+                 f"# log sha256: {self.log_sha256}",
+                 f"# nominal robot sha256: {self.nominal.digest()}",
+                 f"# fit: equation error on filtered derivatives (w_f = {self.filter_bandwidth:.4g} rad/s), "
+                 f"{self.samples['fit']} samples fitted, the last {self.samples['holdout']} held out",
+                 f"# hold-out: motor-speed fit {self.holdout['speed_fit_percent']:.1f} % (simulated from the "
+                 f"voltages), equation-error fit {self.holdout['equation_fit_percent']:.1f} %"]
+        lines += [f"# {line}" for line in self.identifiability.lines()]
+        lines.append("")
+        if self.robot.wheels is not None:
+            lines.append("schema = 2")
+        units = {f.name: f.metadata["unit"] for f in __import__("dataclasses").fields(RobotSpec)}
+        for name in RobotSpec.names():
+            if name == "L_0":
+                if self.robot.L_0 is not None:
+                    lines.append(f"L_0 = {_number(self.robot.L_0)}  # {units['L_0']}, geometry: the nominal's")
+                continue
+            value = self.values[name]
+            if name in self.held:
+                note = f"held: {self.held[name]}"
+            else:
+                width = self.intervals[name]
+                note = f"95 % interval {_number(value - width)} .. {_number(value + width)}"
+            lines.append(f"{name} = {_number(value)}  # {units[name]}, {note}")
+        (tau, tau_w), (c, c_w) = self.friction["tau_coulomb"], self.friction["c_roll"]
+        lines += ["",
+                  "# Not robot-file keys (a scenario's [plant] table takes them), estimated beside eq. 1:",
+                  f"#   tau_coulomb = {tau:.4g} +- {tau_w:.2g} N m, c_roll = {c:.4g} +- {c_w:.2g} "
+                  f"(omega_coulomb = {HELD_SMOOTHING['omega_coulomb']:g} rad/s and v_roll = "
+                  f"{HELD_SMOOTHING['v_roll']:g} m/s held: they only smooth the sign)"]
+        for name, mat in (("M(0)", "M0"), ("D(0)", "D0")):
+            entries = ", ".join(f"{v:.5g} +- {w:.2g}" for v, w in self.matrices[mat])
+            lines.append(f"#   diagonal of {name}: {entries}")
+        if self.robot.wheels is not None:
+            for w in self.robot.wheels:
+                lines += ["", "[[wheel]]"]
+                for key, text in w.as_dict().items():
+                    lines.append(f"{key} = {_exact_decimal(text)}")
+        return "\n".join(lines) + "\n"
+
+
+def _number(value: float) -> str:
+    """A float as the robot file writes it: seven significant digits, always a float."""
+    text = f"{value:.7g}"
+    return text if any(ch in text for ch in ".en") else text + ".0"
+
+
+def _exact_decimal(text: str) -> str:
+    """An exact rational (``"24/125"``, from a decimal in the nominal file) as the decimal
+    it was written as."""
+    from decimal import Decimal, localcontext
+    from fractions import Fraction
+
+    f = Fraction(text)
+    with localcontext() as ctx:
+        ctx.prec = 80
+        d = Decimal(f.numerator) / Decimal(f.denominator)
+    out = format(d.normalize(), "f")
+    return out if "." in out else out + ".0"
+
+
+def _physical(theta: np.ndarray, nominal: RobotSpec, fixes: Mapping[str, float], G: np.ndarray,
+              split_held: bool) -> tuple[dict[str, float], dict[str, str]]:
+    """The nine parameters from the four combinations (``theta[:4]``), the
+    unidentifiable ones at ``fixes`` or their nominal values. ``G`` is ``J(0)^T J(0)``
+    (``M(0) = diag(m, m, I_v)/p2 + (p0/p2) G``); with ``split_held`` the fit held p0/p2,
+    so only ``M(0)`` itself is taken from ``theta`` and I_0 stays held. Returns
+    ``(values, held)``: ``held`` maps each parameter not estimated to why. Raises
+    :class:`ConfigError` for fixes that over-determine the scale or a solution that is
+    not positive."""
+    v = {k: float(getattr(nominal, k)) for k in RobotSpec.shared_names()}
+    v.update(fixes)
+    held: dict[str, str] = {}
+    th_m, th_I, th_0, th_1 = (float(x) for x in theta[:4])
+    M_xx, M_tt = th_m + G[0, 0] * th_0, th_I + G[2, 2] * th_0
+    s = v["r"] / v["n"]
+    why = lambda k, text: "--fix" if k in fixes else text  # noqa: E731
+    for k in ("r", "n"):
+        held[k] = why(k, "nominal (r against n is invisible, and r/n is not identifiable from u and phi)")
+    scale = [k for k in ("m", "I_v", "I_0") if k in fixes and not (split_held and k == "I_0")]
+    drive = [k for k in ("k_t", "R_a") if k in fixes]
+    if len(scale) > 1 or (scale and len(drive) == 2):
+        raise ConfigError("--fix", ", ".join(scale + drive), "at most one of m, I_v, I_0 (or both k_t and R_a, "
+                          "not with them): the log fixes their ratios, so more over-determine the scale p2")
+    p0 = v["I_0"] / s**2
+    if len(drive) == 2:
+        p2 = v["k_t"] / (s * v["R_a"])
+        held["k_t"] = held["R_a"] = "--fix"
+    else:
+        # the scale p2 from the mass (nominal unless fixed: a robot can be weighed) or the
+        # one inertia fixed; the drive's R_a (or k_t, when R_a is fixed) takes it
+        k = scale[0] if scale else "m"
+        if split_held:
+            p2 = (v[k] + (G[0, 0] if k == "m" else G[2, 2]) * p0) / (M_xx if k == "m" else M_tt)
+        else:
+            p2 = v[k] / {"m": th_m, "I_v": th_I, "I_0": th_0 * s**2}[k]
+        held[k] = why(k, "nominal (a common scale of the masses against k_t/R_a is invisible: the mass sets it; "
+                         "weigh the robot and pass --fix m=...)")
+        solved = "R_a" if "R_a" not in fixes else "k_t"
+        other = "k_t" if solved == "R_a" else "R_a"
+        if solved == "R_a":
+            v["R_a"] = v["k_t"] / (s * p2)
+        else:
+            v["k_t"] = p2 * s * v["R_a"]
+        held[other] = why(other, "nominal (k_t against R_a is invisible)")
+    if split_held:
+        th_0 = p0 / p2
+        th_m, th_I = M_xx - G[0, 0] * th_0, M_tt - G[2, 2] * th_0
+        held["I_0"] = why("I_0", "nominal (the accelerations give M(0) only: m against the rotors' p0 rests on the "
+                                 "Coriolis term, about 1 % of D, which equation error on filtered signals does "
+                                 "not resolve without bias)")
+    for k, th, factor in (("m", th_m, 1.0), ("I_v", th_I, 1.0), ("I_0", th_0, s**2)):
+        if k not in held:
+            v[k] = th * p2 * factor
+    damping = th_1 * p2 * s**2  # b_0 + k_t k_b / R_a
+    emf = v["k_t"] / v["R_a"]
+    if "b_0" in fixes or ("k_b" not in fixes and damping - emf * v["k_b"] <= 0):
+        if "k_b" in fixes:
+            raise ConfigError("--fix", "b_0 and k_b", "at most one of them: the log gives b_0 + k_t k_b/R_a")
+        v["k_b"] = (damping - v["b_0"]) / emf
+        held["b_0"] = why("b_0", "nominal (b_0 against k_b is invisible, and b_0 solved from the damping would "
+                                 "not be positive)")
+    else:
+        v["b_0"] = damping - emf * v["k_b"]
+        held["k_b"] = why("k_b", "nominal (b_0 against k_b is invisible)")
+    for k, value in v.items():
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(k, value, "a positive value from the identified combinations (the log's damping or "
+                              "inertia is not positive, or a --fix contradicts it)")
+    return v, held
+
+
+def _weighted_fit(Phi: np.ndarray, y: np.ndarray, lags: int, where: str) -> tuple[np.ndarray, np.ndarray,
+                                                                                 np.ndarray, np.ndarray]:
+    """``y = Phi theta`` by least squares in two passes (ordinary, then each channel
+    weighted by its residual's spread), columns scaled to unit norm. Returns
+    ``(theta, covariance, weighted design, weighted residual)``; the covariance is
+    Gauss-Newton's with a Newey-West sandwich of ``lags``. Raises :class:`ConfigError`
+    when the design is rank-deficient (the log does not excite every unknown)."""
+    scale = np.linalg.norm(Phi, axis=0)
+    if np.any(scale == 0):
+        raise ConfigError("log", "a regressor that is zero throughout", "motion in every channel", where)
+    theta, *_ = np.linalg.lstsq(Phi / scale, y, rcond=None)
+    e = y - (Phi / scale) @ theta
+    sigma = e.reshape(-1, 3).std(axis=0)
+    sigma[sigma == 0] = 1.0
+    w = np.tile(1 / sigma, len(e) // 3)
+    A = Phi / scale * w[:, None]
+    sv = np.linalg.svd(A, compute_uv=False)
+    if sv[-1] <= 1e-10 * sv[0]:
+        raise ConfigError("log", f"condition number {sv[0] / max(sv[-1], 1e-300):.3g}", "a log that excites every "
+                          "combination (the regression is rank-deficient: move in x, y and theta)", where)
+    theta_s, *_ = np.linalg.lstsq(A, y * w, rcond=None)
+    e_w = y * w - A @ theta_s
+    H_inv = np.linalg.inv(A.T @ A)
+    cov_s = H_inv @ _hac(A, e_w, lags) @ H_inv
+    return theta_s / scale, cov_s / np.outer(scale, scale), A, e_w
+
+
+def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float] | None = None) -> Identification:
+    """Identify ``nominal``'s robot (its geometry known) from ``log``.
+
+    ``model`` is eq. 1 derived for its layout (derived when None); ``fixes`` pins
+    parameters the user has measured. Returns an :class:`Identification`. Raises
+    :class:`ConfigError` when the log does not determine the combinations (a rank-
+    deficient regression) or the mapping back fails (:func:`_physical`).
+    """
+    from omr_codegen.model import derive
+
+    fixes = dict(fixes or {})
+    model = derive(nominal) if model is None else model
+    if model.wheel_count != log.u.shape[1]:
+        raise ConfigError("log", f"{log.u.shape[1]} motors", f"{model.wheel_count} motors (the nominal robot's)",
+                          log.where)
+    ident = structural_identifiability(model, nominal)
+    s = fixes.get("r", nominal.r) / fixes.get("n", nominal.n)
+    geo = _geometry(model, nominal, s)
+    G = geo.dM[2]
+    T_s = log.T_s
+    w_f = FILTER_FRACTION * math.pi / T_s
+    foh, zoh = _filter_bank(w_f, T_s)
+    phi_f = _apply(foh, log.phi, relative=True)
+    u_f = _apply(zoh, log.u)
+    settle = int(math.ceil(20 / (w_f * T_s)))
+    n = len(log.t)
+    split = settle + int((n - settle) * (1 - HOLDOUT))
+    rows = lambda a, b: slice(3 * a, 3 * b)  # noqa: E731
+    reg = _regression(geo, phi_f[:, 1, :], phi_f[:, 2, :], u_f[:, 0, :])
+    Phi, y = reg.Phi[rows(settle, split)], reg.y[rows(settle, split)]
+    lags = int(math.ceil(12 / (w_f * T_s)))
+    theta, cov, A, e_w = _weighted_fit(Phi, y, lags, log.where)
+    # The accelerations see M(0) = diag(m, m, I_v)/p2 + (p0/p2) G: when G lies in the span
+    # of diag(1, 1, 0) and diag(0, 0, 1) (the paper's layout), only the Coriolis term
+    # splits m from p0, so p0/p2 is held.
+    basis = np.stack([geo.dM[0].ravel(), geo.dM[1].ravel(), G.ravel()])
+    split_held = bool(np.linalg.matrix_rank(basis, tol=1e-9 * np.abs(basis).max()) < 3)
+    if split_held:
+        # hold p0/p2 at the held parameters' value (any value: M(0) comes out the same)
+        v = {k: float(getattr(nominal, k)) for k in RobotSpec.shared_names()} | fixes
+        th_0 = v["n"] ** 2 * v["I_0"] / v["r"] ** 2 / (v["n"] * v["k_t"] / (v["r"] * v["R_a"]))
+        keep = [0, 1, 3, 4, 5]
+        sub, sub_cov, A, e_w = _weighted_fit(Phi[:, keep], y - th_0 * Phi[:, 2], lags, log.where)
+        theta = np.insert(sub, 2, th_0)
+        cov = np.zeros((6, 6))
+        cov[np.ix_(keep, keep)] = sub_cov
+    # hold-out: the equation error, and the identified model simulated from the voltages
+    Phi_h, y_h = reg.Phi[rows(split, n)], reg.y[rows(split, n)]
+    eq_fit = _fit_percent(y_h.reshape(-1, 3), (Phi_h @ theta).reshape(-1, 3))
+    speeds = _speeds(log.phi, T_s)
+    simulated = _simulate_speeds(geo, theta, log.u[split:], geo.K @ speeds[split], T_s)
+    speed_fit = _fit_percent(speeds[split:], simulated)
+    # back to the physical parameters, intervals by the delta method
+    values, held = _physical(theta, nominal, fixes, G, split_held)
+    names = RobotSpec.shared_names()
+    jac = np.zeros((len(names), len(theta)))
+    for j in range(4):
+        step = 1e-6 * abs(theta[j])
+        for sign in (1, -1):
+            t2 = theta.copy()
+            t2[j] += sign * step
+            v2, _ = _physical(t2, nominal, fixes, G, split_held)
+            jac[:, j] += sign * np.array([v2[k] for k in names]) / (2 * step)
+    cov_phys = jac @ cov @ jac.T
+    intervals = {k: (None if k in held else float(Z95 * math.sqrt(max(cov_phys[i, i], 0.0))))
+                 for i, k in enumerate(names)}
+    p2 = values["n"] * values["k_t"] / (values["r"] * values["R_a"])
+    friction = {"tau_coulomb": (float(theta[4] * p2), float(Z95 * math.sqrt(cov[4, 4]) * p2)),
+                "c_roll": (float(theta[5] * p2 / values["m"]), float(Z95 * math.sqrt(cov[5, 5]) * p2 / values["m"]))}
+    # the diagonals of M(0) and D(0), linear in the combinations
+    matrices: dict[str, list[tuple[float, float]]] = {"M0": [], "D0": []}
+    for i in range(3):
+        unit = np.eye(3)[i]
+        gm = np.array([dM[i, i] for dM in geo.dM] + [0.0, 0.0])
+        gd = np.zeros(len(theta))
+        gd[3] = float(np.asarray(geo.dCD[3](unit), dtype=float)[i])
+        for key, g in (("M0", gm), ("D0", gd)):
+            matrices[key].append((float(g @ theta), float(Z95 * math.sqrt(max(g @ cov @ g, 0.0)))))
+    robot = RobotSpec(**{k: values[k] for k in names}, L_0=nominal.L_0, wheels=nominal.wheels)
+    return Identification(
+        robot=robot, nominal=nominal, values=values, intervals=intervals, held=held, theta=theta,
+        covariance=cov, friction=friction, matrices=matrices,
+        holdout={"speed_fit_percent": speed_fit, "equation_fit_percent": eq_fit,
+                 "seconds": float(log.t[-1] - log.t[split])},
+        split_held=split_held, identifiability=ident, log_sha256=log.sha256,
+        samples={"total": n, "settle": settle, "fit": split - settle, "holdout": n - split},
+        filter_bandwidth=float(w_f), pose_given=log.pose is not None)
