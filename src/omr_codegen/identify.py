@@ -424,15 +424,22 @@ def parse_fixes(items: Sequence[str]) -> dict[str, float]:
 class _Geometry:
     """The numbers the fit uses: ``W0`` (N x 3, motor speeds per body twist), its
     least-squares inverse ``K``, ``B0`` (3 x N), the contact Jacobians ``J0_i`` (2 x 3),
-    the matrices ``dM[k]`` (3 x 3) and the functions ``dCD[k](nu)`` (3-vectors: the
-    part of ``(C + D) nu`` per unit of combination k)."""
+    the matrices ``dM[k]`` (3 x 3), and ``lin[k]`` (3 x 3) and ``quad[k]`` (3 x 3 x 3) with
+    ``(C + D) nu`` per unit of combination k equal to ``lin[k] nu + quad[k](nu, nu)``."""
 
     W0: np.ndarray
     K: np.ndarray
     B0: np.ndarray
     J0: tuple[np.ndarray, ...]
     dM: tuple[np.ndarray, ...]
-    dCD: tuple[Any, ...]
+    lin: np.ndarray
+    quad: np.ndarray
+
+    def cd(self, theta: np.ndarray, nu: np.ndarray) -> np.ndarray:
+        """``(C + D) nu`` (n x 3) at the twists ``nu`` (n x 3) for the first four of ``theta``."""
+        L = np.tensordot(theta[:4], self.lin, axes=1)
+        Qd = np.tensordot(theta[:4], self.quad, axes=1)
+        return nu @ L.T + np.einsum("ijk,nj,nk->ni", Qd, nu, nu)
 
 
 def _geometry(model, robot: RobotSpec, s: float) -> _Geometry:
@@ -452,34 +459,47 @@ def _geometry(model, robot: RobotSpec, s: float) -> _Geometry:
     Mth = M0.applyfunc(_in_combinations).xreplace(geometry).xreplace({S_RN: s})
     CDth = (CD0 * sp.Matrix(NU)).applyfunc(_in_combinations).xreplace(geometry).xreplace({S_RN: s})
     dM = tuple(np.array(sp.N(Mth.diff(th)).tolist(), dtype=float) for th in THETA)
-    dCD = tuple(sp.lambdify([NU], list(CDth.diff(th)), "numpy") for th in THETA)
-    return _Geometry(W0=W0n, K=K, B0=B0n, J0=J0, dM=dM, dCD=dCD)
+    zero = dict.fromkeys(NU, 0)
+    lin = np.array([[[float(sp.N(CDth[i].diff(th).diff(a).xreplace(zero))) for a in NU] for i in range(3)]
+                    for th in THETA])
+    quad = np.array([[[[float(sp.N(CDth[i].diff(th).diff(a).diff(b))) / 2 for b in NU] for a in NU]
+                      for i in range(3)] for th in THETA])
+    return _Geometry(W0=W0n, K=K, B0=B0n, J0=J0, dM=dM, lin=lin, quad=quad)
 
 
-def _filter_bank(w_f: float, T_s: float) -> tuple[Any, Any]:
-    """The state-variable filter ``F(s) = w_f^3/(s + w_f)^3`` with outputs ``(F, sF, s^2 F)``,
-    discretised exactly at ``T_s``: for a sampled signal (first-order hold) and for a
-    held one (zero-order hold). Returns two ``scipy.signal`` discrete state spaces."""
-    from scipy.signal import cont2discrete
+def _filter_bank(w_f: float, T_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The state-variable filter ``F(s) = w_f^3/(s + w_f)^3``, its state the filtered
+    signal and its first two derivatives, discretised exactly at ``T_s``: returns
+    ``(Phi, G1, G2, G0)`` with ``x[k+1] = Phi x[k] + G1 v[k] + G2 (v[k+1] - v[k]) / T_s``
+    for a signal linear between samples (first-order hold: the sampled angles) and
+    ``x[k+1] = Phi x[k] + G0 v[k]`` for one held between them (zero-order hold: the
+    voltages; ``G0 = G1``)."""
+    from scipy.linalg import expm
 
     A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-w_f**3, -3 * w_f**2, -3 * w_f]])
-    B = np.array([[0.0], [0.0], [w_f**3]])
-    C, D = np.eye(3), np.zeros((3, 1))
-    return cont2discrete((A, B, C, D), T_s, method="foh"), cont2discrete((A, B, C, D), T_s, method="zoh")
+    B = np.array([0.0, 0.0, w_f**3])
+    big = np.zeros((5, 5))
+    big[:3, :3], big[:3, 3], big[3, 4] = A, B, 1.0
+    E = expm(big * T_s)
+    return E[:3, :3], E[:3, 3], E[:3, 4], E[:3, 3]
 
 
-def _apply(system: Any, x: np.ndarray, relative: bool = False) -> np.ndarray:
-    """``system`` (a discrete state space of one input) on each column of ``x`` (n, k),
-    less its first row when ``relative`` (an angle: only its derivatives are used, and
-    from its start value the filter starts at rest): returns (n, 3, k), the filtered
-    signal and its first two derivatives, from rest."""
-    from scipy.signal import dlsim
-
-    Ad, Bd, Cd, Dd, dt = system
-    out = np.empty((x.shape[0], 3, x.shape[1]))
-    for j in range(x.shape[1]):
-        _, y, _ = dlsim((Ad, Bd, Cd, Dd, dt), x[:, j] - (x[0, j] if relative else 0.0))
-        out[:, :, j] = y
+def _apply(bank: tuple[np.ndarray, ...], x: np.ndarray, hold: str, T_s: float) -> np.ndarray:
+    """The filter (:func:`_filter_bank`) on each column of ``x`` (n, k), from rest, with
+    ``hold`` "foh" (an angle: less its first row, since only its derivatives are used
+    and from its start value the filter starts at rest) or "zoh" (a held voltage).
+    Returns (n, 3, k): the filtered signal and its first two derivatives."""
+    Phi, G1, G2, G0 = bank
+    v = x - x[0] if hold == "foh" else x
+    out = np.zeros((x.shape[0], 3, x.shape[1]))
+    state = np.zeros((3, x.shape[1]))
+    if hold == "foh":
+        drive = G1[:, None, None] * v[None, :-1] + G2[:, None, None] * (np.diff(v, axis=0)[None] / T_s)
+    else:
+        drive = G0[:, None, None] * v[None, :-1]
+    for k in range(x.shape[0] - 1):
+        state = Phi @ state + drive[:, k]
+        out[k + 1] = state
     return out
 
 
@@ -499,9 +519,8 @@ def _regression(geo: _Geometry, dphi: np.ndarray, ddphi: np.ndarray, u: np.ndarr
     a = nudot + nu[:, 2:3] * np.stack([-nu[:, 1], nu[:, 0], np.zeros(len(nu))], axis=1)
     n = len(nu)
     cols = []
-    for dM, dCD in zip(geo.dM, geo.dCD):
-        cd = np.array([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in dCD(nu.T)]).T
-        cols.append(a @ dM.T + cd)
+    for k, dM in enumerate(geo.dM):
+        cols.append(a @ dM.T + nu @ geo.lin[k].T + np.einsum("ijk,nj,nk->ni", geo.quad[k], nu, nu))
     speed = nu @ geo.W0.T
     smooth = speed / np.sqrt(speed**2 + HELD_SMOOTHING["omega_coulomb"] ** 2)
     cols.append(smooth @ geo.W0)  # W0^T sigma(W0 nu): the Coulomb torques' generalized force, sign flipped
@@ -540,9 +559,20 @@ def _simulate_speeds(geo: _Geometry, theta: np.ndarray, u: np.ndarray, nu0: np.n
     M = sum(t * dM for t, dM in zip(theta, geo.dM))
     Minv = np.linalg.inv(M)
 
+    tau_c, c_roll = theta[4], theta[5]
+    weight = GRAVITY / len(geo.J0)
+    L = np.tensordot(theta[:4], geo.lin, axes=1)
+    Qd = np.tensordot(theta[:4], geo.quad, axes=1)
+    w_c2, v_r2 = HELD_SMOOTHING["omega_coulomb"] ** 2, HELD_SMOOTHING["v_roll"] ** 2
+
     def rate(nu: np.ndarray, force: np.ndarray) -> np.ndarray:
-        reg = _regression(geo, (nu @ geo.W0.T)[None, :], np.zeros((1, geo.W0.shape[0])), np.zeros((1, geo.W0.shape[0])))
-        rest = reg.Phi @ theta  # (C + D) nu - friction, with zero acceleration
+        speed = geo.W0 @ nu
+        coulomb = geo.W0.T @ (speed / np.sqrt(speed**2 + w_c2))
+        rolling = np.zeros(3)
+        for J in geo.J0:
+            v = J @ nu
+            rolling += J.T @ (v / math.sqrt(v @ v + v_r2))
+        rest = L @ nu + (Qd @ nu) @ nu + tau_c * coulomb + c_roll * weight * rolling
         centrifugal = nu[2] * np.array([-nu[1], nu[0], 0.0])
         return Minv @ (force - rest) - centrifugal
 
@@ -808,9 +838,9 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
     G = geo.dM[2]
     T_s = log.T_s
     w_f = FILTER_FRACTION * math.pi / T_s
-    foh, zoh = _filter_bank(w_f, T_s)
-    phi_f = _apply(foh, log.phi, relative=True)
-    u_f = _apply(zoh, log.u)
+    bank = _filter_bank(w_f, T_s)
+    phi_f = _apply(bank, log.phi, "foh", T_s)
+    u_f = _apply(bank, log.u, "zoh", T_s)
     settle = int(math.ceil(20 / (w_f * T_s)))
     n = len(log.t)
     split = settle + int((n - settle) * (1 - HOLDOUT))
@@ -862,7 +892,7 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
         unit = np.eye(3)[i]
         gm = np.array([dM[i, i] for dM in geo.dM] + [0.0, 0.0])
         gd = np.zeros(len(theta))
-        gd[3] = float(np.asarray(geo.dCD[3](unit), dtype=float)[i])
+        gd[3] = float((geo.lin[3] @ unit)[i])
         for key, g in (("M0", gm), ("D0", gd)):
             matrices[key].append((float(g @ theta), float(Z95 * math.sqrt(max(g @ cov @ g, 0.0)))))
     robot = RobotSpec(**{k: values[k] for k in names}, L_0=nominal.L_0, wheels=nominal.wheels)
