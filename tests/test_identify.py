@@ -1,0 +1,271 @@
+"""identify (issue 21): the structural statement, the refusals of a bad log, and the
+fit against a log the plant FMU made from a robot that is not the nominal one."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from omr_codegen.errors import ConfigError
+from omr_codegen.identify import (COMBINATIONS, MIN_SAMPLES, identify, parse_fixes, read_log,
+                                  structural_identifiability)
+from omr_codegen.model import Q, derive, substitutions
+from omr_codegen.spec import load_robot
+
+U_MAX = 24.0
+T_S = 0.01
+
+
+def multisine(n: int, count: int, amplitude: float, seed: int = 1, band=(0.1, 4.0)) -> np.ndarray:
+    """Voltages (n x count) at T_S: each motor a sum of sines at its own frequencies of a
+    0.1-Hz grid over ``band`` (interleaved, so the channels are uncorrelated), random
+    phases, scaled to peak at ``amplitude``."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * T_S
+    grid = np.arange(band[0], band[1], 0.1)
+    u = np.zeros((n, count))
+    for i in range(count):
+        freqs = grid[i::count]
+        phases = rng.uniform(0, 2 * np.pi, len(freqs))
+        u[:, i] = np.sin(2 * np.pi * freqs[None, :] * t[:, None] + phases).sum(axis=1)
+        u[:, i] *= amplitude / np.abs(u[:, i]).max()
+    return u
+
+
+def write_log(path, t, u, phi, pose=None, header=None) -> None:
+    count = u.shape[1]
+    names = header or ["t", *(f"u{i}" for i in range(1, count + 1)), *(f"phi{i}" for i in range(1, count + 1))]
+    cols = [t[:, None], u, phi] + ([pose] if pose is not None else [])
+    if pose is not None and header is None:
+        names += ["x", "y", "theta"]
+    data = np.hstack(cols)
+    lines = [",".join(names)] + [",".join(repr(float(v)) for v in row) for row in data]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def synthetic(n: int = 1000, count: int = 3):
+    """A log that read_log accepts (not physically consistent: for the refusals)."""
+    t = np.arange(n) * T_S
+    u = multisine(n, count, 0.5 * U_MAX)
+    phi = np.cumsum(u, axis=0) * T_S * 10
+    return t, u, phi
+
+
+# --------------------------------------------------------------------------- #
+# Structural identifiability
+# --------------------------------------------------------------------------- #
+
+
+def test_the_paper_layout_determines_four_combinations_and_names_what_it_cannot(model):
+    robot = load_robot()
+    ident = structural_identifiability(model, robot)
+    assert ident.rank == 4
+    assert ident.rank_rn_known == 4
+    assert not ident.rn_identifiable
+    assert ident.identifiable() == list(COMBINATIONS[:4])
+    names = [name for name, _ in ident.invisible]
+    assert names[:4] == ["k_t against R_a", "b_0 against k_b", "r against n",
+                         "a common scale of (m, I_v, I_0, b_0) against k_t/R_a"]
+    assert len(names) == 9 - ident.rank
+    # the body-frame equations hold only the combinations
+    physical = {sp.Symbol(k, positive=True) for k in ("m", "I_v", "I_0", "b_0", "k_t", "k_b", "R_a", "n", "r")}
+    assert not set().union(*(e.free_symbols for e in ident.equations)) & physical
+
+
+def test_without_the_coriolis_term_the_split_of_m_and_p0_is_lost(model):
+    """The naive derivation (C = 0, docs/paper-decisions.md section 1) keeps the frame's
+    own centrifugal term, which carries M(0) whole: m and p0 no longer separate."""
+    robot = load_robot()
+    broken = dataclasses.replace(model, C=sp.zeros(3, 3))
+    ident = structural_identifiability(broken, robot)
+    assert ident.rank_rn_known == 3
+    assert "m/p2" not in ident.identifiable()
+
+
+# --------------------------------------------------------------------------- #
+# The log's refusals
+# --------------------------------------------------------------------------- #
+
+
+def test_a_good_synthetic_log_reads(tmp_path):
+    t, u, phi = synthetic()
+    path = tmp_path / "log.csv"
+    write_log(path, t, u, phi)
+    log = read_log(path, 3, U_MAX)
+    assert log.u.shape == (1000, 3) and log.pose is None
+    assert math.isclose(log.T_s, T_S)
+    assert len(log.sha256) == 64
+
+
+@pytest.mark.parametrize("case, field, expected", [
+    ("missing", "column phi3", "the columns"),
+    ("unknown", "column speed", "one of"),
+    ("pose_part", "column theta", "x, y and theta together"),
+    ("non_monotone", "t at row", "times must increase"),
+    ("uneven", "t at row", "a constant sample step"),
+    ("nan", "u2 at row", "a finite number"),
+    ("text", "phi1 at row", "a finite number"),
+    ("short", "log", "too short"),
+    ("saturated", "u1 at row", "saturated"),
+    ("unexcited", "u3", "never excited"),
+    ("still", "phi2", "never turns"),
+])
+def test_a_log_that_cannot_determine_the_model_is_refused_in_one_line(tmp_path, case, field, expected):
+    t, u, phi = synthetic()
+    path = tmp_path / "log.csv"
+    header = None
+    if case == "missing":
+        header = ["t", "u1", "u2", "u3", "phi1", "phi2", "speed"]
+        write_log(path, t, u, phi, header=header)
+        field = "column phi3"
+    elif case == "unknown":
+        write_log(path, t, u, phi, pose=np.zeros((len(t), 1)),
+                  header=["t", "u1", "u2", "u3", "phi1", "phi2", "phi3", "speed"])
+    elif case == "pose_part":
+        write_log(path, t, u, phi, pose=np.zeros((len(t), 2)),
+                  header=["t", "u1", "u2", "u3", "phi1", "phi2", "phi3", "x", "y"])
+    else:
+        if case == "non_monotone":
+            t[500] = t[498]
+        elif case == "uneven":
+            t[500:] += 0.5 * T_S
+        elif case == "nan":
+            u[10, 1] = np.nan
+        elif case == "short":
+            t, u, phi = t[:MIN_SAMPLES - 1], u[:MIN_SAMPLES - 1], phi[:MIN_SAMPLES - 1]
+        elif case == "saturated":
+            u[700, 0] = U_MAX * 1.01
+        elif case == "unexcited":
+            u[:, 2] = 1.0
+        elif case == "still":
+            phi[:, 1] = 0.25
+        write_log(path, t, u, phi)
+        if case == "text":
+            lines = path.read_text().splitlines()
+            cells = lines[5].split(",")
+            cells[4] = "oops"
+            lines[5] = ",".join(cells)
+            path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ConfigError) as err:
+        read_log(path, 3, U_MAX)
+    line = err.value.line()
+    assert "\n" not in line
+    assert line.startswith(str(path)) and field in line and expected in line
+
+
+def test_the_cli_refuses_a_bad_log_with_exit_2_and_writes_nothing(cli, tmp_path):
+    t, u, phi = synthetic()
+    u[3, 0] = math.inf
+    path = tmp_path / "log.csv"
+    write_log(path, t, u, phi)
+    out = tmp_path / "out"
+    res = cli("identify", "--robot", str(load_robot_path()), "--log", str(path), "--out", str(out))
+    assert res.code == 2
+    assert res.err.count("\n") == 1 and "u1 at row 5" in res.err and "Traceback" not in res.err
+    assert not out.exists()
+
+
+def test_fixes_are_checked():
+    assert parse_fixes(["m=36.5", "R_a=0.7"]) == {"m": 36.5, "R_a": 0.7}
+    for bad, field in (("m", "--fix"), ("L_0=0.2", "--fix"), ("m=-1", "--fix m"), ("m=nan", "--fix m")):
+        with pytest.raises(ConfigError) as err:
+            parse_fixes([bad])
+        assert err.value.field == field
+
+
+def load_robot_path():
+    from importlib import resources
+
+    return resources.files("omr_codegen.data").joinpath("robot.toml")
+
+
+# --------------------------------------------------------------------------- #
+# Validation against the plant FMU
+# --------------------------------------------------------------------------- #
+
+
+def plant_log(plant_fmu, robot, true_changes: dict, seconds: float = 60.0, counts: int = 1024, seed: int = 1):
+    """A log the plant FMU makes (native master, open loop) from ``robot`` changed by
+    ``true_changes``: a multisine within u_max, encoders of ``counts`` per motor turn,
+    Coulomb friction and rolling resistance on (the shipped circle scenario's values)."""
+    from omr_codegen.lower import plant_start_values
+    from omr_codegen.native_master import NativeSlave, replay
+
+    n = int(round(seconds / T_S))
+    u = multisine(n, robot.wheel_count, 0.8 * U_MAX, seed=seed)
+    params = plant_start_values(robot)
+    params.update(true_changes)
+    params.update(tau_coulomb=0.003, omega_coulomb=1.0, c_roll=0.02, v_roll=1e-3)
+    motors = [f"phi{i}" for i in range(1, robot.wheel_count + 1)]
+    with NativeSlave(plant_fmu) as plant:
+        y = replay(plant, u, T_S, motors, params)
+    phi = np.floor(y[:-1] / (2 * np.pi) * counts) * (2 * np.pi / counts)
+    return np.arange(n) * T_S, u, phi
+
+
+def diagonals(model, robot):
+    s = substitutions(robot)
+    M, D = model.M.subs(Q[2], 0).subs(s), model.D.subs(Q[2], 0).subs(s)
+    return np.array([float(M[i, i]) for i in range(3)]), np.array([float(D[i, i]) for i in range(3)])
+
+
+@pytest.mark.slow
+def test_identify_recovers_M0_and_D0_of_a_robot_that_is_not_the_nominal(default_fmus, model, cli, tmp_path):
+    """m +15 %, b_0 x1.5, R_a +25 %; 1024-count encoders, Coulomb friction and rolling
+    resistance on: each diagonal entry of M(0) and D(0) of the robot file `identify`
+    writes is within 5 % of the true robot's (the nominal's are 8-21 % off)."""
+    nominal = load_robot()
+    changes = {"m": nominal.m * 1.15, "b_0": nominal.b_0 * 1.5, "R_a": nominal.R_a * 1.25}
+    true = dataclasses.replace(nominal, **changes)
+    t, u, phi = plant_log(default_fmus["omr_plant"], nominal, changes)
+    path = tmp_path / "log.csv"
+    write_log(path, t, u, phi)
+    out = tmp_path / "identified"
+    res = cli("identify", "--robot", str(load_robot_path()), "--log", str(path), "--out", str(out))
+    assert res.code == 0, res.err
+    identified = load_robot(out / "robot.toml")
+    text = (out / "robot.toml").read_text()
+    import hashlib
+
+    assert hashlib.sha256(path.read_bytes()).hexdigest() in text
+    assert "95 % interval" in text and "held: nominal" in text and "not separable: k_t against R_a" in text
+    true_M, true_D = diagonals(model, true)
+    nom_M, nom_D = diagonals(model, nominal)
+    got_M, got_D = diagonals(model, identified)
+    # the nominal is off by more than the tolerance in every entry: the test can fail
+    assert np.all(np.abs(nom_M / true_M - 1) > 0.05) and np.all(np.abs(nom_D / true_D - 1) > 0.05)
+    assert np.all(np.abs(got_M / true_M - 1) < 0.05), (got_M, true_M)
+    assert np.all(np.abs(got_D / true_D - 1) < 0.05), (got_D, true_D)
+    # the same log twice: byte-identical output; the JSON carries the hold-out scores
+    again = cli("identify", "--robot", str(load_robot_path()), "--log", str(path), "--json")
+    record = again.json()
+    assert record["robot_toml"] == text
+    assert record["holdout"]["speed_fit_percent"] > 95
+    # a weighed mass sets the scale: m is the fixed value, M(0) and D(0) stay the same
+    weighed = cli("identify", "--robot", str(load_robot_path()), "--log", str(path), "--fix", f"m={true.m}")
+    assert weighed.code == 0, weighed.err
+    (tmp_path / "weighed.toml").write_text(weighed.out)
+    fixed = load_robot(tmp_path / "weighed.toml")
+    assert fixed.m == pytest.approx(true.m, rel=1e-6)
+    fixed_M, fixed_D = diagonals(model, fixed)
+    assert np.allclose(fixed_M, got_M, rtol=1e-6) and np.allclose(fixed_D, got_D, rtol=1e-6)
+
+
+def test_identify_in_process_on_a_short_fmu_log(default_fmus, model):
+    """The fast tier's end-to-end check: a 15-s log of the nominal robot itself gives back
+    M(0) and D(0) within 5 %, holds what it must and says why."""
+    nominal = load_robot()
+    t, u, phi = plant_log(default_fmus["omr_plant"], nominal, {}, seconds=15.0)
+    from omr_codegen.identify import Log
+
+    log = Log(t=t, u=u, phi=phi, pose=None, sha256="0" * 64, where="memory")
+    result = identify(log, nominal, model)
+    got_M, got_D = diagonals(model, result.robot)
+    true_M, true_D = diagonals(model, nominal)
+    assert np.all(np.abs(got_M / true_M - 1) < 0.05) and np.all(np.abs(got_D / true_D - 1) < 0.05)
+    assert result.split_held and set(result.held) >= {"r", "n", "m", "k_t", "I_0"}
+    assert result.intervals["R_a"] is not None and result.intervals["m"] is None
