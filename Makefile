@@ -40,6 +40,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_arm.py
 	$(BIN)/python benchmarks/bench_study.py
 	$(BIN)/python benchmarks/bench_publish.py
+	$(BIN)/python benchmarks/bench_identify.py
 
 # The paper-question studies (1024 samples each: many minutes on 2 cores; not part of
 # `all` or `test`), then the report with both embedded. --resume runs a study afresh,
