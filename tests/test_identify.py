@@ -86,6 +86,19 @@ def test_without_the_coriolis_term_the_split_of_m_and_p0_is_lost(model):
     assert "m/p2" not in ident.identifiable()
 
 
+@pytest.mark.slow
+def test_a_layout_whose_J_T_J_is_anisotropic_determines_r_over_n_too():
+    """The Small Size robot's four wheels: J(0)^T J(0) has unequal x and y entries, so the
+    accelerations split M(0) between m and p0 and the Coriolis term gives r/n: rank 5."""
+    from importlib import resources
+
+    robot = load_robot(resources.files("omr_codegen.data").joinpath("examples/ssl.toml"))
+    ident = structural_identifiability(derive(robot), robot)
+    assert ident.rank == 5 and ident.rn_identifiable
+    assert ident.identifiable() == list(COMBINATIONS)
+    assert len(ident.invisible) == 4
+
+
 # --------------------------------------------------------------------------- #
 # The log's refusals
 # --------------------------------------------------------------------------- #

@@ -247,8 +247,8 @@ class Identifiability:
     the gradient of ``log(r/n)`` lies in that Jacobian's row space; ``invisible`` names the
     directions that leave every coefficient unchanged (9 - ``rank`` of them), each
     proven to lie in that Jacobian's null space; ``equations`` is eq. 1 in the body
-    frame written on the measured speeds ``dphi`` and accelerations ``ddphi`` with only
-    the combinations as parameters (``theta_m, theta_I, theta_0, theta_1, s_rn``).
+    frame written on the twist the encoders give per unit r/n (``nu_k``, ``dnu_k``) with
+    only the combinations as parameters (``theta_m, theta_I, theta_0, theta_1, s_rn``).
     """
 
     combinations: dict[str, sp.Expr]
@@ -266,9 +266,11 @@ class Identifiability:
 
     def lines(self) -> list[str]:
         """The statement, one line each, for the robot file's comments and the CLI."""
-        out = [f"structural identifiability (SymPy, eq. 1 on the encoders, geometry known): rank {self.rank} of "
-               f"{len(RobotSpec.shared_names())} parameters; with r/n known, "
-               f"{', '.join(self.identifiable()) or 'nothing'} are determined"]
+        head = (f"structural identifiability (SymPy, eq. 1 on the encoders, geometry known): rank {self.rank} of "
+                f"{len(RobotSpec.shared_names())} parameters; ")
+        four = ", ".join(n for n in self.identifiable() if n != "r/n") or "none of m/p2, I_v/p2, p0/p2, p1/p2"
+        out = [head + (f"determined: {four} and r/n (through the Coriolis term)" if self.rn_identifiable
+                       else f"with r/n known, determined: {four}")]
         if not self.rn_identifiable:
             out.append("r/n: not identifiable from u and phi (held at its nominal value)")
         for name, why in self.invisible:
@@ -311,8 +313,8 @@ def structural_identifiability(model, robot: RobotSpec) -> Identifiability:
     for ``robot``'s layout) depends on, seen through ``u`` and the motor angles.
 
     Eq. 1 in the body frame is ``M(0) (nudot + omega S nu) + (C + D)(0) nu = B(0) u``,
-    and the encoders give ``nu = W(0)^+ dphi`` with ``W(0) = (n/r) J(0)``. Written on
-    ``dphi``, ``ddphi`` and ``u``, its coefficients are proven (SymPy, exactly) to hold
+    and the encoders give ``nu = (r/n) J(0)^+ dphi`` (``W(0) = (n/r) J(0)``): written on
+    the known signals ``nu_k = J(0)^+ dphi``, its rate and ``u``, its coefficients are proven (SymPy, exactly) to hold
     the parameters only through ``m/p2, I_v/p2, p0/p2, p1/p2`` and ``r/n``; the rank of
     their Jacobian with respect to the nine parameters, at ``robot``'s values, is how
     many the log determines; and each direction of :data:`INVISIBLE` is proven to leave
@@ -322,23 +324,23 @@ def structural_identifiability(model, robot: RobotSpec) -> Identifiability:
     from omr_codegen.model import PARAMS as P
     from omr_codegen.model import canonical
 
-    M0, CD0, B0, W0 = _body_frame(model)
-    count = B0.cols
-    dphi = sp.Matrix(sp.symbols(f"dphi1:{count + 1}", real=True))
-    ddphi = sp.Matrix(sp.symbols(f"ddphi1:{count + 1}", real=True))
-    u = sp.Matrix(sp.symbols(f"u1:{count + 1}", real=True))
-    geometry = {P["L_0"]: sp.Rational(str(robot.L_0))} if robot.L_0 is not None else {}
-    J0 = (W0 * P["r"] / P["n"]).applyfunc(canonical).xreplace(geometry)
-    K = (J0.T * J0).inv() * J0.T  # J0's least-squares inverse (its inverse for three wheels)
     from omr_codegen.lower import NU
 
-    nu = S_RN * K * dphi
-    nudot = S_RN * K * ddphi
+    M0, CD0, B0, W0 = _body_frame(model)
+    count = B0.cols
+    # The encoders give nu = (r/n) K dphi with K = J(0)^+ known (the geometry): the
+    # signals are the known twist per unit r/n, nu_k = K dphi, and its rate.
+    nu_k = sp.Matrix(sp.symbols("nu_kx nu_ky nu_ktheta", real=True))
+    dnu_k = sp.Matrix(sp.symbols("dnu_kx dnu_ky dnu_ktheta", real=True))
+    u = sp.Matrix(sp.symbols(f"u1:{count + 1}", real=True))
+    geometry = {P["L_0"]: sp.Rational(str(robot.L_0))} if robot.L_0 is not None else {}
+    nu = S_RN * nu_k
+    nudot = S_RN * dnu_k
     S = sp.Matrix([[0, -1, 0], [1, 0, 0], [0, 0, 0]])
     CDnu = CD0.xreplace(geometry).xreplace(dict(zip(NU, nu))) * nu
     residual = M0.xreplace(geometry) * (nudot + nu[2] * S * nu) + CDnu - B0.xreplace(geometry) * u
     equations = residual.applyfunc(_in_combinations)
-    signals = (*dphi, *ddphi, *u)
+    signals = (*nu_k, *dnu_k, *u)
     physical = {P[name] for name in RobotSpec.shared_names()}
     coefficients: list[sp.Expr] = []
     for row in equations:
@@ -720,11 +722,12 @@ def _exact_decimal(text: str) -> str:
 
 
 def _physical(theta: np.ndarray, nominal: RobotSpec, fixes: Mapping[str, float], G: np.ndarray,
-              split_held: bool) -> tuple[dict[str, float], dict[str, str]]:
+              split_held: bool, rn_identifiable: bool = False) -> tuple[dict[str, float], dict[str, str]]:
     """The nine parameters from the four combinations (``theta[:4]``), the
     unidentifiable ones at ``fixes`` or their nominal values. ``G`` is ``J(0)^T J(0)``
     (``M(0) = diag(m, m, I_v)/p2 + (p0/p2) G``); with ``split_held`` the fit held p0/p2,
-    so only ``M(0)`` itself is taken from ``theta`` and I_0 stays held. Returns
+    so only ``M(0)`` itself is taken from ``theta`` and I_0 stays held;
+    ``rn_identifiable`` only words why r and n are held. Returns
     ``(values, held)``: ``held`` maps each parameter not estimated to why. Raises
     :class:`ConfigError` for fixes that over-determine the scale or a solution that is
     not positive."""
@@ -736,7 +739,9 @@ def _physical(theta: np.ndarray, nominal: RobotSpec, fixes: Mapping[str, float],
     s = v["r"] / v["n"]
     why = lambda k, text: "--fix" if k in fixes else text  # noqa: E731
     for k in ("r", "n"):
-        held[k] = why(k, "nominal (r against n is invisible, and r/n is not identifiable from u and phi)")
+        held[k] = why(k, "nominal (r against n is invisible; r/n rests on the Coriolis term alone, and this fit "
+                         "holds it)" if rn_identifiable else
+                      "nominal (r against n is invisible, and r/n is not identifiable from u and phi)")
     scale = [k for k in ("m", "I_v", "I_0") if k in fixes and not (split_held and k == "I_0")]
     drive = [k for k in ("k_t", "R_a") if k in fixes]
     if len(scale) > 1 or (scale and len(drive) == 2):
@@ -870,7 +875,7 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
     simulated = _simulate_speeds(geo, theta, log.u[split:], geo.K @ speeds[split], T_s)
     speed_fit = _fit_percent(speeds[split:], simulated)
     # back to the physical parameters, intervals by the delta method
-    values, held = _physical(theta, nominal, fixes, G, split_held)
+    values, held = _physical(theta, nominal, fixes, G, split_held, ident.rn_identifiable)
     names = RobotSpec.shared_names()
     jac = np.zeros((len(names), len(theta)))
     for j in range(4):
@@ -878,7 +883,7 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
         for sign in (1, -1):
             t2 = theta.copy()
             t2[j] += sign * step
-            v2, _ = _physical(t2, nominal, fixes, G, split_held)
+            v2, _ = _physical(t2, nominal, fixes, G, split_held, ident.rn_identifiable)
             jac[:, j] += sign * np.array([v2[k] for k in names]) / (2 * step)
     cov_phys = jac @ cov @ jac.T
     intervals = {k: (None if k in held else float(Z95 * math.sqrt(max(cov_phys[i, i], 0.0))))
