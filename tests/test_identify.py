@@ -241,6 +241,7 @@ def test_identify_recovers_M0_and_D0_of_a_robot_that_is_not_the_nominal(default_
     res = cli("identify", "--robot", str(load_robot_path()), "--log", str(path), "--out", str(out))
     assert res.code == 0, res.err
     identified = load_robot(out / "robot.toml")
+    assert (identified.k_b, identified.I_0, identified.n) == (nominal.k_b, nominal.I_0, nominal.n)  # held exactly
     text = (out / "robot.toml").read_text()
     import hashlib
 

@@ -675,14 +675,15 @@ class Identification:
         for name in RobotSpec.names():
             if name == "L_0":
                 if self.robot.L_0 is not None:
-                    lines.append(f"L_0 = {_number(self.robot.L_0)}  # {units['L_0']}, geometry: the nominal's")
+                    lines.append(f"L_0 = {self.robot.L_0!r}  # {units['L_0']}, geometry: the nominal's")
                 continue
             value = self.values[name]
             if name in self.held:
                 note = f"held: {self.held[name]}"
-            else:
-                width = self.intervals[name]
-                note = f"95 % interval {_number(value - width)} .. {_number(value + width)}"
+                lines.append(f"{name} = {value!r}  # {units[name]}, {note}")  # exactly the value held
+                continue
+            width = self.intervals[name]
+            note = f"95 % interval {_number(value - width)} .. {_number(value + width)}"
             lines.append(f"{name} = {_number(value)}  # {units[name]}, {note}")
         (tau, tau_w), (c, c_w) = self.friction["tau_coulomb"], self.friction["c_roll"]
         lines += ["",
