@@ -10,8 +10,10 @@ Three steps, one function each:
    combinations of the nine parameters eq. 1 depends on when only ``u`` and ``phi`` are
    seen and the wheel geometry is known: written in the body frame on the measured
    motor speeds, eq. 1 holds the parameters only through ``m/p2``, ``I_v/p2``,
-   ``p0/p2``, ``p1/p2`` and ``r/n`` (five of nine), and the four directions that leave
-   all five unchanged are named and proven to span what the log cannot see.
+   ``p0/p2``, ``p1/p2`` and ``r/n``; the rank of its coefficients in the nine
+   parameters is 4 for the paper's layout (the Coriolis term gives only
+   ``(r/n)^2 m/p2``, so r/n trades against the split of M(0) between body and rotors)
+   and 5 for the Small Size robot's, and four named directions are proven invisible.
 3. :func:`identify` fits those combinations by **equation error on filtered
    derivatives**: the motor angles and the voltages pass through the same state-variable
    filter ``F(s) = w_f^3 / (s + w_f)^3`` (exact discretisation: first-order hold for the
@@ -28,8 +30,8 @@ Three steps, one function each:
    (or the ``--fix`` values).
 
 The fit is linear for a given ``r/n``; ``r/n`` is held at its nominal value (its only
-trace in the log is the Coriolis term, tiny beside D), and the log's Fisher
-information for it is reported. Not done here (issue 21): the refinement of ``r/n``,
+trace in the log is the Coriolis term, tiny beside D). Not done here (issue 21): the
+refinement of ``r/n`` and its Fisher information,
 the external pose in the fit (the columns are read and checked), experiment design, the
 bootstrap check of the intervals and study draws from them.
 """
@@ -37,11 +39,11 @@ bootstrap check of the intervals and study draws from them.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import io
 import math
-from dataclasses import dataclass, field
-from functools import lru_cache
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -49,6 +51,7 @@ import numpy as np
 import sympy as sp
 
 from omr_codegen.errors import ConfigError, ModelError
+from omr_codegen.lower import GRAVITY
 from omr_codegen.spec import RobotSpec
 
 __all__ = ["Log", "read_log", "Identifiability", "structural_identifiability", "Identification", "identify",
@@ -74,9 +77,6 @@ FILTER_FRACTION = 0.2
 #: A voltage channel counts as excited when its standard deviation is at least this
 #: fraction of u_max.
 MIN_EXCITATION = 0.01
-
-#: Standard gravity, m/s^2 (the plant's normal load: :data:`omr_codegen.lower.GRAVITY`).
-from omr_codegen.lower import GRAVITY  # noqa: E402
 
 #: The identifiable combinations of eq. 1, by name (:func:`structural_identifiability`).
 COMBINATIONS = ("m/p2", "I_v/p2", "p0/p2", "p1/p2", "r/n")
@@ -322,7 +322,6 @@ def structural_identifiability(model, robot: RobotSpec) -> Identifiability:
     this module does not understand).
     """
     from omr_codegen.model import PARAMS as P
-    from omr_codegen.model import canonical
 
     from omr_codegen.lower import NU
 
@@ -671,7 +670,7 @@ class Identification:
         lines.append("")
         if self.robot.wheels is not None:
             lines.append("schema = 2")
-        units = {f.name: f.metadata["unit"] for f in __import__("dataclasses").fields(RobotSpec)}
+        units = {f.name: f.metadata["unit"] for f in dataclasses.fields(RobotSpec)}
         for name in RobotSpec.names():
             if name == "L_0":
                 if self.robot.L_0 is not None:
