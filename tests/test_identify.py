@@ -276,8 +276,9 @@ def test_identify_in_process_on_a_short_fmu_log(default_fmus, model):
     t, u, phi = plant_log(default_fmus["omr_plant"], nominal, {}, seconds=15.0)
     from omr_codegen.identify import Log
 
-    log = Log(t=t, u=u, phi=phi, pose=None, sha256="0" * 64, where="memory")
+    log = Log(t=t, u=u, phi=phi, pose=np.zeros((len(t), 3)), sha256="0" * 64, where="memory")
     result = identify(log, nominal, model)
+    assert "external pose (x, y, theta) was read and checked, not used" in result.robot_toml()
     got_M, got_D = diagonals(model, result.robot)
     true_M, true_D = diagonals(model, nominal)
     assert np.all(np.abs(got_M / true_M - 1) < 0.05) and np.all(np.abs(got_D / true_D - 1) < 0.05)

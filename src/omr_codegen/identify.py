@@ -667,6 +667,8 @@ class Identification:
                  f"# hold-out: motor-speed fit {self.holdout['speed_fit_percent']:.1f} % (simulated from the "
                  f"voltages), equation-error fit {self.holdout['equation_fit_percent']:.1f} %"]
         lines += [f"# {line}" for line in self.identifiability.lines()]
+        if self.pose_given:
+            lines.append("# the log's external pose (x, y, theta) was read and checked, not used by this fit")
         lines.append("")
         if self.robot.wheels is not None:
             lines.append("schema = 2")
