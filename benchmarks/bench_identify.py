@@ -1,0 +1,89 @@
+"""Wall and CPU time of identifying the paper robot from a 60-s log at 100 Hz (issue 21,
+item 7: target < 30 s on this machine with a warm cache of the derived model).
+
+The log is the plant FMU's (native master, open loop): a multisine within u_max from a
+robot with m +15 %, b_0 x1.5 and R_a +25 %, 1024-count encoders, Coulomb friction and
+rolling resistance on, as in tests/test_identify.py. The FMU build and the log are not
+timed. Timed, in this process, REPEAT times each, medians printed:
+
+- the baseline: the cold derivation of eq. 1 alone (``derive`` with its cache cleared),
+  what every verb pays first;
+- ``identify`` with the derivation warm: the structural analysis, the filters, the fit
+  and its intervals, the hold-out simulation (read_log included);
+- the same with the derivation cold (derive + identify: what the CLI verb costs).
+
+The size of the problem (samples, equations, unknowns) is printed beside them; CPU
+seconds beside each wall figure (on a shared machine the wall clock also counts what
+other processes take).
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPEAT = 3
+TARGET_S = 30.0
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+
+def timed(fn) -> tuple[float, float]:
+    """(wall, CPU) seconds of one call of ``fn``."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
+def main() -> None:
+    from omr_codegen.identify import identify, read_log
+    from omr_codegen.model import derive
+    from omr_codegen.pipeline import compile_fmus_for
+    from omr_codegen.spec import load_robot
+    from test_identify import U_MAX, plant_log, write_log
+
+    nominal = load_robot()
+    with tempfile.TemporaryDirectory() as tmp:
+        plant = compile_fmus_for(nominal, None, Path(tmp), only=("omr_plant",))["omr_plant"]
+        changes = {"m": nominal.m * 1.15, "b_0": nominal.b_0 * 1.5, "R_a": nominal.R_a * 1.25}
+        t, u, phi = plant_log(plant, nominal, changes, seconds=60.0)
+        path = Path(tmp) / "log.csv"
+        write_log(path, t, u, phi)
+
+        def cold_derive():
+            derive.cache_clear()
+            return derive(nominal)
+
+        def warm_identify():
+            return identify(read_log(path, 3, U_MAX), nominal, derive(nominal))
+
+        def cold_identify():
+            derive.cache_clear()
+            return identify(read_log(path, 3, U_MAX), nominal)
+
+        rows = {}
+        for name, fn in (("baseline: derive eq. 1, cold", cold_derive),
+                         ("identify, derivation warm", warm_identify),
+                         ("derive + identify, cold", cold_identify)):
+            derive(nominal)  # warm, and the imports paid, before any timing
+            runs = [timed(fn) for _ in range(REPEAT)]
+            rows[name] = (statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs))
+        result = warm_identify()
+    n = result.samples
+    print(f"problem: {n['total']} samples at 100 Hz ({n['total'] / 100:.0f} s), {n['fit']} fitted "
+          f"({3 * n['fit']} equations x 6 unknowns, p0/p2 held: 5 solved), {n['holdout']} held out and simulated")
+    print(f"{'what':34s} {'wall (s)':>9s} {'CPU (s)':>8s}")
+    for name, (wall, cpu) in rows.items():
+        print(f"{name:34s} {wall:9.2f} {cpu:8.2f}")
+    warm = rows["identify, derivation warm"][0]
+    base = rows["baseline: derive eq. 1, cold"][0]
+    print(f"identify (warm) / derive (cold): {warm / base:.2f}; target: identify < {TARGET_S:g} s warm: "
+          f"{'met' if warm < TARGET_S else 'MISSED'}")
+    print(f"hold-out motor-speed fit: {result.holdout['speed_fit_percent']:.1f} %")
+
+
+if __name__ == "__main__":
+    main()
