@@ -43,6 +43,7 @@ nav:
       - The FMUs: fmus.md
       - Co-simulation and the report: cosim.md
       - Robustness studies: studies.md
+      - Identifying the robot from a log: identify.md
   - Reference:
       - File formats and schemas: files.md
       - Robot file: reference/robot.md
