@@ -97,10 +97,13 @@ def _gain_set_text(spec: Any, label: str, name: str) -> str:
     """The summary page's line on a POFC run's gain set: its gains, and how they differ
     from the controller file's (a ``[pofc_gains]`` table replaces those)."""
     own, c = spec.controller.pofc, dict(spec.gain_sets)[name].pofc
-    origin = (f"the controller file's gains (gain set `{name}`)" if name == "base" and c == own else
+    # without a controller file a robot that is not the paper's has designed gains
+    designed = spec.controller_source.startswith("gains designed")
+    whose, theirs = ("the designed", "the design's") if designed else ("the controller file's", "the file's")
+    origin = (f"{whose} gains (gain set `{name}`)" if name == "base" and c == own else
               f"gain set `{name}` (its [pofc_gains.{name}] table)")
-    versus = "the controller file's POFC gains" if c == own else "not the controller file's POFC gains: " + ", ".join(
-        f"{k} {value_text(v)} against the file's {value_text(getattr(own, k))}"
+    versus = f"{whose} POFC gains" if c == own else f"not {whose} POFC gains: " + ", ".join(
+        f"{k} {value_text(v)} against {theirs} {value_text(getattr(own, k))}"
         for k, v in gains_by_name(c).items() if v != getattr(own, k))
     return f"- run `{label}`: POFC with {origin}: {gains_text(c)}; {versus}"
 
