@@ -485,31 +485,12 @@ def load_study(path: str | Path) -> StudySpec:
     _named("scenario", lambda: check_sampling(scenario, controller.T_s), where, scen)
 
     gain_sets = [("base", controller)]
-    raw_gains = table.get("pofc_gains")
-    if raw_gains is not None:
-        if "pofc" not in controllers:
-            raise ConfigError("pofc_gains", raw_gains, f'no [pofc_gains] table when controllers has no "pofc" (it is '
-                              f"{controllers}: the tables would be ignored)", where)
-        if not isinstance(raw_gains, dict) or not raw_gains:
-            raise ConfigError("pofc_gains", raw_gains, "tables [pofc_gains.NAME] of POFC gains to replace", where)
-        gain_sets = []
-        for name, changes in raw_gains.items():
-            if not _NAME.fullmatch(name):
-                raise ConfigError(f"pofc_gains.{name}", changes, "a gain-set name of letters, digits and '_' "
-                                  "(at most 32, starting with a letter)", where)
-            if not isinstance(changes, dict):
-                raise ConfigError(f"pofc_gains.{name}", changes, "a table of POFC gains (order, Lambda, K_d, "
-                                  "omega_o)", where)
-            refuse_unknown(changes, {"order", "Lambda", "K_d", "omega_o", "input_gain"}, where, f"pofc_gains.{name}.")
-            merged = {**controller.as_dict()}
-            merged["pofc"] = {**merged["pofc"], **changes}
-            try:
-                spec = ControllerSpec.from_table(_lists(merged), where)
-            except ConfigError as exc:
-                raise ConfigError(f"pofc_gains.{name}.{exc.field.removeprefix('pofc.')}", exc.value, exc.expected,
-                                  where) from None
-            gain_sets.append((name, _resolved(robot, spec)))
-    rac_gain_sets = _rac_gain_sets(table.get("rac_gains"), controller, controllers, where)
+    pofc_tables = _gain_tables(table.get("pofc_gains"), "pofc", "POFC gains", "order, Lambda, K_d, omega_o",
+                               {"order", "Lambda", "K_d", "omega_o", "input_gain"}, controller, controllers, where)
+    if pofc_tables:
+        gain_sets = [(name, _resolved(robot, spec)) for name, spec in pofc_tables]
+    rac_gain_sets = _gain_tables(table.get("rac_gains"), "rac", "RAC gains", "K_p, K_d", {"K_p", "K_d"},
+                                 controller, controllers, where)
 
     ranges = plant_parameter_ranges(robot)
     true_robot = robot
@@ -603,31 +584,35 @@ def _numbers(controller: ControllerSpec) -> ControllerSpec:
     return controller.with_pofc(input_gain=controller.pofc.b_hat)
 
 
-def _rac_gain_sets(raw: Any, controller: ControllerSpec, controllers: Sequence[str],
-                   where: str) -> tuple[tuple[str, ControllerSpec], ...]:
-    """The ``[rac_gains.NAME]`` tables (``K_p``, ``K_d`` replacing the controller's; an
-    empty table keeps them) as ``(name, controller)`` pairs; () without any."""
+def _gain_tables(raw: Any, section: str, gains: str, listed: str, keys: set[str], controller: ControllerSpec,
+                 controllers: Sequence[str], where: str) -> tuple[tuple[str, ControllerSpec], ...]:
+    """The ``[pofc_gains.NAME]`` or ``[rac_gains.NAME]`` tables (``section`` "pofc" or
+    "rac"; ``raw`` the file's value, None without one) as ``(name, controller)`` pairs:
+    ``controller`` with the table's ``keys`` replacing its ``[section]`` values (an empty
+    table keeps them; ``gains`` and ``listed`` name them in the error lines); () without any."""
     if raw is None:
         return ()
-    if "rac" not in controllers:
-        raise ConfigError("rac_gains", raw, f'no [rac_gains] table when controllers has no "rac" (it is '
-                          f"{list(controllers)}: the tables would be ignored)", where)
+    if section not in controllers:
+        raise ConfigError(f"{section}_gains", raw, f'no [{section}_gains] table when controllers has no "{section}" '
+                          f"(it is {list(controllers)}: the tables would be ignored)", where)
     if not isinstance(raw, dict) or not raw:
-        raise ConfigError("rac_gains", raw, "tables [rac_gains.NAME] of RAC gains to replace", where)
+        raise ConfigError(f"{section}_gains", raw, f"tables [{section}_gains.NAME] of {gains} to replace",
+                          where)
     sets = []
     for name, changes in raw.items():
+        key = f"{section}_gains.{name}"
         if not _NAME.fullmatch(name):
-            raise ConfigError(f"rac_gains.{name}", changes, "a gain-set name of letters, digits and '_' "
-                              "(at most 32, starting with a letter)", where)
+            raise ConfigError(key, changes, "a gain-set name of letters, digits and '_' (at most 32, starting with "
+                              "a letter)", where)
         if not isinstance(changes, dict):
-            raise ConfigError(f"rac_gains.{name}", changes, "a table of RAC gains (K_p, K_d)", where)
-        refuse_unknown(changes, {"K_p", "K_d"}, where, f"rac_gains.{name}.")
+            raise ConfigError(key, changes, f"a table of {gains} ({listed})", where)
+        refuse_unknown(changes, keys, where, f"{key}.")
         merged = {**controller.as_dict()}
-        merged["rac"] = {**merged["rac"], **changes}
+        merged[section] = {**merged[section], **changes}
         try:
             spec = ControllerSpec.from_table(_lists(merged), where)
         except ConfigError as exc:
-            raise ConfigError(f"rac_gains.{name}.{exc.field.removeprefix('rac.')}", exc.value, exc.expected,
+            raise ConfigError(f"{key}.{exc.field.removeprefix(section + '.')}", exc.value, exc.expected,
                               where) from None
         sets.append((name, spec))
     return tuple(sets)
