@@ -4,7 +4,9 @@ angles have no radical form: the paper's layout rotated by 3.7 degrees, a five-w
 robot with every wheel heading 40 degrees off its position angle, and an irregular
 three-wheel robot at 33.7, 160 and 281.3 degrees (one with 12.5-degree rollers).
 
-Each run is a fresh interpreter (cold: no cache, imports included). The baseline,
+Each run is a fresh interpreter with an empty cache of its own (``OMR_CODEGEN_CACHE``
+pointed at a new temporary directory: cold, imports included; without it the second
+and third repeats would read the user's cache and measure a hit). The baseline,
 measured in the same run, is a fresh interpreter that only imports SymPy: the
 floor any SymPy-based derivation pays. Prints the medians, their ratio to that
 floor, and the CPU time of the run (user + system of the child: on a shared
@@ -29,12 +31,14 @@ EXAMPLES = DATA / "examples"
 
 
 def wall(argv: list[str]) -> tuple[float, float]:
-    """(wall seconds, child CPU seconds) of one run of ``argv``."""
-    before = os.times()
-    start = time.perf_counter()
-    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL)
-    elapsed = time.perf_counter() - start
-    after = os.times()
+    """(wall seconds, child CPU seconds) of one run of ``argv``, with an empty cache."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "OMR_CODEGEN_CACHE": cache}
+        before = os.times()
+        start = time.perf_counter()
+        subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, env=env)
+        elapsed = time.perf_counter() - start
+        after = os.times()
     return elapsed, (after.children_user - before.children_user) + (after.children_system - before.children_system)
 
 
