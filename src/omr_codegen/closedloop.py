@@ -34,7 +34,7 @@ import numpy as np
 import scipy.linalg
 
 from omr_codegen.lower import CHANNELS, DiscreteObserver, Lowered
-from omr_codegen.model import DQ, Q, RobotModel, substitutions
+from omr_codegen.model import DQ, Q, RobotModel, numeric_matrices, per_robot
 from omr_codegen.passivity import Certificate, Check
 from omr_codegen.spec import PofcGains, RobotSpec
 
@@ -136,18 +136,22 @@ def operating_points(model: RobotModel, robot: RobotSpec, turning_rates: Sequenc
     """:class:`OperatingPoint` for each of ``headings`` headings evenly spaced over
     [0, pi) (see :data:`HEADINGS`) and each turning rate, from the derived model at ``robot``'s values (translational velocity
     zero: the linearisation's frozen state)."""
-    subs = substitutions(robot)
-    symbols = (Q[2], *DQ, *subs)
-    f_M = _lambdify(symbols, model.M)
-    f_CD = _lambdify(symbols, model.C + model.D)
-    values = tuple(float(v) for v in subs.values())
+    f_M, f_CD = per_robot(model, robot, "operating-point functions", lambda: _point_functions(model, robot))
     points = []
     for k in range(headings):
         theta = math.pi * k / headings
         for rate in turning_rates:
-            args = (theta, 0.0, 0.0, float(rate), *values)
+            args = (theta, 0.0, 0.0, float(rate))
             points.append(OperatingPoint(theta, float(rate), f_M(*args), f_CD(*args)))
     return tuple(points)
+
+
+def _point_functions(model: RobotModel, robot: RobotSpec) -> tuple[Callable[..., np.ndarray], Callable[..., np.ndarray]]:
+    """``M`` and ``C + D`` at ``robot``'s values as NumPy functions of ``(theta, *dq)``,
+    lambdified from the floating-point matrices (:func:`~omr_codegen.model.numeric_matrices`)."""
+    num = numeric_matrices(model, robot)
+    symbols = (Q[2], *DQ)
+    return _lambdify(symbols, num["M"]), _lambdify(symbols, num["C"] + num["D"])
 
 
 def _lambdify(symbols: tuple, mat) -> Callable[..., np.ndarray]:

@@ -31,7 +31,7 @@ import sympy as sp
 from omr_codegen.closedloop import (HEADINGS, ClosedLoopAnalysis, OperatingPoint, analyse_laws, channel_laws, operating_points,
                                     peak_turning_rate, predicted_errors)
 from omr_codegen.lower import CHANNELS, approximate_observers
-from omr_codegen.model import Q, RobotModel, substitutions
+from omr_codegen.model import Q, RobotModel, numeric_matrices
 from omr_codegen.spec import ControllerSpec, PofcGains, RacGains, RobotSpec, load_controller
 
 __all__ = ["TARGET", "DesignTarget", "Design", "matched_input_gain", "centred_input_gain", "resolve_controller",
@@ -102,10 +102,10 @@ def invariant_diagonal(model: RobotModel, robot: RobotSpec) -> tuple[tuple[float
     """``(M_bar, D_bar)``: the rotation-invariant diagonal of ``M(0)`` and ``D(0)`` per
     channel x, y, theta (the xy entries' mean for both x and y: turning the body moves
     weight between M_xx and M_yy but not their sum), from the symbolic model."""
-    subs = substitutions(robot)
+    num = numeric_matrices(model, robot)
     out = []
-    for mat in (model.M, model.D):
-        m0 = mat.subs(Q[2], 0).subs(subs)
+    for mat in (num["M"], num["D"]):
+        m0 = mat.xreplace({Q[2]: 0})
         xy = float(sp.N((m0[0, 0] + m0[1, 1]) / 2, 30))
         out.append((xy, xy, float(sp.N(m0[2, 2], 30))))
     return out[0], out[1]

@@ -30,8 +30,10 @@ per volt) to give the paper's eq. 1, ``M qdd + C qd + D qd = B(theta) u``.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any, Callable
 
 import sympy as sp
 
@@ -509,9 +511,33 @@ def derive_generic(count: int) -> RobotModel:
 
 
 def numeric_matrices(model: RobotModel, robot: RobotSpec) -> dict[str, sp.Matrix]:
-    """M, C, D, B with the robot's parameter values substituted (still in theta, dtheta)."""
-    subs = substitutions(robot)
-    return {name: mat.subs(subs).evalf() for name, mat in model.matrices().items()}
+    """M, C, D, B with the robot's parameter values substituted (still in theta, dtheta),
+    in floating point: fresh copies of what :func:`per_robot` keeps for this model and
+    robot (the substitution is a structural ``xreplace``: the keys are symbols)."""
+    def make() -> dict[str, sp.Matrix]:
+        subs = substitutions(robot)
+        return {name: mat.xreplace(subs).evalf() for name, mat in model.matrices().items()}
+
+    return {name: mat.copy() for name, mat in per_robot(model, robot, "numeric matrices", make).items()}
+
+
+#: :func:`per_robot`'s products: ``id(model) -> (weak reference, {(robot digest, what): product})``.
+_PER_ROBOT: dict[int, tuple[weakref.ref, dict[tuple[str, str], Any]]] = {}
+
+
+def per_robot(model: RobotModel, robot: RobotSpec, what: str, make: Callable[[], Any]) -> Any:
+    """``make()``, made once per process for this ``model`` object, ``robot`` and ``what``
+    (a name for the product): the numeric forms of the model that the design, the closed
+    loop and the certificate each need. Kept while the model is alive; the product must
+    not be mutated by the caller."""
+    entry = _PER_ROBOT.get(id(model))
+    if entry is None or entry[0]() is not model:
+        entry = (weakref.ref(model, lambda _, key=id(model): _PER_ROBOT.pop(key, None)), {})
+        _PER_ROBOT[id(model)] = entry
+    key = (robot.digest(), what)
+    if key not in entry[1]:
+        entry[1][key] = make()
+    return entry[1][key]
 
 
 
