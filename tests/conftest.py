@@ -25,26 +25,42 @@ from omr_codegen.cli import main
 from omr_codegen.model import derive
 
 
+def _run_directory(tmp_path_factory):
+    """This test run's directory that every pytest-xdist worker shares (the base
+    temporary directory's parent under xdist, the base itself otherwise)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _session_cache(tmp_path_factory):
-    """The content-addressed cache (:mod:`omr_codegen.cache`) of the session's shared
-    fixtures, in this run's temporary directory: never the user's own cache."""
+    """The content-addressed cache (:mod:`omr_codegen.cache`) of the whole test run, in
+    its temporary directory (never the user's own cache), shared by every worker: a
+    product (the built-in robot's model, certificate, FMUs) is built by the first test
+    that needs it and found by the others. The cache is content-addressed and a hit
+    gives the very bytes of a miss (tests/test_cache.py proves it for every verb), so a
+    test's result does not depend on which test ran first; entries are filled
+    atomically, so concurrent workers are safe."""
     from omr_codegen.cache import CACHE_ENV
 
+    shared = _run_directory(tmp_path_factory) / "omr-cache-run"
+    shared.mkdir(exist_ok=True)
     with pytest.MonkeyPatch.context() as patch:
-        patch.setenv(CACHE_ENV, str(tmp_path_factory.mktemp("omr-cache-session")))
+        patch.setenv(CACHE_ENV, str(shared))
         patch.delenv("OMR_CODEGEN_CACHE_SIZE", raising=False)
         patch.delenv("OMR_CODEGEN_NO_CACHE", raising=False)
         yield
 
 
 @pytest.fixture(autouse=True)
-def _test_cache(tmp_path_factory, monkeypatch):
-    """Each test's own empty cache directory (in this run's temporary directory, beside
-    its tmp_path), so no test depends on another's cache state or order."""
+def _own_cache(request, tmp_path_factory, monkeypatch):
+    """A test marked ``own_cache`` (the cache's own tests, and those that watch a stage
+    run: a failure injected into a build a hit would skip) gets an empty cache
+    directory of its own, beside its tmp_path."""
     from omr_codegen.cache import CACHE_ENV
 
-    monkeypatch.setenv(CACHE_ENV, str(tmp_path_factory.mktemp("omr-cache")))
+    if request.node.get_closest_marker("own_cache"):
+        monkeypatch.setenv(CACHE_ENV, str(tmp_path_factory.mktemp("omr-cache")))
 
 
 @pytest.fixture(scope="session")
@@ -79,8 +95,7 @@ def shared_build(name, tmp_path_factory, find, build, missing):
     and the others wait and find."""
     import fcntl
 
-    base = tmp_path_factory.getbasetemp()
-    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    root = _run_directory(tmp_path_factory)
     directory = root / f"shared-{name}"
     with open(root / f"shared-{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)

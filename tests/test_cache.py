@@ -1,7 +1,7 @@
 """The content-addressed cache (omr_codegen.cache): a hit gives the very bytes a miss
 gave, for every verb that uses it; damaged entries are rebuilt with one warning line;
 two processes filling one key; the LRU bound; what the key covers; cache info/clear.
-Each test has its own empty cache directory (conftest's autouse fixture)."""
+Each test has its own empty cache directory (the own_cache mark: conftest)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 
 from omr_codegen import cache
+
+pytestmark = pytest.mark.own_cache
 
 
 def tree(root: Path) -> dict[str, bytes]:

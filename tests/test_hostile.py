@@ -552,6 +552,7 @@ def test_the_outputs_checked_up_front_are_the_ones_compile_publishes(tmp_path):
     assert proc.stdout.strip().endswith(": " + ", ".join(COMPILE_OUTPUTS)), proc.stdout
 
 
+@pytest.mark.own_cache  # watches the stage run: a cache hit would skip it
 def test_report_proves_the_models_passivity_once_for_both_controllers(cli, tmp_path, monkeypatch):
     """Item 14: ``report`` re-proved the model's passivity for its K_d = 0 run (27 s
     again for a five-wheel robot); the proof does not depend on the gains. It is made
@@ -775,9 +776,13 @@ def test_simulate_keeps_the_record_of_every_csv_it_added(cli, tmp_path, paper_fm
 
 
 @pytest.fixture
-def no_build(monkeypatch):
-    """Fail the test if an FMU is built (the derivation may run)."""
+def no_build(monkeypatch, tmp_path_factory):
+    """Fail the test if an FMU is built (the derivation may run), with an empty cache of
+    the test's own (built FMUs found in the run's shared cache would hide a build)."""
     import omr_codegen.fmu
+    from omr_codegen.cache import CACHE_ENV
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path_factory.mktemp("omr-cache")))
 
     def refuse(*args, **kwargs):
         raise AssertionError("an FMU was built before the plant was checked")

@@ -69,6 +69,7 @@ def test_single_c_is_float_throughout(trees, compiler):
         assert literals and all(lit.endswith("f") for lit in literals), "a double literal in the kernel"
 
 
+@pytest.mark.own_cache  # watches the stage run: a cache hit would skip it
 def test_casadi_float_option_alone_promotes(tmp_path, monkeypatch):
     """The fix-ups are needed: with CasADi's casadi_real = float alone, its literals
     and math calls stay double (sin(float) is promoted silently: -Wdouble-promotion
