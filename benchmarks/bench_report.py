@@ -5,8 +5,8 @@ sample by sample), measured in the same run.
 
 Then the cache (issue 18): `report` and one `simulate` run, each in a fresh process, from
 an empty cache (cold) and from a warm one, as ratios to the bare import time of sympy +
-casadi + fmpy + numpy + matplotlib.pyplot measured in the same run (targets: report
-within 2.5x, simulate within 1.5x). The caches are temporary directories
+casadi + fmpy + numpy + matplotlib.pyplot measured in the same run, in wall-clock and
+in CPU time (targets: report within 2.5x, simulate within 1.5x). The caches are temporary directories
 (OMR_CODEGEN_CACHE), never the user's own.
 """
 
@@ -52,34 +52,49 @@ def numpy_closed_loop(duration: float) -> float:
     return time.perf_counter() - start
 
 
-def timed(argv: list[str], cache_dir: Path | None) -> float:
-    """Wall time of ``argv`` in a fresh process, with OMR_CODEGEN_CACHE=``cache_dir``."""
+def timed(argv: list[str], cache_dir: Path | None) -> tuple[float, float]:
+    """Wall and CPU time (user + system, the process and its children) of ``argv`` in a
+    fresh process, with OMR_CODEGEN_CACHE=``cache_dir``."""
+    import resource
+
     env = {**os.environ, "OMR_CODEGEN_CACHE": str(cache_dir)} if cache_dir else dict(os.environ)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(argv, check=True, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def _median(runs: list[tuple[float, float]]) -> tuple[float, float]:
+    return statistics.median(w for w, _ in runs), statistics.median(c for _, c in runs)
 
 
 def cache_figures(tmp: Path, repeats: int = 3) -> float:
     """Print the cold- and warm-cache times of `report` and `simulate` (fresh processes)
-    beside the bare imports; returns the report's cold-cache time."""
-    imports = statistics.median(timed([sys.executable, "-c", "import sympy, casadi, fmpy, numpy, matplotlib.pyplot"],
-                                      None) for _ in range(repeats))
+    beside the bare imports, wall-clock and CPU time (the ratios in CPU time do not count
+    the other processes' share of a loaded machine); returns the report's cold-cache
+    wall time."""
+    imports = _median([timed([sys.executable, "-c", "import sympy, casadi, fmpy, numpy, matplotlib.pyplot"], None)
+                       for _ in range(repeats)])
     cli = [sys.executable, "-m", "omr_codegen"]
     simulate = [*cli, "simulate", "--scenario", "circle", "--controller", "pofc"]
     sim_cold = timed(simulate, tmp / "cache-simulate")
-    sim_warm = statistics.median(timed(simulate, tmp / "cache-simulate") for _ in range(repeats))
+    sim_warm = _median([timed(simulate, tmp / "cache-simulate") for _ in range(repeats)])
     rep_cold = timed([*cli, "report", "--out", str(tmp / "cold")], tmp / "cache-report")
-    rep_warm = statistics.median(timed([*cli, "report", "--out", str(tmp / f"warm{i}")], tmp / "cache-report")
-                                 for i in range(repeats))
-    print(f"bare imports (sympy, casadi, fmpy, numpy, matplotlib.pyplot), fresh process: {imports:.2f} s "
-          f"(median of {repeats})")
-    print(f"report, fresh process, warm cache: {rep_warm:.2f} s = {rep_warm / imports:.2f}x the imports (target "
-          f"<= 2.5x); cold cache: {rep_cold:.2f} s = {rep_cold / imports:.1f}x")
-    print(f"simulate (circle, POFC, one run), fresh process, warm cache: {sim_warm:.2f} s = "
-          f"{sim_warm / imports:.2f}x the imports (target <= 1.5x); cold cache: {sim_cold:.2f} s = "
-          f"{sim_cold / imports:.1f}x")
-    return rep_cold
+    rep_warm = _median([timed([*cli, "report", "--out", str(tmp / f"warm{i}")], tmp / "cache-report")
+                        for i in range(repeats)])
+
+    def figure(t: tuple[float, float], digits: int = 2) -> str:
+        return (f"{t[0]:.2f} s = {t[0] / imports[0]:.{digits}f}x the imports (CPU {t[1]:.2f} s = "
+                f"{t[1] / imports[1]:.{digits}f}x)")
+
+    print(f"bare imports (sympy, casadi, fmpy, numpy, matplotlib.pyplot), fresh process: {imports[0]:.2f} s "
+          f"(CPU {imports[1]:.2f} s; median of {repeats})")
+    print(f"report, fresh process, warm cache: {figure(rep_warm)} (target <= 2.5x); cold cache: {figure(rep_cold, 1)}")
+    print(f"simulate (circle, POFC, one run), fresh process, warm cache: {figure(sim_warm)} (target <= 1.5x); "
+          f"cold cache: {figure(sim_cold, 1)}")
+    return rep_cold[0]
 
 
 def main() -> int:

@@ -174,3 +174,12 @@ def eq1_rhs(robot: dict, u):
         return np.concatenate([dq, ddq])
 
     return f
+
+
+def circle_drive(t: float) -> list[float]:
+    """Open-loop motor voltages (V) that drive a three-wheeled robot round and round
+    while it turns: a voltage pattern rotating once in the circle scenario's 30 s over
+    the three motors, 120 degrees apart, plus a common part that turns the body.
+    Held over each sample by the caller."""
+    phase = 2 * math.pi * t / 30.0
+    return [6.0 * math.sin(phase + 2 * math.pi * i / 3) + 1.0 for i in range(3)]

@@ -80,6 +80,59 @@ def test_a_hit_gives_the_bytes_of_a_miss_for_generate_fmu_simulate_verify_derive
     assert miss["generate"][1] and miss["fmu"][1] and miss["simulate"][1]
 
 
+#: The modules a `simulate` from a warm cache goes through (the CLI, the cache, the
+#: records, the FMUs' cache, the masters, and the classes its cached products unpickle
+#: into: the controller spec, the certificate and its closed-loop analysis, the headroom).
+WARM_SIMULATE_MODULES = ("omr_codegen.cli", "omr_codegen.cache", "omr_codegen.cosim", "omr_codegen.report",
+                         "omr_codegen.metrics", "omr_codegen.scenarios", "omr_codegen.fsutil", "omr_codegen.emit",
+                         "omr_codegen.fmu", "omr_codegen.fmu.cache", "omr_codegen.native_master",
+                         "omr_codegen.pipeline", "omr_codegen.certificate", "omr_codegen.closedloop",
+                         "omr_codegen.actuator", "omr_codegen.spec")
+
+
+def test_the_modules_of_a_warm_simulate_import_no_sympy():
+    """The cheap half of the test below, for the developers' tier: importing every module
+    a warm `simulate` uses, and parsing its command line, imports no SymPy (a module that
+    imports it at its top, or a product unpickled into a class of one, would)."""
+    import subprocess
+    import sys
+
+    code = (f"import sys, importlib\nfor m in {WARM_SIMULATE_MODULES!r}:\n    importlib.import_module(m)\n"
+            "from omr_codegen.cli import build_parser\n"
+            "build_parser().parse_args(['simulate', '--scenario', 'circle', '--controller', 'pofc'])\n"
+            "print(sorted(n for n in sys.modules if n.split('.')[0] == 'sympy')[:5])")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.splitlines()[0] == "[]", done.stdout
+
+
+@pytest.mark.slow
+def test_a_warm_simulate_imports_no_sympy_and_writes_the_bytes_of_a_cold_one(cli, tmp_path, monkeypatch):
+    """From a warm cache `simulate` derives nothing, so it needs no SymPy at all: a fresh
+    process (``python -X importtime`` lists every module it imports) never imports it,
+    and writes the very bytes, and prints the very lines, of the cold run that filled
+    the cache."""
+    import subprocess
+    import sys
+
+    from omr_codegen import native_master
+
+    monkeypatch.setattr(native_master, "_LIBRARY", [])  # the cold run puts the native master in the cache too
+    argv = ("simulate", "--scenario", "circle", "--controller", "pofc", "--json")
+    cold = cli(*argv, "--out", str(tmp_path / "cold"))
+    assert cold.code == 0, cold.err
+    warm = subprocess.run([sys.executable, "-X", "importtime", "-m", "omr_codegen", *argv, "--out",
+                           str(tmp_path / "warm")], capture_output=True, text=True, timeout=600)
+    assert warm.returncode == 0, warm.stderr[-2000:]
+    imported = {line.rsplit("|", 1)[1].strip() for line in warm.stderr.splitlines()
+                if line.startswith("import time:") and "|" in line}
+    assert {"omr_codegen.cli", "omr_codegen.cosim", "fmpy"} <= imported  # the listing is the run's
+    assert not any(name.split(".")[0] == "sympy" for name in imported), \
+        sorted(name for name in imported if name.startswith("omr_codegen"))
+    assert warm.stdout == cold.out
+    assert tree(tmp_path / "warm") == tree(tmp_path / "cold") and tree(tmp_path / "cold")
+
+
 @pytest.mark.slow
 def test_no_cache_gives_the_same_bytes_and_leaves_the_cache_alone(cli, tmp_path):
     miss = run_verbs(cli, tmp_path / "miss")

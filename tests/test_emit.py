@@ -23,6 +23,19 @@ def tree(root: Path) -> set[str]:
     return {str(p.relative_to(root)) for p in root.rglob("*") if p.is_file()}
 
 
+def test_the_stamped_library_versions_are_the_modules_own():
+    """The build digest and every file's header name CasADi's and SymPy's versions as
+    their distributions record them (read without importing either): the very strings
+    the modules carry, so the stamps are those of the libraries that made the C."""
+    import casadi
+    import sympy
+
+    from omr_codegen.emit import library_version
+
+    assert library_version("casadi") == casadi.__version__
+    assert library_version("sympy") == sympy.__version__
+
+
 def test_the_digest_covers_the_templates(tmp_path, monkeypatch):
     """An edited template must change the digest (so nothing stale is ever reused)."""
     import shutil

@@ -86,6 +86,30 @@ def test_plant_matches_the_checked_in_reference_result(fmus):
     assert np.max(np.abs(rows[:, 1:4] - np.stack([ref[n] for n in OUT[:3]], axis=1))) < 1e-6
 
 
+def test_the_plant_is_todays_plant_on_the_circle(fmus):
+    """Accuracy unchanged by the cheaper substep (issue 18): over the circle's 30 s, with its
+    Coulomb friction and rolling resistance and with both off, and a payload added
+    mid-step, driven open loop (tests/data/make_plant_circle_reference.py), the plant
+    FMU's pose and velocity agree with those of the plant of commit 355a38f to 1e-12 at
+    every recorded row; the effects themselves move them by far more."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_plant_circle_reference",
+                                                  DATA / "make_plant_circle_reference.py")
+    make = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(make)
+    refs = {}
+    for effects, name in make.FILES.items():
+        ref = refs[effects] = np.loadtxt(DATA / name, delimiter=",", skiprows=1)
+        rows = make.run(fmus["omr_plant"], effects)
+        assert rows.shape == ref.shape == (61, 7)
+        assert np.array_equal(rows[:, 0], ref[:, 0])
+        assert np.max(np.abs(rows[:, 1:4] - ref[:, 1:4])) < 1e-12, effects  # x, y (m), theta (rad)
+        assert np.max(np.abs(rows[:, 4:] - ref[:, 4:])) < 1e-12, effects  # vx, vy (m/s), omega (rad/s)
+        assert np.ptp(ref[:, 1]) > 0.5 and np.ptp(ref[:, 3]) > 1.0  # it went round, and turned
+    assert np.max(np.abs(refs[True][:, 1:] - refs[False][:, 1:])) > 1e-3
+
+
 def speed(final):
     return math.hypot(final[3], final[4])
 

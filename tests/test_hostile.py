@@ -576,8 +576,7 @@ def test_report_proves_the_models_passivity_once_for_both_controllers(cli, tmp_p
         certificates.append((lowered.controller.pofc.K_d, cert))
         return cert
 
-    monkeypatch.setattr(omr_codegen.passivity, "certify", certify)
-    monkeypatch.setattr(omr_codegen.certificate, "certify", certify)
+    monkeypatch.setattr(omr_codegen.passivity, "certify", certify)  # certify_pipeline looks it up there
     monkeypatch.setattr(omr_codegen.certificate, "certify_pipeline", certify_pipeline)
     fake = {name: tmp_path / f"{name}.fmu" for name in ("omr_plant", "omr_pofc", "omr_rac")}
     monkeypatch.setattr(omr_codegen.fmu, "compile_fmus", lambda *args, **kwargs: dict(fake))

@@ -91,7 +91,7 @@ def robot(request, tmp_path_factory):
 def controller(robot):
     """What every verb uses for the robot: the paper's gains for the paper's robot,
     designed gains for the others."""
-    return default_controller(derive(robot), robot)
+    return default_controller(robot, model=derive(robot))
 
 
 def wheels_of(robot: RobotSpec) -> list[tuple[float, float, float, float]]:

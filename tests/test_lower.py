@@ -116,6 +116,46 @@ def test_the_split_plant_step_is_the_rk4_step(model):
     assert worst < 1e-13
 
 
+def test_the_small_turn_step_is_the_trig_step_and_says_where_it_is_not(model):
+    """The substep the plant FMU takes first turns each RK4 stage's heading from the
+    step's sine and cosine by a series (plant_rk4(turn="small")): at random points (every
+    turn small) it is the step with the C library's sine and cosine in every stage to
+    rounding, split as it is unsplit, and says it holds; spinning at 2000 rad/s over a
+    1-ms substep (turns of 1 to 2 rad) it says it does not, and its numbers are off there
+    (so the FMU must take the other step)."""
+    from omr_codegen.lower import SMALL_TURN, plant_kernels, plant_rk4
+
+    trig, small = plant_rk4(model), plant_rk4(model, turn="small")
+    split = plant_kernels(trig, small)
+    worst = 0.0
+    for x, u, p, flag, h in _plant_points(200, seed=11):
+        d = split.inputs(u, split.constants(p, flag, h))
+        sc = [np.sin(x[2]), np.cos(x[2])]
+        got, holds = split.step_small(x, d, sc)
+        unsplit, unsplit_holds = small(x, u, p, flag, h, sc)
+        assert float(holds) == float(unsplit_holds) == 1.0
+        assert _relative(got, unsplit) < 1e-13
+        worst = max(worst, _relative(got, split.step(x, d)))
+    assert worst < 1e-13
+    x, u, p, flag, _ = next(_plant_points(1, seed=12))
+    x[5] = 2000.0
+    h = 1e-3
+    assert h / 2 * x[5] > SMALL_TURN
+    d = split.inputs(u, split.constants(p, flag, h))
+    got, holds = split.step_small(x, d, [np.sin(x[2]), np.cos(x[2])])
+    assert float(holds) == 0.0
+    assert _relative(got, split.step(x, d)) > 1e-9
+    import casadi as ca
+
+    def count(f, op):
+        return sum(f.instruction_id(k) == op for k in range(f.n_instructions()))
+
+    for op in (ca.OP_SIN, ca.OP_COS):  # the step's sine and cosine given, instead of four of each
+        assert count(split.step_small, op) == 0 and count(split.step, op) == 4
+    with pytest.raises(ValueError, match="turn"):
+        plant_rk4(model, turn="cordic")
+
+
 def test_the_factored_plant_is_the_direct_one(model):
     """The factored right-hand side (M(0)^-1 multiplied into every parametric matrix)
     is the direct one (M(0) a = rhs solved) to rounding, and its substep does far less
@@ -136,7 +176,7 @@ def test_the_eq1_substep_is_the_substep_with_the_effects_off(model):
     another function (it left those terms out)."""
     from omr_codegen.lower import plant_kernels, plant_parameters, plant_rk4
 
-    split = plant_kernels(plant_rk4(model))
+    split = plant_kernels(plant_rk4(model), plant_rk4(model, turn="small"))
     names = plant_parameters(3)
     off = [names.index("tau_coulomb"), names.index("c_roll")]
     for x, u, p, flag, h in _plant_points(100, seed=9):
@@ -144,13 +184,16 @@ def test_the_eq1_substep_is_the_substep_with_the_effects_off(model):
         p_off[off] = 0.0
         d = split.inputs(u, split.constants(p_off, flag, h))
         assert np.array_equal(split.step_eq1(x, d).full(), split.step(x, d).full())
+        sc = [np.sin(x[2]), np.cos(x[2])]
+        assert np.array_equal(split.step_eq1_small(x, d, sc)[0].full(), split.step_small(x, d, sc)[0].full())
         d_on = split.inputs(u, split.constants(p, flag, h))
         assert _relative(split.step_eq1(x, d_on), split.step(x, d_on)) > 1e-12
-    eq1_ops = {split.step_eq1.instruction_id(k) for k in range(split.step_eq1.n_instructions())}
-    step_ops = {split.step.instruction_id(k) for k in range(split.step.n_instructions())}
     import casadi as ca
 
-    assert ca.OP_SQRT in step_ops and ca.OP_SQRT not in eq1_ops
+    for step, eq1 in ((split.step, split.step_eq1), (split.step_small, split.step_eq1_small)):
+        eq1_ops = {eq1.instruction_id(k) for k in range(eq1.n_instructions())}
+        step_ops = {step.instruction_id(k) for k in range(step.n_instructions())}
+        assert ca.OP_SQRT in step_ops and ca.OP_SQRT not in eq1_ops
 
 
 def test_the_factored_plant_tracks_todays_plant_on_the_circle(model):

@@ -16,15 +16,16 @@ from __future__ import annotations
 import math
 import weakref
 from dataclasses import dataclass
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
-import sympy as sp
 
 from omr_codegen.errors import ConfigError
-from omr_codegen.lower import NU, Lowered
-from omr_codegen.model import geometry_symbols
 from omr_codegen.scenarios import Scenario
+
+if TYPE_CHECKING:  # SymPy and the lowering are imported where they are used: a cached
+    # Headroom unpickles without them
+    from omr_codegen.lower import Lowered
 
 __all__ = ["Headroom", "SaturationError", "required_voltages", "check_headroom"]
 
@@ -77,6 +78,11 @@ def _equations(lowered: Lowered) -> tuple:
     geometry)``: ``(M(0), B(0))`` and the right-hand side without the input (made once
     per lowering)."""
     if lowered not in _EQUATIONS:
+        import sympy as sp
+
+        from omr_codegen.lower import NU
+        from omr_codegen.model import geometry_symbols
+
         M0, rhs, sym, on, u_eff = lowered.plant_equations
         geometry = [s for wheel in geometry_symbols(len(u_eff)) for s in wheel]
         args = (*NU, on, *sym.values(), *geometry)
@@ -92,7 +98,8 @@ def required_voltages(lowered: Lowered, scenario: Scenario, plant: Mapping[str, 
     every ``T_s`` of its controller and against its ``u_max``: the plant's parameters are
     the robot's, the scenario's effects (and payload, with ``payload``) and ``plant`` on
     top (e.g. a study sample's true robot, or ``drive_gain``)."""
-    from omr_codegen.lower import plant_start_values
+    from omr_codegen.model import geometry_symbols
+    from omr_codegen.spec import plant_start_values
 
     robot, u_max, T_s = lowered.robot, lowered.controller.u_max, lowered.controller.T_s
     M0, rhs, sym, on, u_eff = lowered.plant_equations

@@ -155,14 +155,15 @@ class _Inputs:
         """The controller spec, its input gain in numbers (:func:`~omr_codegen.pipeline.default_controller`)."""
         from omr_codegen import cache
         from omr_codegen.pipeline import default_controller
+        from omr_codegen.spec import load_controller
 
         if self._controller is None:
-            from omr_codegen.spec import load_controller
-
             given = None if self._design else (self._file or load_controller())
-            # a controller whose gains are all numbers needs no model (no derivation before the output checks)
+            # gains all in numbers are the controller itself (no derivation, no cache entry);
+            # a design or an input-gain rule derives the model, only then
             self._controller = given if given is not None and given.resolved else cache.memo(
-                "controller", self._key(controller=True), lambda: default_controller(self.model, self.robot, self._file))
+                "controller", self._key(controller=True),
+                lambda: default_controller(self.robot, self._file, model=lambda: self.model))
         return self._controller
 
     @property

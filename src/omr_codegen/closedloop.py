@@ -28,15 +28,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
-import scipy.linalg
 
-from omr_codegen.lower import CHANNELS, DiscreteObserver, Lowered
-from omr_codegen.model import DQ, Q, RobotModel, substitutions
-from omr_codegen.passivity import Certificate, Check
-from omr_codegen.spec import PofcGains, RobotSpec
+from omr_codegen.certificate import Certificate, Check
+from omr_codegen.spec import CHANNELS, PofcGains, RobotSpec
+
+if TYPE_CHECKING:  # the model and the lowering are imported where they are used: a cached
+    # analysis (a certificate's) unpickles without SymPy
+    from omr_codegen.lower import DiscreteObserver, Lowered
+    from omr_codegen.model import RobotModel
 
 __all__ = ["CLOSED_LOOP_CHECKS", "GATE", "HEADINGS", "ChannelLaw", "OperatingPoint", "Window", "Mode", "ChannelMargins",
            "ClosedLoopAnalysis", "channel_laws", "operating_points", "analyse_laws", "analyse",
@@ -136,6 +138,8 @@ def operating_points(model: RobotModel, robot: RobotSpec, turning_rates: Sequenc
     """:class:`OperatingPoint` for each of ``headings`` headings evenly spaced over
     [0, pi) (see :data:`HEADINGS`) and each turning rate, from the derived model at ``robot``'s values (translational velocity
     zero: the linearisation's frozen state)."""
+    from omr_codegen.model import DQ, Q, substitutions
+
     subs = substitutions(robot)
     symbols = (Q[2], *DQ, *subs)
     f_M = _lambdify(symbols, model.M)
@@ -170,6 +174,8 @@ def _distinct(points: Sequence[OperatingPoint]) -> list[OperatingPoint]:
 
 
 def _zoh(A: np.ndarray, B: np.ndarray, T_s: float) -> tuple[np.ndarray, np.ndarray]:
+    import scipy.linalg
+
     n, m = B.shape
     aug = np.zeros((n + m, n + m))
     aug[:n, :n], aug[:n, n:] = A, B

@@ -48,12 +48,9 @@ from omr_codegen.model import RobotModel, substitutions
 from omr_codegen.passivity import Certificate, Check
 from omr_codegen import precision as precisions
 from omr_codegen.precision import Precision
-from omr_codegen.spec import ControllerSpec, RobotSpec
+from omr_codegen.spec import INPUT_LIMIT, ControllerSpec, RobotSpec
 
 __all__ = ["INPUT_LIMIT", "SAMPLE_BOUND", "RAC_SAMPLE_BOUND", "numerical_health"]
-
-#: The largest input magnitude the generated C accepts (OMR_INPUT_LIMIT in omr_status.h).
-INPUT_LIMIT = 1e6
 
 #: Largest accepted (bandwidth x sample time) of a continuous-time design run under a ZOH:
 #: POFC's observer and Lambda (tightened from 0.5 by the closed loop, see the module

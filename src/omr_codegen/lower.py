@@ -34,9 +34,8 @@ import sympy as sp
 from omr_codegen.model import DQ, PARAMS, Q, RobotModel, substitutions
 from omr_codegen.observer import observer_gains, observer_system
 from omr_codegen.precision import round_to
-from omr_codegen.spec import ControllerSpec, RobotSpec, traction_direction
-
-CHANNELS = ("x", "y", "theta")
+# CHANNELS and plant_start_values are defined in spec (no SymPy there) and stay importable from here
+from omr_codegen.spec import CHANNELS, ControllerSpec, RobotSpec, plant_start_values, traction_direction
 
 _CASADI_MODULE = {
     "sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "sqrt": ca.sqrt, "tanh": ca.tanh, "exp": ca.exp,
@@ -534,8 +533,11 @@ PLANT_FORMS = ("factored", "direct")
 
 
 def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs", form: str = "factored",
-              terms: PlantTerms | None = None) -> ca.Function:
-    """The plant's right-hand side ``(x[6+N], u[N], p[NP], payload_on) -> xdot[6+N]``.
+              terms: PlantTerms | None = None, heading: str = "state") -> ca.Function:
+    """The plant's right-hand side ``(x[6+N], u[N], p[NP], payload_on) -> xdot[6+N]``
+    (``heading="input"``: ``(x, sc[2], u, p, payload_on)``, the sine and cosine of the
+    heading given rather than computed from ``x[2]``, which is then not read: for
+    :func:`plant_rk4`'s stages).
 
     ``x = [x, y, theta, vx, vy, omega, phi1 .. phiN]`` (world frame; ``phi_i`` the
     true angle of motor shaft i, integrated from ``phidot = W(theta) qdot``, which
@@ -551,8 +553,9 @@ def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs", form: str = "facto
       ``K_B = M(0)^-1 B0``, ``G_j = M(0)^-1`` times the coefficient of the monomial
       ``m_j(nu)`` of ``CD0(nu) nu``, ``K_W = M(0)^-1 W0^T``, ``K_i = M(0)^-1 J0_i^T``:
       these depend on the parameters only, so :func:`plant_kernels` computes them once
-      per run, and a substep does no solve and one division per wheel and effect (each
-      effect's scale over its regularised norm);
+      per run, and a substep does no solve and one division per wheel (each effect's
+      scale over its regularised norm, the wheel's two norms sharing the division:
+      :func:`_paired_reciprocals`);
     - ``"direct"``: ``M(0) a = rhs`` solved as written, the expanded SymPy ``rhs`` put in
       (the plant before the factored form; the tests compare the two).
     """
@@ -575,7 +578,10 @@ def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs", form: str = "facto
         h, rho = pv[f"wheel{i}_heading"], pv[f"wheel{i}_roller"]
         geometry_syms += [X, Y, A_, B_]
         geometry_vals += [pv[f"wheel{i}_x"], pv[f"wheel{i}_y"], *traction_direction(h, rho, ca.cos, ca.sin, ca.tan)]
-    sc = (ca.sin(x[2]), ca.cos(x[2]))
+    if heading not in ("state", "input"):
+        raise ValueError(f"heading: {heading!r}, expected 'state' or 'input'")
+    sc_in = ca.SX.sym("sc", 2)
+    sc = (ca.sin(x[2]), ca.cos(x[2])) if heading == "state" else (sc_in[0], sc_in[1])
     nu = to_body(sc, x[3:6])
     param_syms = [on, *sym.values(), *geometry_syms]
     param_vals = [flag, *[pv[n] for n in sym], *geometry_vals]
@@ -605,20 +611,41 @@ def plant_rhs(model: RobotModel, name: str = "omr_plant_rhs", form: str = "facto
         K_W, at = K[:, at:at + count], at + count
         a = ca.mtimes(K_B, ca.vertcat(*u_db))
         a -= ca.mtimes(G, ca.vertcat(*[_monomial(nu, powers) for powers in monomials]))
-        # each effect's scale divided by its regularised norm: one division a wheel and effect
+        # each effect's scale over its regularised norm, wheel i's two norms sharing one
+        # division (:func:`_paired_reciprocals`)
         coulomb = -pe["tau_coulomb"] / p2
-        s_c = ca.vertcat(*[phidot[i] * (coulomb / ca.sqrt(phidot[i] ** 2 + pe["omega_coulomb"] ** 2))
-                           for i in range(count)])
-        a += ca.mtimes(K_W, s_c)
         rolling = -pe["c_roll"] * normal / p2
-        for J0 in terms.J0:
+        v = [ca.mtimes(matrix(J0, param_syms, param_vals), nu) for J0 in terms.J0]
+        shaft = [ca.sqrt(phidot[i] ** 2 + pe["omega_coulomb"] ** 2) for i in range(count)]
+        contact = [ca.sqrt(ca.dot(v_i, v_i) + pe["v_roll"] ** 2) for v_i in v]
+        s_c, s_r = [], []
+        for i in range(count):
+            (f_c, f_r), twice = _paired_reciprocals(shaft[i], contact[i])
+            s_c.append((phidot[i] * ((0.5 * coulomb) * f_c)) * twice)
+            s_r.append((v[i] * ((0.5 * rolling) * f_r)) * twice)
+        a += ca.mtimes(K_W, ca.vertcat(*s_c))
+        for i in range(count):
             K_i, at = K[:, at:at + 2], at + 2
-            v = ca.mtimes(matrix(J0, param_syms, param_vals), nu)
-            a += ca.mtimes(K_i, v * (rolling / ca.sqrt(ca.dot(v, v) + pe["v_roll"] ** 2)))
+            a += ca.mtimes(K_i, s_r[i])
     qdd = to_world(sc, a)
     # phidot = W(theta) qdot = W(0) nu: the wheel map turns with the body too
     xdot = ca.cse(ca.vertcat(x[3:6], qdd, phidot))
+    if heading == "input":
+        return ca.Function(name, [x, sc_in, u, p, flag], [xdot], ["x", "sc", "u", "p", "payload_on"], ["xdot"])
     return ca.Function(name, [x, u, p, flag], [xdot], ["x", "u", "p", "payload_on"], ["xdot"])
+
+
+def _paired_reciprocals(a: ca.SX, b: ca.SX) -> tuple[tuple[ca.SX, ca.SX], ca.SX]:
+    """``1/a`` and ``1/b`` from one division, for two positive numbers: returns
+    ``((b, a), 2 / (a b))``, so that ``s / a = (s/2 * b) * (2 / (a b))`` and ``s / b =
+    (s/2 * a) * (2 / (a b))``, the halved scale ``s/2`` (exact) parameter-only and the
+    division's result multiplied in last. (``2``, not ``1``: CasADi turns a product with
+    ``1 / y`` back into a division by ``y``, one per product; scaling by two rounds
+    nothing.) The square roots and divisions of the substep share one unit of the CPU,
+    so a division fewer a wheel shortens it. The norms are at least their regularisers
+    (``omega_coulomb``, ``v_roll``: the FMU takes them from 1e-12), so the product is a
+    normal double wherever the norms are."""
+    return (b, a), 2 / (a * b)
 
 
 def _monomial(v: ca.SX, powers: tuple[int, ...]) -> ca.SX:
@@ -642,20 +669,71 @@ def plant_state_size(count: int) -> int:
     return 6 + count
 
 
+#: How :func:`plant_rk4` finds the sine and cosine of each stage's heading.
+PLANT_TURNS = ("trig", "small")
+
+#: The largest turn of a stage's heading from the step's, rad, that ``turn="small"``
+#: takes by :func:`_turn_sin_cos`'s series (to below 1e-19 there): 0.1 rad is 100 rad/s
+#: of body rotation at a 1-ms substep.
+SMALL_TURN = 0.1
+
+
+def _turn_sin_cos(delta: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """``(sin delta, cos delta)`` by their Taylor series through delta^9 and delta^10, in
+    Horner form with the coefficients as doubles (no division): for ``|delta| <=``
+    :data:`SMALL_TURN` the first omitted terms are below 3e-19 and 3e-21, far under a
+    double's rounding of the results."""
+    d2 = delta * delta
+    sin = delta * (1 + d2 * (-1 / 6 + d2 * (1 / 120 + d2 * (-1 / 5040 + d2 * (1 / 362880)))))
+    cos = 1 + d2 * (-1 / 2 + d2 * (1 / 24 + d2 * (-1 / 720 + d2 * (1 / 40320 + d2 * (-1 / 3628800)))))
+    return sin, cos
+
+
 def plant_rk4(model: RobotModel, name: str = "omr_plant_kernel", form: str = "factored",
-              terms: PlantTerms | None = None) -> ca.Function:
+              terms: PlantTerms | None = None, turn: str = "trig") -> ca.Function:
     """One classical RK4 step of :func:`plant_rhs` (of ``form``) with ``u`` held:
-    ``(x[6+N], u[N], p[NP], payload_on, h) -> x_next[6+N]``."""
-    xdot = plant_rhs(model, form=form, terms=terms)
-    count, n_p = xdot.size1_in(1), xdot.size1_in(2)
+    ``(x[6+N], u[N], p[NP], payload_on, h) -> x_next[6+N]``.
+
+    ``turn`` (:data:`PLANT_TURNS`) is how each stage's ``sin``/``cos`` of the heading are
+    found: ``"trig"``, from the stage's heading ``theta + c h omega_s`` by the C library's
+    sine and cosine, four times a step; ``"small"``, turned from the step's own by the
+    stage's ``delta = c h omega_s`` (``sin(theta + delta) = sin theta cos delta + cos
+    theta sin delta``, :func:`_turn_sin_cos`'s series), the same numbers to rounding
+    while every ``|delta| <=`` :data:`SMALL_TURN`. The small-turn step takes the step's
+    ``sc = (sin theta, cos theta)`` as a sixth input (the caller's C computes both of one
+    angle in one call) and also returns ``small``: 1 when every turn was small, else 0
+    (the caller takes the ``"trig"`` step then)."""
+    if turn not in PLANT_TURNS:
+        raise ValueError(f"turn: {turn!r}, expected one of {PLANT_TURNS}")
+    xdot = plant_rhs(model, form=form, terms=terms, heading="input")
+    count, n_p = xdot.size1_in(2), xdot.size1_in(3)
     x, u = ca.SX.sym("x", plant_state_size(count)), ca.SX.sym("u", count)
     p, flag, h = ca.SX.sym("p", n_p), ca.SX.sym("payload_on"), ca.SX.sym("h")
-    k1 = xdot(x, u, p, flag)
-    k2 = xdot(x + h / 2 * k1, u, p, flag)
-    k3 = xdot(x + h / 2 * k2, u, p, flag)
-    k4 = xdot(x + h * k3, u, p, flag)
-    x_next = ca.cse(x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
-    return ca.Function(name, [x, u, p, flag, h], [x_next], ["x", "u", "p", "payload_on", "h"], ["x_next"])
+    sc0 = ca.SX.sym("sc", 2)
+    s0, c0 = (ca.sin(x[2]), ca.cos(x[2])) if turn == "trig" else (sc0[0], sc0[1])
+    holds = []
+
+    def stage(x_s: ca.SX, delta: ca.SX) -> ca.SX:
+        if turn == "trig":
+            sc = ca.vertcat(ca.sin(x_s[2]), ca.cos(x_s[2]))
+        else:
+            sd, cd = _turn_sin_cos(delta)
+            sc = ca.vertcat(s0 * cd + c0 * sd, c0 * cd - s0 * sd)
+            holds.append(ca.fabs(delta) <= SMALL_TURN)
+        return xdot(x_s, sc, u, p, flag)
+
+    k1 = xdot(x, ca.vertcat(s0, c0), u, p, flag)
+    k2 = stage(x + h / 2 * k1, h / 2 * k1[2])
+    k3 = stage(x + h / 2 * k2, h / 2 * k2[2])
+    k4 = stage(x + h * k3, h * k3[2])
+    x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    inputs, names = [x, u, p, flag, h], ["x", "u", "p", "payload_on", "h"]
+    if turn == "trig":
+        return ca.Function(name, inputs, [ca.cse(x_next)], names, ["x_next"])
+    # one graph for both outputs (each made common apart would compute the stages twice);
+    # the flag a product of the three tests (no fmax: a library call in C)
+    both = ca.cse(ca.vertcat(x_next, holds[0] * holds[1] * holds[2]))
+    return ca.Function(name, [*inputs, sc0], [both[:-1], both[-1]], [*names, "sc"], ["x_next", "small"])
 
 
 @dataclass(frozen=True)
@@ -675,17 +753,25 @@ class PlantKernels:
       that vanish when ``tau_coulomb`` and ``c_roll`` are 0 put in as 0 (eq. 1 alone: no
       regularised norms, no square roots), for the plant FMU to take when both are.
       It is ``step`` with the terms that are exactly zero left out, so it gives the
-      same numbers.
+      same numbers;
+    - ``step_small(x[6+N], d[ND], sc[2]) -> (x_next[6+N], small)`` and
+      ``step_eq1_small``: the same two steps with each stage's heading turned from the
+      step's (``sc``: sine and cosine of ``x[2]``) by a series rather than by the C
+      library's sine and cosine (``plant_rk4(turn="small")``); where ``small`` is 0 (a
+      stage turned more than :data:`SMALL_TURN`) the FMU takes ``step`` or ``step_eq1``
+      instead. None when :func:`plant_kernels` was given no small-turn step.
 
     ``step(x, inputs(u, constants(p, on, h)))`` is ``plant_rk4(x, u, p, on, h)`` to
     rounding (the same operations on the same numbers, grouped by CasADi's
-    ``extract_parametric``).
+    ``extract_parametric``), and ``step_small`` the small-turn step's.
     """
 
     constants: ca.Function
     inputs: ca.Function
     step: ca.Function
     step_eq1: ca.Function
+    step_small: ca.Function | None = None
+    step_eq1_small: ca.Function | None = None
 
 
 #: The plant parameters whose zero turns an unmodeled effect off entirely (the Coulomb
@@ -693,10 +779,15 @@ class PlantKernels:
 EFFECT_SCALES = ("tau_coulomb", "c_roll")
 
 
-def plant_kernels(rk4: ca.Function) -> PlantKernels:
-    """Split :func:`plant_rk4`'s step ``rk4`` into :class:`PlantKernels`."""
+def plant_kernels(rk4: ca.Function, small: ca.Function | None = None) -> PlantKernels:
+    """Split :func:`plant_rk4`'s step ``rk4`` (``turn="trig"``), and the small-turn step
+    ``small`` when given (``turn="small"``, of the same model), into
+    :class:`PlantKernels`: one ``constants`` and one ``inputs`` serve all of them."""
     x, u, p, flag, h = (rk4.sx_in(i) for i in range(rk4.n_in()))
-    expr, extracted, parametric = ca.extract_parametric(rk4(x, u, p, flag, h), ca.vertcat(p, flag, h),
+    sc = ca.SX.sym("sc", 2)
+    nx = rk4.size1_out(0)
+    steps = [rk4(x, u, p, flag, h), *(small(x, u, p, flag, h, sc) if small is not None else ())]
+    expr, extracted, parametric = ca.extract_parametric(ca.cse(ca.vertcat(*steps)), ca.vertcat(p, flag, h),
                                                         {"extract_trivial": True, "prefix": "c_"})
     c = ca.vertcat(*extracted)
     constants = ca.Function("omr_plant_constants", [p, flag, h], [ca.vertcat(*parametric)],
@@ -704,7 +795,16 @@ def plant_kernels(rk4: ca.Function) -> PlantKernels:
     expr, extracted, held = ca.extract_parametric(expr, ca.vertcat(u, c), {"extract_trivial": True, "prefix": "d_"})
     d = ca.vertcat(*extracted)
     inputs = ca.Function("omr_plant_inputs", [u, c], [ca.cse(ca.vertcat(*held))], ["u", "c"], ["d"])
-    step = ca.Function("omr_plant_kernel", [x, d], [ca.cse(expr)], ["x", "d"], ["x_next"])
+
+    def kernels(name: str, e: ca.SX) -> tuple[ca.Function, ca.Function | None]:
+        trig = ca.Function(name, [x, d], [ca.cse(e[:nx])], ["x", "d"], ["x_next"])
+        if small is None:
+            return trig, None
+        turned = ca.cse(e[nx:])
+        return trig, ca.Function(f"{name}_small", [x, d, sc], [turned[:nx], turned[nx]], ["x", "d", "sc"],
+                                 ["x_next", "small"])
+
+    step, step_small = kernels("omr_plant_kernel", expr)
     # the entries of d that are identically zero with the effects off
     names = plant_parameters(rk4.size1_in(1))
     scales = ca.vertcat(*[p[names.index(n)] for n in EFFECT_SCALES])
@@ -713,21 +813,8 @@ def plant_kernels(rk4: ca.Function) -> PlantKernels:
     if not vanish:
         raise ValueError("no entry of the plant's held part vanishes with the effects off")
     eq1 = ca.substitute(expr, ca.vertcat(*[d[j] for j in vanish]), ca.DM.zeros(len(vanish)))
-    step_eq1 = ca.Function("omr_plant_kernel_eq1", [x, d], [ca.cse(eq1)], ["x", "d"], ["x_next"])
-    return PlantKernels(constants, inputs, step, step_eq1)
-
-
-def plant_start_values(robot: RobotSpec) -> dict[str, float]:
-    """The plant kernel's parameters at ``robot``'s values: the shared parameters and
-    each wheel's geometry (the paper's layout from ``L_0``), in SI units and radians."""
-    import math as _m
-
-    out: dict[str, float] = {name: getattr(robot, name) for name in RobotSpec.shared_names()}
-    for i, w in enumerate(robot.layout(), start=1):
-        x, y = w.position()
-        out.update({f"wheel{i}_x": x, f"wheel{i}_y": y, f"wheel{i}_heading": _m.radians(float(w.heading_deg)),
-                    f"wheel{i}_roller": _m.radians(float(w.roller_deg))})
-    return out
+    step_eq1, step_eq1_small = kernels("omr_plant_kernel_eq1", eq1)
+    return PlantKernels(constants, inputs, step, step_eq1, step_small, step_eq1_small)
 
 
 # --------------------------------------------------------------------------- #
@@ -768,7 +855,8 @@ class Lowered:
 
     @cached_property
     def plant(self) -> PlantKernels:
-        return plant_kernels(plant_rk4(self.model, terms=self.plant_terms))
+        return plant_kernels(plant_rk4(self.model, terms=self.plant_terms),
+                             plant_rk4(self.model, terms=self.plant_terms, turn="small"))
 
     @cached_property
     def plant_terms(self) -> PlantTerms:

@@ -12,67 +12,13 @@ proven on the generic geometry when the model is derive_layout's. Each check rep
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import sympy as sp
 
+from omr_codegen.certificate import Certificate, Check  # noqa: F401 (defined there, used here and re-exported)
 from omr_codegen.model import DDQ, DQ, Q, RobotModel, canonical, is_zero_matrix, substitutions
 from omr_codegen.spec import RobotSpec
-
-
-@dataclass(frozen=True)
-class Check:
-    """One certified property: its name, whether it holds, and why."""
-
-    name: str
-    holds: bool
-    detail: str
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "holds", bool(self.holds))  # never a NumPy or SymPy boolean
-
-    def as_dict(self) -> dict[str, object]:
-        return {"name": self.name, "holds": self.holds, "detail": self.detail}
-
-
-@dataclass(frozen=True)
-class Certificate:
-    """A list of checks; it holds when every check holds. ``closed_loop`` carries the
-    closed-loop analysis its gate was decided on (:mod:`omr_codegen.closedloop`), when
-    the certificate has one, for ``verify`` and the stamp of generated files."""
-
-    checks: tuple[Check, ...] = field(default_factory=tuple)
-    closed_loop: object = field(default=None, compare=False)
-
-    @property
-    def holds(self) -> bool:
-        return all(c.holds for c in self.checks)
-
-    @property
-    def failures(self) -> list[Check]:
-        return [c for c in self.checks if not c.holds]
-
-    def __add__(self, other: "Certificate") -> "Certificate":
-        loop = other.closed_loop if other.closed_loop is not None else self.closed_loop
-        return Certificate(self.checks + other.checks, loop)
-
-    def as_dict(self) -> dict[str, object]:
-        return {"holds": self.holds, "checks": [c.as_dict() for c in self.checks]}
-
-    def digest(self) -> str:
-        """SHA-256 of the canonical JSON of every check (name, result, detail)."""
-        import hashlib
-        import json
-
-        blob = json.dumps(self.as_dict(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(blob.encode()).hexdigest()
-
-    def summary(self) -> str:
-        """One line: how many checks hold, and the failing ones by name."""
-        n, bad = len(self.checks), self.failures
-        if not bad:
-            return f"holds ({n} of {n} checks)"
-        return f"FAILS ({n - len(bad)} of {n} checks hold; failing: {', '.join(c.name for c in bad)})"
 
 
 def _is_zero(mat: sp.Matrix) -> bool:

@@ -13,34 +13,56 @@ made.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Callable
 
-from omr_codegen.certificate import certify_pipeline
-from omr_codegen.lower import Lowered, lower
-from omr_codegen.model import RobotModel, derive
 from omr_codegen.spec import ControllerSpec, RobotSpec
 
+if TYPE_CHECKING:
+    from omr_codegen.lower import Lowered
+    from omr_codegen.model import RobotModel
 
-def default_controller(model: RobotModel, robot: RobotSpec, controller: ControllerSpec | None = None) -> ControllerSpec:
-    """The controller a verb uses for ``robot`` (derived as ``model``): ``controller`` (a
-    file's) with its input gain resolved; without one, the paper's gains for the paper's
-    robot (the reproduction of its experiments), and gains designed for any other robot
-    (:func:`omr_codegen.design.design_gains`)."""
-    from omr_codegen.design import design_gains, resolve_controller
+
+def default_controller(robot: RobotSpec, controller: ControllerSpec | None = None,
+                       model: "RobotModel | Callable[[], RobotModel] | None" = None) -> ControllerSpec:
+    """The controller a verb uses for ``robot``: ``controller`` (a file's) with its input
+    gain resolved; without one, the paper's gains for the paper's robot (the reproduction
+    of its experiments), and gains designed for any other robot
+    (:func:`omr_codegen.design.design_gains`).
+
+    ``model`` is ``robot``'s derivation, or a function returning it (None:
+    :func:`~omr_codegen.model.derive`); it is asked for only when the gains need it (a
+    design, or an input gain given by a rule), so a controller whose gains are numbers
+    costs no derivation and no symbolic import."""
     from omr_codegen.spec import is_paper_robot, load_controller
+
+    def derived() -> "RobotModel":
+        if model is None:
+            from omr_codegen.model import derive
+
+            return derive(robot)
+        return model() if callable(model) else model
 
     if controller is None:
         if not is_paper_robot(robot):
-            return design_gains(model, robot).controller
+            from omr_codegen.design import design_gains
+
+            return design_gains(derived(), robot).controller
         controller = load_controller()
-    return resolve_controller(model, robot, controller)
+    if controller.resolved:
+        return controller
+    from omr_codegen.design import resolve_controller
+
+    return resolve_controller(derived(), robot, controller)
 
 
 def lowered_for(robot: RobotSpec, controller: ControllerSpec | None = None, precision: str = "double") -> Lowered:
     """``robot``'s model (derivation cached per layout) lowered with ``controller`` (its
     input gain resolved; None: :func:`default_controller`) for C of ``precision``."""
+    from omr_codegen.lower import lower
+    from omr_codegen.model import derive
+
     model = derive(robot)
-    return lower(model, robot, default_controller(model, robot, controller), precision)
+    return lower(model, robot, default_controller(robot, controller, model), precision)
 
 
 def generated_stages(T_s: float) -> dict[str, Any]:
@@ -79,6 +101,8 @@ def generate_tree(lowered: Lowered, certificate, out_dir: str | Path, **options:
 def generate_for(robot: RobotSpec, controller: ControllerSpec | None, out_dir: str | Path, *, precision: str = "double",
                  **options: Any):
     """Derive, lower, certify and generate in one call."""
+    from omr_codegen.certificate import certify_pipeline
+
     lowered = lowered_for(robot, controller, precision)
     return generate_tree(lowered, certify_pipeline(lowered), out_dir, **options)
 
@@ -86,6 +110,7 @@ def generate_for(robot: RobotSpec, controller: ControllerSpec | None, out_dir: s
 def build_fmus_for(robot: RobotSpec, controller: ControllerSpec | None, out_dir: str | Path, *,
                    precision: str = "double", **options: Any):
     """Derive, lower, certify and build the three FMUs into ``out_dir``."""
+    from omr_codegen.certificate import certify_pipeline
     from omr_codegen.fmu import build_fmus
 
     lowered = lowered_for(robot, controller, precision)
@@ -95,6 +120,7 @@ def build_fmus_for(robot: RobotSpec, controller: ControllerSpec | None, out_dir:
 def compile_fmus_for(robot: RobotSpec, controller: ControllerSpec | None, work: Path,
                      only: tuple[str, ...] | None = None, precision: str = "double") -> dict[str, Path]:
     """Derive, lower, certify and compile the FMUs in the scratch directory ``work``."""
+    from omr_codegen.certificate import certify_pipeline
     from omr_codegen.emit import make_stamp
     from omr_codegen.fmu import compile_fmus
 

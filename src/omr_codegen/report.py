@@ -12,21 +12,22 @@ import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from omr_codegen import __version__
 from omr_codegen.cosim import Run, signals, simulate
-from omr_codegen.design import bandwidth_matched_rac
 from omr_codegen.errors import ConfigError
 from omr_codegen.fsutil import publish, read_tree, scratch_directory, write_text
 from omr_codegen.metrics import Indices, run_indices
 from omr_codegen.scenarios import Scenario, load_scenario
-from omr_codegen.model import Q, RobotModel
 from omr_codegen.spec import ControllerSpec, RobotSpec, inputs_digest, is_paper_robot
 from omr_codegen.study.summary import INDEX_UNITS, FinishedStudy, gains_by_name, gains_text, number_text, \
     read_study, sensing_text, value_text
+
+if TYPE_CHECKING:  # the model is imported where the report reads it: a run record needs no SymPy
+    from omr_codegen.model import RobotModel
 
 DEFAULT_REPORT_DIR = Path("report")
 
@@ -459,7 +460,7 @@ def facts(model: RobotModel, robot: RobotSpec, controller: ControllerSpec, scena
     """Compute :class:`Facts` from ``model`` (derived for ``robot``) and the specs."""
     from omr_codegen.fmu import plant_spec
     from omr_codegen.lower import GRAVITY
-    from omr_codegen.model import numeric_matrices, substitutions
+    from omr_codegen.model import Q, numeric_matrices, substitutions
 
     num = {k: v.subs(Q[2], 0) for k, v in numeric_matrices(model, robot).items()}
     subs = substitutions(robot)
@@ -649,6 +650,8 @@ def markdown(result: ReportResult, scenarios: dict[str, Scenario], figures: list
     lines = ["# POFC against RAC: the paper's experiments, co-simulated", "",
              "Plant FMU (derived eq. 1 + unmodeled effects) driven by the generated controller FMUs through "
              f"FMPy; every figure and table gives its time window. {source}", ""]
+    from omr_codegen.design import bandwidth_matched_rac
+
     g = controller.pofc
     matched = bandwidth_matched_rac(g.Lambda)
     rac_file = f"K_p = {_gain(controller.rac.K_p)}, K_d = {_gain(controller.rac.K_d)}"

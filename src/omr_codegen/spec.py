@@ -64,6 +64,13 @@ def read_toml(path: str | Path | None, default: str, field: str = "file", *,
     return table, text, where
 
 
+#: The controllers' three channels, the world-frame pose coordinates, in the order of
+#: every per-channel gain (Lambda, K_d, omega_o, b_hat).
+CHANNELS = ("x", "y", "theta")
+
+#: The largest input magnitude the generated C accepts (OMR_INPUT_LIMIT in omr_status.h).
+INPUT_LIMIT = 1e6
+
 #: Largest input file read (a spec is a few hundred bytes; this bounds a device file).
 MAX_INPUT_BYTES = 1 << 20
 
@@ -450,6 +457,18 @@ class RobotSpec:
     def digest(self) -> str:
         """SHA-256 of the canonical JSON of the values."""
         return _digest(self.as_dict())
+
+
+def plant_start_values(robot: RobotSpec) -> dict[str, float]:
+    """The plant kernel's parameters (:func:`omr_codegen.lower.plant_parameters`) at
+    ``robot``'s values: the shared parameters and each wheel's geometry (the paper's
+    layout from ``L_0``), in SI units and radians."""
+    out: dict[str, float] = {name: getattr(robot, name) for name in RobotSpec.shared_names()}
+    for i, w in enumerate(robot.layout(), start=1):
+        x, y = w.position()
+        out.update({f"wheel{i}_x": x, f"wheel{i}_y": y, f"wheel{i}_heading": math.radians(float(w.heading_deg)),
+                    f"wheel{i}_roller": math.radians(float(w.roller_deg))})
+    return out
 
 
 #: The built-in robots ``omr-codegen robot --example NAME`` prints, by name: packaged files.

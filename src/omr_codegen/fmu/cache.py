@@ -8,8 +8,10 @@ import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from omr_codegen import __version__
+from omr_codegen.certificate import Certificate
 from omr_codegen.emit import Stamp, build_digest, make_stamp, require_certificate
 from omr_codegen.errors import ConfigError
 from omr_codegen.fmu.archive import zip_fmu
@@ -17,9 +19,10 @@ from omr_codegen.fmu.compiler import FMI3_PLATFORM_TUPLES, available_platforms, 
 from omr_codegen.fmu.render import render_fmu_sources
 from omr_codegen.fmu.spec import check_variant, fmu_specs
 from omr_codegen.fsutil import MANIFEST, owned_files, publish, scratch_directory, stage_record
-from omr_codegen.lower import Lowered
-from omr_codegen.passivity import Certificate
 from omr_codegen.spec import ControllerSpec, RobotSpec
+
+if TYPE_CHECKING:
+    from omr_codegen.lower import Lowered
 
 #: Where `omr-codegen fmu` writes by default.
 DEFAULT_FMU_DIR = Path("build/fmu")

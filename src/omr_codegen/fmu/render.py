@@ -8,12 +8,16 @@ import hashlib
 import shutil
 import uuid
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from omr_codegen import __version__
 from omr_codegen.emit import c_comment, environment, kernel_header, provenance, render_controller
 from omr_codegen.fmu.spec import MAX_STEPS_PER_CALL, UNITS, FmuSpec, fmu_specs, shaft_names
 from omr_codegen.fsutil import write_text
-from omr_codegen.lower import Lowered, PlantKernels, plant_parameters, plant_rhs, plant_state_size
+
+if TYPE_CHECKING:  # the lowering is imported where the sources are rendered: the FMU
+    # package's cached builds need no SymPy
+    from omr_codegen.lower import Lowered, PlantKernels
 
 #: Files of the invariant FMI runtime, copied unchanged into every FMU's sources (FMI
 #: 2.0; an FMI 3.0 FMU has fmi3_glue.c instead of fmi2_glue.c: :func:`runtime`).
@@ -47,6 +51,8 @@ def _guid(spec: FmuSpec, digest: str, sources: dict[str, str]) -> str:
 
 def _context(spec: FmuSpec, guid: str, digest: str, template: str,
              plant: PlantKernels | None) -> dict[str, object]:
+    from omr_codegen.lower import plant_parameters, plant_state_size
+
     rows = []
     for i, v in enumerate(spec.variables):
         rows.append({
@@ -111,13 +117,18 @@ def render_fmu_sources(lowered: Lowered, out: Path, digest: str, only: tuple[str
         controller_dir = out / "_controller"
         render_controller(lowered, controller_dir, digest, example_input="")
     if any(spec.kind == "plant" for spec in specs):
-        for kernel in (lowered.plant.constants, lowered.plant.inputs, lowered.plant.step, lowered.plant.step_eq1):
+        plant = lowered.plant
+        for kernel in (plant.constants, plant.inputs, plant.step, plant.step_eq1, plant.step_small,
+                       plant.step_eq1_small):
             write_text(out / "_plant" / f"{kernel.name()}.h", kernel_header(kernel, digest))
     if any(spec.interface == "me" for spec in specs):  # the right-hand side the RK4 kernel steps
+        from omr_codegen.lower import plant_rhs
+
         rhs = plant_rhs(lowered.model, terms=lowered.plant_terms)
         write_text(out / "_plant" / f"{rhs.name()}.h", kernel_header(rhs, digest))
     copies = {
-        "plant": [out / "_plant" / f"omr_plant_{part}.h" for part in ("constants", "inputs", "kernel", "kernel_eq1")],
+        "plant": [out / "_plant" / f"omr_plant_{part}.h"
+                  for part in ("constants", "inputs", "kernel", "kernel_eq1", "kernel_small", "kernel_eq1_small")],
         "pofc": [controller_dir / f for f in ("omr_pofc.c", "omr_pofc.h", "omr_real.h", "omr_status.h")],
         "rac": [controller_dir / f for f in ("omr_rac.c", "omr_rac.h", "omr_real.h", "omr_status.h")],
     }

@@ -27,9 +27,7 @@ import hashlib
 import re
 from dataclasses import dataclass
 
-from omr_codegen.health import INPUT_LIMIT
-from omr_codegen.lower import plant_start_values
-from omr_codegen.spec import ROBOT_RANGE, ControllerSpec, RobotSpec
+from omr_codegen.spec import INPUT_LIMIT, ROBOT_RANGE, ControllerSpec, RobotSpec, plant_start_values
 
 #: The FMI versions an FMU can be built for (the first is the default).
 FMI_VERSIONS = ("2", "3")

@@ -44,11 +44,10 @@ import numpy as np
 
 from omr_codegen import __version__
 from omr_codegen.errors import ConfigError
-from omr_codegen.lower import plant_start_values
 from omr_codegen.scenarios import SHIPPED, Scenario, check_sampling, file_or_name, load_scenario, names_a_file
 from omr_codegen.sensing import SAMPLED_KEYS
-from omr_codegen.spec import ControllerSpec, RobotSpec, load_controller, load_robot, number, read_toml, \
-    refuse_unknown, WHEEL_RANGE
+from omr_codegen.spec import ControllerSpec, RobotSpec, load_controller, load_robot, number, plant_start_values, \
+    read_toml, refuse_unknown, WHEEL_RANGE
 
 __all__ = ["ParameterRange", "plant_parameter_ranges", "Distribution", "Tie", "Accuracy", "StudySpec",
            "load_study", "shipped_studies", "wheel_of_distance", "contact_point", "index_columns",
@@ -557,24 +556,23 @@ def _study_controller(robot: RobotSpec, given: ControllerSpec | None) -> tuple[C
         return _resolved(robot, given), "the controller file"
     if is_paper_robot(robot):
         return load_controller(), "the paper's gains (the built-in controller file, for the paper's robot)"
-    from omr_codegen.model import derive
     from omr_codegen.pipeline import default_controller
 
-    designed = default_controller(derive(robot), robot, None)
+    designed = default_controller(robot)
     return _numbers(designed), ("gains designed for the nominal robot (no controller_config; `omr-codegen gains "
                                 "--design --robot FILE` prints them)")
 
 
 def _resolved(robot: RobotSpec, controller: ControllerSpec) -> ControllerSpec:
     """``controller`` with a rule's input gain ("matched", "centred") computed for
-    ``robot`` (:func:`omr_codegen.design.resolve_controller`) and written as its numbers,
-    so the study's record reads back as a controller file."""
+    ``robot`` (:func:`omr_codegen.pipeline.default_controller`, which derives the model
+    for it) and written as its numbers, so the study's record reads back as a controller
+    file."""
     if controller.resolved:
         return controller
-    from omr_codegen.design import resolve_controller
-    from omr_codegen.model import derive
+    from omr_codegen.pipeline import default_controller
 
-    return _numbers(resolve_controller(derive(robot), robot, controller))
+    return _numbers(default_controller(robot, controller))
 
 
 def _numbers(controller: ControllerSpec) -> ControllerSpec:

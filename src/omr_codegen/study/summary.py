@@ -153,7 +153,7 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
              *([f"- \"beats RAC\" and the paired log ratios compare with run `{spec.reference_rac}` (the first RAC "
                 "gain set)"] if len(spec.rac_sets) > 1 and "rac" in spec.controllers else []),
              f"- stated accuracy: {col} < {summary.below:g} {unit}", ""]
-    from omr_codegen.lower import plant_start_values
+    from omr_codegen.spec import plant_start_values
 
     nominal = plant_start_values(spec.robot)  # the nominal robot as the plant FMU's parameters
     changed = [(n, nominal[n], spec.plant_base[n]) for n in nominal if spec.plant_base[n] != nominal[n]]

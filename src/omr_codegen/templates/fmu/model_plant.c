@@ -23,6 +23,8 @@
 #include "omr_plant_inputs.h"
 #include "omr_plant_kernel.h"
 #include "omr_plant_kernel_eq1.h"
+#include "omr_plant_kernel_small.h"
+#include "omr_plant_kernel_eq1_small.h"
 #if defined(__GNUC__)
 #pragma GCC diagnostic pop
 #endif
@@ -239,11 +241,12 @@ fmi2Status omr_model_check_step(omr_instance *m, double t, double h) {
     return fmi2OK;
 }
 
-/* The work arrays of the four plant kernels, sized for the largest. */
+/* The work arrays of the six plant kernels, sized for the largest. */
 #define OMR_MAX(a, b) ((a) > (b) ? (a) : (b))
 #define OMR_MAX4(a, b, c, d) OMR_MAX(OMR_MAX(a, b), OMR_MAX(c, d))
-#define OMR_PLANT_SZ(kind) OMR_MAX4(omr_plant_constants_SZ_##kind, omr_plant_inputs_SZ_##kind, \
-                                    omr_plant_kernel_SZ_##kind, omr_plant_kernel_eq1_SZ_##kind)
+#define OMR_PLANT_SZ(kind) OMR_MAX(OMR_MAX4(omr_plant_constants_SZ_##kind, omr_plant_inputs_SZ_##kind, \
+                                            omr_plant_kernel_SZ_##kind, omr_plant_kernel_eq1_SZ_##kind), \
+                                   OMR_MAX(omr_plant_kernel_small_SZ_##kind, omr_plant_kernel_eq1_small_SZ_##kind))
 
 /* Integrate n substeps of d / n with the payload flag fixed; nonzero if the state
  * became non-finite. The step's parameter-only part (omr_plant_constants) is evaluated
@@ -251,13 +254,16 @@ fmi2Status omr_model_check_step(omr_instance *m, double t, double h) {
  * parameters are fixed after initialization: in a run, once or twice), its part of the
  * held voltages (omr_plant_inputs) once here, the rest every substep: omr_plant_kernel,
  * or with the Coulomb friction and the rolling resistance off omr_plant_kernel_eq1 (the
- * same step without its terms that are then exactly zero). */
+ * same step without its terms that are then exactly zero), each first as its _small
+ * form (the stages' headings turned by a series from the step's sine and cosine, sc),
+ * and again in full (the C library's sine and cosine in every stage) where that says a
+ * stage turned too far for the series. */
 static int omr_plant_integrate(omr_instance *m, double d, double on, long n) {
     const double *arg[OMR_PLANT_SZ(ARG)];
     double *res[OMR_PLANT_SZ(RES)];
     int iw[OMR_PLANT_SZ(IW) + 1];
     double w[OMR_PLANT_SZ(W) + 1];
-    double held[OMR_PLANT_ND], u[OMR_NU], next[OMR_PLANT_NX] = {0.0}, h = d / (double)n;
+    double held[OMR_PLANT_ND], u[OMR_NU], next[OMR_PLANT_NX] = {0.0}, sc[2], small = 0.0, h = d / (double)n;
     long k;
     int i, eq1;
 
@@ -289,10 +295,18 @@ static int omr_plant_integrate(omr_instance *m, double d, double on, long n) {
     }
     arg[0] = m->data.x;
     arg[1] = held;
-    res[0] = next;
+    arg[2] = sc;
     eq1 = m->r[OMR_VR_tau_coulomb] == 0.0 && m->r[OMR_VR_c_roll] == 0.0;
     for (k = 0; k < n; ++k) {
-        if ((eq1 ? omr_plant_kernel_eq1(arg, res, iw, w, 0) : omr_plant_kernel(arg, res, iw, w, 0)) != 0) {
+        sc[0] = sin(m->data.x[2]); /* with cos of the same angle: one sincos call */
+        sc[1] = cos(m->data.x[2]);
+        res[0] = next;
+        res[1] = &small;
+        if ((eq1 ? omr_plant_kernel_eq1_small(arg, res, iw, w, 0) : omr_plant_kernel_small(arg, res, iw, w, 0)) != 0) {
+            return 1;
+        }
+        if (small == 0.0 &&
+            (eq1 ? omr_plant_kernel_eq1(arg, res, iw, w, 0) : omr_plant_kernel(arg, res, iw, w, 0)) != 0) {
             return 1;
         }
         for (i = 0; i < OMR_PLANT_NX; ++i) {
