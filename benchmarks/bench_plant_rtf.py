@@ -10,6 +10,12 @@ now) and FMPy's ctypes calls from Python, one fmi2SetReal and one fmi2DoStep a s
 FMPy master's path). Each figure is the median of REPEAT runs, as wall-clock and as
 CPU-time real-time factors: this 2-core machine is shared, and the CPU time is the one
 that does not count the other processes' share.
+
+Given plant FMUs of the same robot on the command line (e.g. an older commit's, built
+there), it times each through the native master's C calls in the same run too, beside
+the current one:
+
+    .venv/bin/python benchmarks/bench_plant_rtf.py [OTHER_PLANT.fmu ...]
 """
 
 from __future__ import annotations
@@ -56,7 +62,7 @@ def factors(fn) -> tuple[float, float]:
     return (DURATION / statistics.median(w for w, _ in runs), DURATION / statistics.median(c for _, c in runs))
 
 
-def main() -> int:
+def main(others: list[Path]) -> int:
     built = build_fmus_for(load_robot(), load_controller(), ROOT / "build" / "fmu")
     n = int(round(DURATION / STEP))
     inputs = np.array([voltages(k * STEP) for k in range(n)])
@@ -75,6 +81,15 @@ def main() -> int:
 
             results[case, "native"] = factors(native)
             finals[case, "native"] = state["y"][-1]
+        for other in others:
+            with NativeSlave(other) as plant:
+                ran = []
+
+                def older() -> None:
+                    replay(plant, inputs, STEP, ["x"], params, reset=bool(ran))
+                    ran.append(True)
+
+                results[case, other] = factors(older)
         with Slave(built.fmus["omr_plant"]) as plant:
             port = _Port(plant, ["u1", "u2", "u3"])  # the FMPy master's call path
             do_step, component = plant.fmu.fmi2DoStep, plant.fmu.component
@@ -109,6 +124,9 @@ def main() -> int:
         print(f"    native master's C calls:  {nw:7,.0f}x / {nc:7,.0f}x  (target >= {TARGET:,.0f}x: "
               f"{'met' if nc >= TARGET else 'NOT met'} in CPU time)")
         print(f"    FMPy's ctypes calls:      {fw:7,.0f}x / {fc:7,.0f}x")
+        for other in others:
+            ow, oc = results[case, other]
+            print(f"    {other} (native):  {ow:7,.0f}x / {oc:7,.0f}x  (the current plant: {nc / oc:.2f}x it in CPU time)")
         assert np.array_equal(finals[case, "native"], finals[case, "fmpy"])  # the same bits either way
     print(f"SciPy solve_ivp (RK45, rtol 1e-8) of eq. 1, same inputs: {DURATION / scipy_wall:,.0f}x / "
           f"{DURATION / scipy_cpu:,.0f}x")
@@ -119,4 +137,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(main([Path(a) for a in sys.argv[1:]]))
