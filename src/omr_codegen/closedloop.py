@@ -28,15 +28,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
-import scipy.linalg
 
-from omr_codegen.lower import CHANNELS, DiscreteObserver, Lowered
-from omr_codegen.model import DQ, Q, RobotModel, numeric_matrices, per_robot
-from omr_codegen.passivity import Certificate, Check
-from omr_codegen.spec import PofcGains, RobotSpec
+from omr_codegen.certificate import Certificate, Check
+from omr_codegen.spec import CHANNELS, PofcGains, RobotSpec
+
+if TYPE_CHECKING:  # the model and the lowering are imported where they are used: a cached
+    # analysis (a certificate's) unpickles without SymPy
+    from omr_codegen.lower import DiscreteObserver, Lowered
+    from omr_codegen.model import RobotModel
 
 __all__ = ["CLOSED_LOOP_CHECKS", "GATE", "HEADINGS", "ChannelLaw", "OperatingPoint", "Window", "Mode", "ChannelMargins",
            "ClosedLoopAnalysis", "channel_laws", "operating_points", "analyse_laws", "analyse",
@@ -136,6 +138,8 @@ def operating_points(model: RobotModel, robot: RobotSpec, turning_rates: Sequenc
     """:class:`OperatingPoint` for each of ``headings`` headings evenly spaced over
     [0, pi) (see :data:`HEADINGS`) and each turning rate, from the derived model at ``robot``'s values (translational velocity
     zero: the linearisation's frozen state)."""
+    from omr_codegen.model import per_robot
+
     f_M, f_CD = per_robot(model, robot, "operating-point functions", lambda: _point_functions(model, robot))
     points = []
     for k in range(headings):
@@ -149,6 +153,8 @@ def operating_points(model: RobotModel, robot: RobotSpec, turning_rates: Sequenc
 def _point_functions(model: RobotModel, robot: RobotSpec) -> tuple[Callable[..., np.ndarray], Callable[..., np.ndarray]]:
     """``M`` and ``C + D`` at ``robot``'s values as NumPy functions of ``(theta, *dq)``,
     lambdified from the floating-point matrices (:func:`~omr_codegen.model.numeric_matrices`)."""
+    from omr_codegen.model import DQ, Q, numeric_matrices
+
     num = numeric_matrices(model, robot)
     symbols = (Q[2], *DQ)
     return _lambdify(symbols, num["M"]), _lambdify(symbols, num["C"] + num["D"])
@@ -174,6 +180,8 @@ def _distinct(points: Sequence[OperatingPoint]) -> list[OperatingPoint]:
 
 
 def _zoh(A: np.ndarray, B: np.ndarray, T_s: float) -> tuple[np.ndarray, np.ndarray]:
+    import scipy.linalg
+
     n, m = B.shape
     aug = np.zeros((n + m, n + m))
     aug[:n, :n], aug[:n, n:] = A, B
