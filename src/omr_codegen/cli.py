@@ -451,6 +451,13 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from omr_codegen.identify import identify, parse_fixes, read_log
     from omr_codegen.spec import load_controller, load_robot
 
+    if args.design_experiment:
+        return _design_experiment(args)
+    for name, given in (("--duration", args.duration), ("--arena", args.arena)):
+        if given is not None:
+            raise ConfigError(name, given, "no --duration or --arena without --design-experiment")
+    if args.log is None:
+        raise ConfigError("--log", "<missing>", "a log (CSV of t, u1..uN, phi1..phiN), or --design-experiment")
     robot = load_robot(args.robot)
     u_max = load_controller(args.controller_config).u_max
     fixes = parse_fixes(args.fix or [])
@@ -470,6 +477,52 @@ def cmd_identify(args: argparse.Namespace) -> int:
                                    "log_sha256": log.sha256})
         if not args.json:
             print(f"wrote {published.root / 'robot.toml'}")
+    return 0
+
+
+def _design_experiment(args: argparse.Namespace) -> int:
+    """``identify --design-experiment``: the voltages that excite ``--robot`` within u_max
+    and its arena (:func:`omr_codegen.experiment.design_experiment`), written to
+    ``--out DIR`` as ``experiment.csv`` and the open-loop scenario ``experiment.toml``."""
+    from omr_codegen import cache
+    from omr_codegen.experiment import DEFAULT_ARENA, SCENARIO_TOML, VOLTAGES_CSV, design_experiment, parse_arena
+    from omr_codegen.fsutil import check_outputs, publish
+    from omr_codegen.model import derive
+    from omr_codegen.spec import load_controller, load_robot
+
+    for name, given in (("--log", args.log), ("--fix", args.fix)):
+        if given is not None:
+            raise ConfigError(name, given, "no --log or --fix with --design-experiment (it designs the experiment "
+                              "whose log identify then reads)")
+    if args.out is None:
+        raise ConfigError("--out", "<missing>", "a directory for experiment.csv and experiment.toml")
+    if args.duration is None:
+        raise ConfigError("--duration", "<missing>", "the experiment's length in seconds (such as 60)")
+    duration = _positive_float("--duration", args.duration)
+    arena = parse_arena(args.arena if args.arena is not None else DEFAULT_ARENA)
+    robot = load_robot(args.robot)
+    controller = load_controller(args.controller_config)
+    out = output_dir(args.out, "")
+    names = [VOLTAGES_CSV, SCENARIO_TOML]
+    check_outputs(names, out, stage="identify-experiment", force=args.force)
+    model = cache.memo("model", {"robot": robot.as_dict()}, lambda: derive(robot))
+    experiment = design_experiment(model, robot, controller.u_max, controller.T_s, duration, arena)
+    published = publish({VOLTAGES_CSV: experiment.csv_text(), SCENARIO_TOML: experiment.scenario_toml()}, out,
+                        stage="identify-experiment", force=args.force, prune=False,
+                        about={"generator": f"{PROG} {__version__}", "robot": robot.digest(),
+                               "design": experiment.as_dict()})
+    if args.json:
+        _print_json({**experiment.as_dict(), "files": [str(published.root / n) for n in names]})
+        return 0
+    lo, hi = experiment.band
+    x0, x1, y0, y1 = experiment.extent
+    print(f"multisine {lo:.3g}-{hi:.3g} Hz (channel poles {', '.join(f'{p:.3g}' for p in experiment.poles)} 1/s), "
+          f"amplitude {experiment.amplitude:.3g} V of u_max {experiment.u_max:g} V, {experiment.duration:g} s at "
+          f"T_s = {experiment.T_s:g} s")
+    print(f"nominal robot from the centre: x {x0:.2f} .. {x1:.2f} m, y {y0:.2f} .. {y1:.2f} m in the "
+          f"{experiment.arena[0]:g} x {experiment.arena[1]:g} m arena")
+    for name in names:
+        print(f"wrote {published.root / name}")
     return 0
 
 
@@ -544,9 +597,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from omr_codegen.cosim import check_controller, master_of, sample_count, simulate
     from omr_codegen.fsutil import publish, stage_record
     from omr_codegen.metrics import run_indices
+    from omr_codegen.openloop import is_open_loop
     from omr_codegen.report import check_run_record, run_csv, run_record
     from omr_codegen.scenarios import check_sampling, load_scenario
 
+    if is_open_loop(args.scenario):
+        return _simulate_open_loop(args)
+    if args.controller is None:
+        raise ConfigError("--controller", "<missing>", "pofc or rac (the scenario is closed-loop: only an open-loop "
+                          "scenario runs without a controller)")
     check_controller(args.controller)  # before anything is built
     master_of(None, None, args.master)
     scenario = load_scenario(args.scenario)
@@ -590,6 +649,77 @@ def cmd_simulate(args: argparse.Namespace) -> int:
               f"{w.MAE_theta:.4f}") for w in windows]
     print(f"{scenario.name}, {args.controller.upper()}, payload {'on' if args.payload and scenario.payload else 'off'}")
     print(_table(rows))
+    if out is not None:
+        print(f"wrote {Path(out) / name}")
+    return 0
+
+
+def _simulate_open_loop(args: argparse.Namespace) -> int:
+    """``simulate`` of an open-loop scenario (:mod:`omr_codegen.openloop`): its voltages
+    replayed on the plant FMU, the log ``identify --log`` reads written to
+    ``--out DIR/NAME_log.csv``."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from omr_codegen.cosim import master_of
+    from omr_codegen.fsutil import publish, stage_record
+    from omr_codegen.openloop import load_open_loop, log_csv, run_open_loop
+    from omr_codegen.report import check_run_record
+    from omr_codegen.scenarios import check_plant_step
+
+    if args.controller is not None:
+        raise ConfigError("--controller", args.controller, "no --controller: the scenario is open-loop (voltages in)")
+    master_of(None, None, args.master)
+    scenario = load_open_loop(args.scenario)
+    inputs = _Inputs(args)
+    u_max = inputs.controller.u_max
+    beyond = np.argwhere(np.abs(scenario.u) > u_max)
+    if beyond.size:
+        k, i = (int(v) for v in beyond[0])
+        raise ConfigError(f"input.csv u{i + 1} at row {k + 2}", float(scenario.u[k, i]), f"|u| <= u_max = {u_max:g} V "
+                          "(the driver clips there: the log would not hold the voltage applied)", scenario.where)
+    if scenario.u.shape[1] != inputs.robot.wheel_count:
+        raise ConfigError("input.csv", f"{scenario.u.shape[1]} voltage columns", f"{inputs.robot.wheel_count} (the "
+                          "robot's motors)", scenario.where)
+    out = output_dir(args.out, "") if args.out is not None else None
+    name = f"{scenario.name}_log.csv"
+    if out is not None and (TMP_MARK in name or len(name.encode()) > 255 or name.startswith(".omr-")):
+        raise ConfigError("--scenario", args.scenario, "a file name that makes a plain CSV name (no '.omr-' prefix or "
+                          "'.omr-tmp-', at most 255 bytes)")
+    record = {"scenario": scenario.where, "scenario_sha256": scenario.digest(),
+              "robot": args.robot or "<built-in robot.toml>", "robot_sha256": inputs.robot.digest(),
+              "controller_config": args.controller_config or "<built-in controller.toml>",
+              "controller_sha256": inputs.controller.digest(), "controller": "open-loop", "payload": False,
+              "precision": inputs.precision}
+    if out is not None and not args.force:
+        check_run_record(out / name, stage_record(out, "simulate"), record)
+    if args.fmus is None:
+        from omr_codegen import cache
+
+        robot_where = args.robot or "<built-in robot.toml>"
+        cache.memo("plant-step", inputs._key(scenario=scenario.digest(), T_s=scenario.T_s),
+                   lambda: check_plant_step(scenario, inputs.model, inputs.robot, scenario.T_s, robot_where))
+    with scratch_directory("simulate") as scratch:
+        fmus = _fmus_for(inputs, args, scratch)
+        run = run_open_loop(scenario, fmus["omr_plant"], master=args.master)
+    if out is not None:
+        def about(previous: dict[str, Any] | None) -> dict[str, Any]:
+            if not args.force:
+                check_run_record(out / name, previous, record)
+            runs = previous.get("runs") if previous and isinstance(previous.get("runs"), dict) else {}
+            return {"generator": f"{PROG} {__version__}", "runs": {**runs, name: record}}
+
+        publish({name: log_csv(run)}, out, stage="simulate", force=args.force, prune=False, about=about)
+    extent = {"x": [float(run.pose[:, 0].min()), float(run.pose[:, 0].max())],
+              "y": [float(run.pose[:, 1].min()), float(run.pose[:, 1].max())],
+              "theta": [float(run.pose[:, 2].min()), float(run.pose[:, 2].max())]}
+    if args.json:
+        _print_json({"scenario": scenario.name, "controller": None, "kind": "open-loop", "samples": len(run.t),
+                     "T_s": scenario.T_s, "extent": extent})
+        return 0
+    print(f"{scenario.name}, open loop: {len(run.t)} samples at T_s = {scenario.T_s:g} s; x {extent['x'][0]:.3f} .. "
+          f"{extent['x'][1]:.3f} m, y {extent['y'][0]:.3f} .. {extent['y'][1]:.3f} m")
     if out is not None:
         print(f"wrote {Path(out) / name}")
     return 0
@@ -877,15 +1007,24 @@ def build_parser() -> argparse.ArgumentParser:
                        "eq. 1's identifiable combinations, each value's 95 % interval, what the log cannot see")
     p.add_argument("--robot", metavar="NOMINAL", required=True, help="the nominal robot file to start from (its "
                    "wheel geometry is taken as known)")
-    p.add_argument("--log", metavar="LOG.csv", required=True, help="CSV with t (s), u1..uN (V, held between rows), "
-                   "phi1..phiN (rad, motor-shaft angles), optionally x, y, theta")
+    p.add_argument("--log", metavar="LOG.csv", help="CSV with t (s), u1..uN (V, held between rows), "
+                   "phi1..phiN (rad, motor-shaft angles), optionally x, y, theta (required unless "
+                   "--design-experiment)")
     p.add_argument("--controller-config", metavar="FILE", help="the controller file whose u_max the drivers clip "
                    "at (default: the built-in one's)")
     p.add_argument("--fix", metavar="KEY=VALUE", action="append", help="pin a measured parameter (a weighed m, a "
                    "measured R_a); repeatable")
-    p.add_argument("--out", metavar="DIR", help="write DIR/robot.toml instead of printing it (the tool replaces only "
-                   "files it wrote there)")
-    p.add_argument("--force", action="store_true", help="overwrite a robot.toml there that the tool did not write")
+    p.add_argument("--out", metavar="DIR", help="write DIR/robot.toml instead of printing it (with "
+                   "--design-experiment: DIR/experiment.csv and DIR/experiment.toml); the tool replaces only files it "
+                   "wrote there")
+    p.add_argument("--force", action="store_true", help="overwrite files there that the tool did not write")
+    p.add_argument("--design-experiment", action="store_true", help="instead of identifying, design the experiment "
+                   "whose log determines the model: a multisine within u_max over the robot's own channel poles, "
+                   "written to --out DIR as experiment.csv (t, u1..uN, for firmware) and experiment.toml (an "
+                   "open-loop scenario `simulate` runs)")
+    p.add_argument("--duration", metavar="S", help="with --design-experiment: the experiment's length, s")
+    p.add_argument("--arena", metavar="WxH", help="with --design-experiment: the floor the robot must stay on, "
+                   "metres, starting at its centre (default 4x4)")
     p.add_argument("--json", action="store_true", help="machine-readable output (the robot file as robot_toml)")
     p.set_defaults(func=cmd_identify)
 
@@ -917,7 +1056,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="co-simulate one scenario with one controller through the FMUs")
     p.add_argument("--scenario", required=True, metavar="NAME|FILE", help="circle, lemniscate, or a TOML file")
-    p.add_argument("--controller", required=True, metavar="pofc|rac", help="the controller FMU to use")
+    p.add_argument("--controller", metavar="pofc|rac", help="the controller FMU to use (required, except for an "
+                   "open-loop scenario: kind = \"open-loop\", voltages in, whose log `identify --log` reads)")
     p.add_argument("--payload", action=argparse.BooleanOptionalAction, default=True,
                    help="add the scenario's payload (default: yes)")
     robot_opt(p)

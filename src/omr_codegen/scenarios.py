@@ -259,6 +259,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         path = Path(name_or_path)
         table, _, where = read_toml(path, "", "--scenario")
         name = path.stem
+    if table.get("kind", "closed-loop") != "closed-loop":
+        raise ConfigError("kind", table["kind"], '"closed-loop" (a reference the controllers track; an open-loop '
+                          'scenario, kind = "open-loop", runs with `omr-codegen simulate --scenario FILE` and no '
+                          "--controller)", where)
+    table = {k: v for k, v in table.items() if k != "kind"}
     refuse_unknown(table, {"duration", "windows", "sensing", *_SECTIONS}, where)
     spline = None
     if isinstance(table.get("reference"), dict) and _SPLINE_KEYS & set(table["reference"]):

@@ -258,6 +258,9 @@ def _scenario() -> dict[str, Any]:
     sinusoid = section("reference", "the paper's reference: x_d = ax cos(2 pi t / x_period), y_d = ay sin(2 pi t "
                        "/ y_period), the heading held at 0 until t_rotate, then turning at rate")
     body = _table({
+        "kind": _enum(["closed-loop"], "closed-loop (the default): a reference the controllers track. An open-loop "
+                      "scenario (kind = \"open-loop\": voltages in, no controller; `identify --design-experiment` "
+                      "writes one) has keys of its own, described in docs/identify.md"),
         "duration": _number(0.0, True, MAX_DURATION, "the run's length (s)"),
         "reference": {"description": "the reference trajectory: the sinusoid's keys, or a spline (csv or "
                       "waypoints)", "oneOf": [sinusoid, spline]},
