@@ -210,6 +210,7 @@ def test_the_cli_designs_simulates_and_identifies(cli, default_fmus, model, tmp_
     got_M, got_D = diagonals(model, load_robot(out / "robot.toml"))
     true_M, true_D = diagonals(model, load_robot())
     assert np.all(np.abs(got_M / true_M - 1) < 0.05) and np.all(np.abs(got_D / true_D - 1) < 0.05)
+    assert (out / "identified.json").is_file()
     # refusals: one line, exit 2, nothing written
     for argv, needle in (
             (("identify", "--design-experiment", "--robot", str(load_robot_path()), "--duration", "1",

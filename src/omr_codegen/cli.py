@@ -448,6 +448,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     """``identify``: the robot identified from a log of voltages and encoder angles
     (:func:`omr_codegen.identify.identify`), printed or written to ``--out DIR/robot.toml``."""
     from omr_codegen.fsutil import check_outputs, publish
+    from omr_codegen.identified import SIDECAR, sidecar_text
     from omr_codegen.identify import identify, parse_fixes, read_log
     from omr_codegen.spec import load_controller, load_robot
 
@@ -463,7 +464,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     fixes = parse_fixes(args.fix or [])
     out = output_dir(args.out, "") if args.out is not None else None
     if out is not None:
-        check_outputs(["robot.toml"], out, stage="identify", force=args.force)
+        check_outputs(["robot.toml", SIDECAR], out, stage="identify", force=args.force)
     log = read_log(args.log, robot.wheel_count, u_max)
     result = identify(log, robot, fixes=fixes)
     text = result.robot_toml()
@@ -472,11 +473,14 @@ def cmd_identify(args: argparse.Namespace) -> int:
     elif out is None:
         sys.stdout.write(text)
     if out is not None:
-        published = publish({"robot.toml": text}, out, stage="identify", force=args.force, prune=False,
+        published = publish({"robot.toml": text, SIDECAR: sidecar_text(result)}, out, stage="identify",
+                            force=args.force, prune=False,
                             about={"generator": f"{PROG} {__version__}", "nominal": robot.digest(),
                                    "log_sha256": log.sha256})
         if not args.json:
             print(f"wrote {published.root / 'robot.toml'}")
+            print(f"wrote {published.root / SIDECAR} (the estimates and their covariance, for a study's "
+                  "[uncertainty] identified)")
     return 0
 
 
@@ -808,6 +812,14 @@ def cmd_study(args: argparse.Namespace) -> int:
     spec = load_study(args.file)
     for line in spec.scenario.warnings:
         _warn(line)
+    if spec.identified is not None:
+        from omr_codegen.study.design import designed
+
+        redrawn = designed(spec)[1]
+        if redrawn:
+            _warn(f"{len(redrawn)} of the {spec.samples} draws from the identified covariance were not physical "
+                  f"and were drawn again (sample {redrawn[0][0]}: {', '.join(redrawn[0][1])}"
+                  f"{'; summary.md lists the rest' if len(redrawn) > 1 else ''})")
     out = output_dir(args.out, DEFAULT_STUDY_DIR)
     result = run_study(spec, out, workers=workers, scheduler=args.scheduler, resume=args.resume,
                        force=args.force, allow_uncertified=args.allow_uncertified)
@@ -1014,8 +1026,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "at (default: the built-in one's)")
     p.add_argument("--fix", metavar="KEY=VALUE", action="append", help="pin a measured parameter (a weighed m, a "
                    "measured R_a); repeatable")
-    p.add_argument("--out", metavar="DIR", help="write DIR/robot.toml instead of printing it (with "
-                   "--design-experiment: DIR/experiment.csv and DIR/experiment.toml); the tool replaces only files it "
+    p.add_argument("--out", metavar="DIR", help="write DIR/robot.toml instead of printing it, and DIR/identified.json "
+                   "(the estimates and their covariance, for a study's [uncertainty] identified); with "
+                   "--design-experiment: DIR/experiment.csv and DIR/experiment.toml. The tool replaces only files it "
                    "wrote there")
     p.add_argument("--force", action="store_true", help="overwrite files there that the tool did not write")
     p.add_argument("--design-experiment", action="store_true", help="instead of identifying, design the experiment "

@@ -630,6 +630,10 @@ class Identification:
     samples: dict[str, int]
     filter_bandwidth: float
     pose_given: bool
+    #: The 9 x 9 covariance of the physical parameters (``RobotSpec.shared_names()``
+    #: order; zero rows and columns for those held), the delta method on ``covariance``:
+    #: the ``identified.json`` sidecar's (:mod:`omr_codegen.identified`).
+    covariance_physical: np.ndarray | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """A JSON-ready record of everything above."""
@@ -903,6 +907,7 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
         for key, g in (("M0", gm), ("D0", gd)):
             matrices[key].append((float(g @ theta), float(Z95 * math.sqrt(max(g @ cov @ g, 0.0)))))
     robot = RobotSpec(**{k: values[k] for k in names}, L_0=nominal.L_0, wheels=nominal.wheels)
+    estimated = np.array([k not in held for k in names])
     return Identification(
         robot=robot, nominal=nominal, values=values, intervals=intervals, held=held, theta=theta,
         covariance=cov, friction=friction, matrices=matrices,
@@ -910,4 +915,5 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
                  "seconds": float(log.t[-1] - log.t[split])},
         split_held=split_held, identifiability=ident, log_sha256=log.sha256,
         samples={"total": n, "settle": settle, "fit": split - settle, "holdout": n - split},
-        filter_bandwidth=float(w_f), pose_given=log.pose is not None)
+        filter_bandwidth=float(w_f), pose_given=log.pose is not None,
+        covariance_physical=np.where(np.outer(estimated, estimated), cov_phys, 0.0))

@@ -375,6 +375,12 @@ def _study() -> dict[str, Any]:
                        "additionalProperties": {"$ref": "#/$defs/distribution"}},
         "sensing": {**_sensing(), "description": "replaces the scenario's [sensing] whole (an empty table turns "
                     "it off)"},
+        "uncertainty": _table({"identified": {**file_name, "description": "the identified.json that `omr-codegen "
+                                              "identify --out DIR` wrote: its estimates are the plant's base values "
+                                              "and the estimated parameters are drawn jointly from its covariance "
+                                              "(a multivariate normal; draws that are not physical are drawn again)"}},
+                              ["identified"], "draw the robots from the uncertainty identify found (not beside "
+                              "[mismatch], nor a [parameters.NAME] of a parameter it draws)"),
     }
     assert set(properties) == _TOP, f"the study schema's keys are the loader's: {sorted(_TOP ^ set(properties))}"
     body = _table(properties, ["samples", "seed", "scenario"], **{"$defs": {"distribution": _distribution()}})

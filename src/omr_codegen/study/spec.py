@@ -66,7 +66,7 @@ INDICES = ("IAE_xy", "IAE_theta", "MAE_xy", "MAE_theta")
 RESULT_KEYS = ("sample", "run", "controller", "gain_set", "status", "message", "saturation")
 
 _TOP = {"samples", "seed", "sampler", "scenario", "payload", "controllers", "robot", "controller_config",
-        "rac_velocity", "accuracy", "mismatch", "pofc_gains", "rac_gains", "parameters", "sensing"}
+        "rac_velocity", "accuracy", "mismatch", "pofc_gains", "rac_gains", "parameters", "sensing", "uncertainty"}
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,31}")
 
 
@@ -243,6 +243,15 @@ class StudySpec:
     rac_gain_sets: tuple[tuple[str, ControllerSpec], ...] = ()
     #: Where the controller's gains come from, in words (the summary says it).
     controller_source: str = "the controller file"
+    #: ``[uncertainty] identified``: the sidecar whose estimates are the plant's base
+    #: and whose covariance the estimated parameters are drawn from, jointly
+    #: (:class:`~omr_codegen.identified.IdentifiedUncertainty`; None without one).
+    identified: Any = None
+
+    @property
+    def identified_names(self) -> tuple[str, ...]:
+        """The parameters drawn from the identified covariance (recorded after the ties)."""
+        return tuple(self.identified.names) if self.identified is not None else ()
 
     @property
     def rac_sets(self) -> tuple[tuple[str, ControllerSpec], ...]:
@@ -271,7 +280,7 @@ class StudySpec:
     def recorded(self) -> list[str]:
         """The names of a sample's values (one column of :func:`design` each, recorded
         as ``p.NAME``): the distributions (the design's dimensions), then the ties."""
-        return [d.name for d in self.distributions] + [t.name for t in self.ties]
+        return [d.name for d in self.distributions] + [t.name for t in self.ties] + list(self.identified_names)
 
     @property
     def runs(self) -> list[tuple[str, str, str]]:
@@ -327,6 +336,7 @@ class StudySpec:
             **({"rac_gain_sets": [[n, c.as_dict()] for n, c in self.rac_gain_sets]} if self.rac_gain_sets else {}),
             "distributions": [_json_bounds(dataclasses.asdict(d)) for d in self.distributions],
             **({"ties": [dataclasses.asdict(t) for t in self.ties]} if self.ties else {}),
+            **({"identified": self.identified.as_dict()} if self.identified is not None else {}),
             "accuracy": dataclasses.asdict(self.accuracy),
             "generator": __version__, "scipy": _scipy_version(),
         }
@@ -522,6 +532,10 @@ def load_study(path: str | Path) -> StudySpec:
                               where)
         plant_base[name] = value
 
+    identified = _identified(table, base, robot, plant_base, ranges, where)
+    if identified is not None:
+        plant_base.update(identified.values)
+
     raw = table.get("parameters", {})
     if not isinstance(raw, dict):
         raise ConfigError("parameters", raw, "tables [parameters.NAME]", where)
@@ -537,6 +551,10 @@ def load_study(path: str | Path) -> StudySpec:
             ranges = {**ranges, name: ParameterRange(low, strict, high)}
             plant_base = {**plant_base, name: float(getattr(getattr(sensing, section), key))}
     dists, ties = _sampled(raw, ranges, plant_base, robot.wheel_count, where)
+    for name in (identified.names if identified is not None else ()):
+        if name in raw:
+            raise ConfigError(f"parameters.{name}", raw[name], f"no table for {name}: [uncertainty] identified draws "
+                              "it, jointly with the other estimated parameters, from the identified covariance", where)
 
     accuracy = _accuracy(table.get("accuracy"), scenario, where)
     return StudySpec(where=where, text=text, file_sha256=hashlib.sha256(text.encode()).hexdigest(),
@@ -544,7 +562,45 @@ def load_study(path: str | Path) -> StudySpec:
                      controllers=tuple(controllers), rac_velocity=rac_velocity, robot=robot, controller=controller,
                      gain_sets=tuple(gain_sets), plant_base=plant_base, distributions=tuple(dists),
                      accuracy=accuracy, ties=tuple(ties), rac_gain_sets=rac_gain_sets,
-                     controller_source=controller_source)
+                     controller_source=controller_source, identified=identified)
+
+
+def _identified(table: Mapping[str, Any], base: Path, robot: RobotSpec, plant_base: Mapping[str, float],
+                ranges: Mapping[str, "ParameterRange"], where: str) -> Any:
+    """The study's ``[uncertainty]`` table: ``identified = FILE`` (relative to the study
+    file), the ``identified.json`` that ``omr-codegen identify --out DIR`` wrote. Returns
+    its :class:`~omr_codegen.identified.IdentifiedUncertainty`, or None without the
+    table. Raises :class:`ConfigError` for a bad table or file, a ``[mismatch]`` beside
+    it (the identified robot is the plant's), a robot of another wheel geometry than
+    the study's, or an estimate beyond the plant FMU's range."""
+    from omr_codegen.identified import load_identified
+
+    raw = table.get("uncertainty")
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise ConfigError("uncertainty", raw, 'a table: identified = "DIR/identified.json"', where)
+    refuse_unknown(raw, {"identified"}, where, "uncertainty.")
+    if "identified" not in raw:
+        raise ConfigError("uncertainty.identified", "<missing>", "the identified.json that `omr-codegen identify "
+                          "--out DIR` wrote", where)
+    if "mismatch" in table:
+        raise ConfigError("mismatch", table["mismatch"], "no [mismatch] beside [uncertainty] identified (the "
+                          "identified robot is the plant's, its estimates the base values)", where)
+    path = _relative(base, raw["identified"], "uncertainty.identified", where)
+    found = load_identified(path, "uncertainty.identified", where)
+    mine, theirs = plant_start_values(robot), plant_start_values(found.robot)
+    geometry = [k for k in mine if k.startswith("wheel")]
+    if found.robot.wheel_count != robot.wheel_count or any(
+            not math.isclose(mine[k], theirs[k], rel_tol=1e-12, abs_tol=1e-15) for k in geometry):
+        raise ConfigError("uncertainty.identified", raw["identified"], f"a robot of the study robot's wheel geometry "
+                          f"({robot.wheel_count} wheels as its robot file places them): identify takes the geometry "
+                          "as known", where)
+    for name, value in found.values.items():
+        if not ranges[name].holds(value):
+            raise ConfigError("uncertainty.identified", raw["identified"], f"an estimate of {name} "
+                              f"{ranges[name].text()} (the plant FMU's range; it is {value:g})", where)
+    return found
 
 
 def _study_controller(robot: RobotSpec, given: ControllerSpec | None) -> tuple[ControllerSpec, str]:

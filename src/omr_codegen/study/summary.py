@@ -132,6 +132,39 @@ def _build_digests_text(fmu_digests: Mapping[str, str]) -> str:
         f"`{digest[:12]}` ({', '.join(names)})" for digest, names in roles.items())
 
 
+def identified_lines(spec: Any) -> list[str]:
+    """The summary's paragraph on ``[uncertainty] identified`` (none without it): which
+    parameters are drawn jointly from the identified covariance, their means and
+    standard deviations, and which samples' draws were not physical and were redrawn."""
+    found = getattr(spec, "identified", None)
+    if found is None:
+        return []
+    import numpy as np
+
+    from omr_codegen.study.design import designed
+
+    sd = np.sqrt(np.diag(found.covariance))
+    corr = found.covariance / np.outer(sd, sd)
+    off = np.abs(corr[np.triu_indices(len(sd), 1)]) if len(sd) > 1 else np.zeros(0)
+    lines = ["", f"Drawn jointly from the identified covariance (`{Path(found.where).name}`, sha256 {found.sha256[:12]}): a "
+             "multivariate normal around the estimates, which are the plant's base values; the parameters "
+             "`identify` held stay at their base values. These draws are correlated, so the sensitivity analysis, "
+             "which assumes independent inputs, does not rank them.", "",
+             "| identified parameter | estimate | standard deviation |", "|---|---|---|"]
+    lines += [f"| {n} | {m:.6g} | {s:.3g} |" for n, m, s in zip(found.names, found.mean, sd)]
+    if off.size:
+        lines += ["", f"Largest correlation between two of them: {off.max():.3f}."]
+    redrawn = designed(spec)[1]
+    if redrawn:
+        lines += ["", f"{len(redrawn)} of the {spec.samples} draws were not physical and were drawn again "
+                  "(seeded by the study's seed and the sample): " + "; ".join(
+                      f"sample {i}: {', '.join(bad)}" for i, bad in redrawn[:20]) + ("; ..." if len(redrawn) > 20
+                                                                                 else "") + "."]
+    else:
+        lines += ["", "Every draw was physical: none was drawn again."]
+    return lines
+
+
 def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], digest: str,
              fmu_digests: Mapping[str, str]) -> str:
     """The study's summary page (deterministic: no dates, no timings)."""
@@ -178,8 +211,9 @@ def markdown(spec: Any, summary: Summary, figs: Sequence[tuple[str, str]], diges
                       + "; ".join(
                           f"wheel {w}: ({spec.plant_base[f'wheel{w}_x']:.6g}, {spec.plant_base[f'wheel{w}_y']:.6g}) m"
                           for w in wheels) + "."]
-    else:
+    elif getattr(spec, "identified", None) is None:
         lines.append("No parameter is sampled: every sample is the same plant.")
+    lines += identified_lines(spec)
     lines += ["", f"## {col}", "",
               "Failed runs count as worse than any finished one: a quantile on a failure reads \"failed\".", "",
               f"| run | samples | failed | median | 95th percentile | worst (sample) | meets {col} < {summary.below:g} |",
