@@ -223,8 +223,9 @@ class Experiment:
             "# log `omr-codegen identify --log` reads.",
             f"# robot sha256: {self.robot_sha256}",
             f"# channel poles of M(0)^-1 D(0): {', '.join(f'{p:.4g}' for p in self.poles)} 1/s",
-            f"# band {lo:.4g}-{hi:.4g} Hz, {sum(map(len, self.lines))} lines at {self.lines[0][1] - self.lines[0][0]:.4g} "
-            f"Hz spacing dealt out to the {len(self.lines)} motors (no two share one: uncorrelated, zero mean)",
+            f"# band {lo:.4g}-{hi:.4g} Hz, {sum(map(len, self.lines))} lines on a "
+            f"{(self.lines[0][1] - self.lines[0][0]) / len(self.lines):.4g} Hz grid dealt out to the {len(self.lines)} "
+            "motors in turn (no two share one: uncorrelated, zero mean)",
             f"# amplitude {self.amplitude:.4g} V of u_max = {self.u_max:g} V, scaled down {self.scalings} time(s) to fit "
             f"the {self.arena[0]:g} x {self.arena[1]:g} m arena",
             f"# nominal robot from the centre: x {x0:.3f} .. {x1:.3f} m, y {y0:.3f} .. {y1:.3f} m (footprint radius "
