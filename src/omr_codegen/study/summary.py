@@ -153,7 +153,7 @@ def identified_lines(spec: Any) -> list[str]:
              "| identified parameter | estimate | standard deviation |", "|---|---|---|"]
     lines += [f"| {n} | {m:.6g} | {s:.3g} |" for n, m, s in zip(found.names, found.mean, sd)]
     if off.size:
-        lines += ["", f"Largest correlation between two of them: {off.max():.3f}."]
+        lines += ["", f"Largest correlation between two of them, in magnitude: {off.max():.3f}."]
     redrawn = designed(spec)[1]
     if redrawn:
         lines += ["", f"{len(redrawn)} of the {spec.samples} draws were not physical and were drawn again "
