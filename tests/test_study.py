@@ -1148,6 +1148,7 @@ def test_a_study_files_scenario_follows_the_same_rule(tmp_path):
     assert load_study(path).scenario.duration == 2.0
 
 
+@pytest.mark.slow  # a signal sent to a real two-worker study, then its resume (about a minute)
 def test_kill_9_leaves_no_temporary_directory_that_a_later_run_does_not_remove(tmp_path):
     """Item 16: `kill -9` of a study left `omr-fmu-*` (each FMU instance's extraction)
     and `omr-study-fmus-*` (each worker's FMU files) in $TMPDIR, and no later run
@@ -1229,6 +1230,36 @@ def _listening(port: int, deadline: float) -> None:
     raise AssertionError(f"nothing listens on port {port}")
 
 
+def test_a_listener_that_is_no_dask_scheduler_is_found_out_by_the_deadline():
+    """The check behind `--scheduler`, in process, at a 1-s deadline: a listener that
+    accepts and stays silent, and an HTTP server, are each found out by the deadline
+    (the slow test below runs the verb on both, at the real timeout)."""
+    import http.server
+    import socket
+    import threading
+
+    from omr_codegen.study.executor import scheduler_problem
+
+    silent = socket.socket()
+    silent.bind(("127.0.0.1", 0))
+    silent.listen(16)
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), http.server.SimpleHTTPRequestHandler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        for sock in (silent, server.socket):
+            address = f"tcp://127.0.0.1:{sock.getsockname()[1]}"
+            start = time.monotonic()
+            problem = scheduler_problem(address, timeout=1.0)
+            assert time.monotonic() - start < 30, address  # never waits on (the deadline is 1 s)
+            assert problem is not None and problem.startswith("a Dask scheduler; the server there "), (address, problem)
+    finally:
+        server.shutdown()
+        server.server_close()
+        silent.close()
+
+
+@pytest.mark.slow  # waits out the real 20-s timeout, twice side by side
 def test_a_scheduler_that_is_no_dask_scheduler_is_refused_within_the_timeout(tmp_path):
     """Item 1: `--scheduler` on `python3 -m http.server` and on a listener that accepts
     and stays silent waited forever, despite the 20-s timeout. Both now exit 2 with one
