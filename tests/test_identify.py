@@ -14,7 +14,7 @@ from omr_codegen.errors import ConfigError
 from omr_codegen.identify import (COMBINATIONS, MIN_SAMPLES, identify, parse_fixes, read_log,
                                   structural_identifiability)
 from omr_codegen.model import Q, derive, substitutions
-from omr_codegen.spec import load_robot
+from omr_codegen.spec import RobotSpec, load_robot
 
 U_MAX = 24.0
 T_S = 0.01
@@ -201,23 +201,46 @@ def load_robot_path():
 # --------------------------------------------------------------------------- #
 
 
-def plant_log(plant_fmu, robot, true_changes: dict, seconds: float = 60.0, counts: int = 1024, seed: int = 1):
-    """A log the plant FMU makes (native master, open loop) from ``robot`` changed by
-    ``true_changes``: a multisine within u_max, encoders of ``counts`` per motor turn,
-    Coulomb friction and rolling resistance on (the shipped circle scenario's values)."""
+#: The plant's Coulomb torque (N m) and rolling coefficient in the validation logs (the
+#: shipped circle scenario's values).
+TAU_COULOMB, C_ROLL = 0.003, 0.02
+
+
+def fmu_log(plant_fmu, robot, true_changes: dict, seconds: float = 60.0, counts: int = 1024, seed: int = 1,
+            voltage_noise: float = 0.0, pose_noise: tuple[float, float] | None = None):
+    """A log (:class:`~omr_codegen.identify.Log`, in memory) the plant FMU makes (native
+    master, open loop) from ``robot`` changed by ``true_changes``: a multisine within u_max
+    (``seed``), encoders of ``counts`` per motor turn, Coulomb friction and rolling
+    resistance on (:data:`TAU_COULOMB`, :data:`C_ROLL`). ``voltage_noise`` (V) is white
+    noise on the voltages the motors get (the log keeps the commanded ones: driver ripple);
+    ``pose_noise`` (m, rad) adds an external pose (x, y, theta), as an overhead camera
+    gives it, with white noise of those spreads."""
+    from omr_codegen.identify import Log
     from omr_codegen.lower import plant_start_values
     from omr_codegen.native_master import NativeSlave, replay
 
     n = int(round(seconds / T_S))
-    u = multisine(n, robot.wheel_count, 0.8 * U_MAX, seed=seed)
+    count = robot.wheel_count
+    u = multisine(n, count, 0.8 * U_MAX, seed=seed)
+    rng = np.random.default_rng(10_000 + seed)
+    applied = u + voltage_noise * rng.standard_normal(u.shape)
     params = plant_start_values(robot)
     params.update(true_changes)
-    params.update(tau_coulomb=0.003, omega_coulomb=1.0, c_roll=0.02, v_roll=1e-3)
-    motors = [f"phi{i}" for i in range(1, robot.wheel_count + 1)]
+    params.update(tau_coulomb=TAU_COULOMB, omega_coulomb=1.0, c_roll=C_ROLL, v_roll=1e-3)
+    names = [f"phi{i}" for i in range(1, count + 1)] + (["x", "y", "theta"] if pose_noise else [])
     with NativeSlave(plant_fmu) as plant:
-        y = replay(plant, u, T_S, motors, params)
-    phi = np.floor(y[:-1] / (2 * np.pi) * counts) * (2 * np.pi / counts)
-    return np.arange(n) * T_S, u, phi
+        y = replay(plant, applied, T_S, names, params)[:-1]
+    phi = np.floor(y[:, :count] / (2 * np.pi) * counts) * (2 * np.pi / counts)
+    pose = None
+    if pose_noise:
+        pose = y[:, count:] + rng.standard_normal((n, 3)) * np.array([pose_noise[0], pose_noise[0], pose_noise[1]])
+    return Log(t=np.arange(n) * T_S, u=u, phi=phi, pose=pose, sha256="0" * 64, where="memory")
+
+
+def plant_log(plant_fmu, robot, true_changes: dict, seconds: float = 60.0, counts: int = 1024, seed: int = 1):
+    """:func:`fmu_log` without noise beyond the encoders' quantisation, as ``(t, u, phi)``."""
+    log = fmu_log(plant_fmu, robot, true_changes, seconds, counts, seed)
+    return log.t, log.u, log.phi
 
 
 def diagonals(model, robot):
@@ -270,17 +293,185 @@ def test_identify_recovers_M0_and_D0_of_a_robot_that_is_not_the_nominal(default_
 
 
 def test_identify_in_process_on_a_short_fmu_log(default_fmus, model):
-    """The fast tier's end-to-end check: a 15-s log of the nominal robot itself gives back
-    M(0) and D(0) within 5 %, holds what it must and says why."""
+    """The fast tier's end-to-end check of the refinement: a 7-s log of the nominal robot
+    itself gives back M(0) and D(0) within 5 %, holds what it must and says why, and
+    carries the practical identifiability and the physical covariance the studies draw
+    from."""
     nominal = load_robot()
-    t, u, phi = plant_log(default_fmus["omr_plant"], nominal, {}, seconds=15.0)
-    from omr_codegen.identify import Log
-
-    log = Log(t=t, u=u, phi=phi, pose=np.zeros((len(t), 3)), sha256="0" * 64, where="memory")
+    log = fmu_log(default_fmus["omr_plant"], nominal, {}, seconds=7.0)
     result = identify(log, nominal, model)
-    assert "external pose (x, y, theta) was read and checked, not used" in result.robot_toml()
     got_M, got_D = diagonals(model, result.robot)
     true_M, true_D = diagonals(model, nominal)
     assert np.all(np.abs(got_M / true_M - 1) < 0.05) and np.all(np.abs(got_D / true_D - 1) < 0.05)
     assert result.split_held and set(result.held) >= {"r", "n", "m", "k_t", "I_0"}
     assert result.intervals["R_a"] is not None and result.intervals["m"] is None
+    assert result.fitted == (True, True, False, True, False, True, True)  # p0/p2 and r/n held
+    # the physical covariance: 9 x 9 in shared_names order, zero for the held, its diagonal the intervals'
+    names = RobotSpec.shared_names()
+    cov = result.covariance_physical
+    assert cov.shape == (9, 9) and np.allclose(cov, cov.T)
+    for i, k in enumerate(names):
+        if k in result.held:
+            assert not cov[i].any() and not cov[:, i].any()
+        else:
+            assert cov[i, i] > 0 and math.isclose(1.959963984540054 * math.sqrt(cov[i, i]), result.intervals[k])
+    practical = result.practical
+    assert practical["combinations"]["m/p2"]["rse_fisher_percent"] < 1
+    assert "not identifiable from u and phi" in practical["combinations"]["r/n"]["why"]
+    text = result.robot_toml()
+    assert "practical identifiability (the Fisher information of this log" in text
+    assert "output error by multiple shooting on the plant kernel" in text
+
+
+def test_the_fit_predicts_with_the_plant_fmus_own_kernel(default_fmus, model):
+    """The model identified is the model simulated: the refinement's prediction at a robot's
+    combinations (the invisible parameters at the nominal's values) is the plant FMU's
+    motor angles for that robot, to rounding, friction on."""
+    from omr_codegen import shooting
+    from omr_codegen.identify import HELD_SMOOTHING, UNKNOWNS, true_determined
+    from omr_codegen.lower import plant_start_values
+    from omr_codegen.native_master import NativeSlave, replay
+
+    nominal = load_robot()
+    changes = {"m": nominal.m * 1.15, "b_0": nominal.b_0 * 1.5, "R_a": nominal.R_a * 1.25, "k_t": nominal.k_t * 0.9,
+               "r": nominal.r * 1.02}
+    true = dataclasses.replace(nominal, **changes)
+    n = 300
+    u = multisine(n, 3, 0.8 * U_MAX, seed=3)
+    params = plant_start_values(true) | {"tau_coulomb": TAU_COULOMB, "omega_coulomb": 1.0, "c_roll": C_ROLL,
+                                         "v_roll": 1e-3}
+    with NativeSlave(default_fmus["omr_plant"]) as plant:
+        y = replay(plant, u, T_S, ["phi1", "phi2", "phi3"], params)
+    kernel = shooting.build_kernel(model, nominal, T_S, HELD_SMOOTHING)
+    assert kernel.substeps == 10  # the FMU's h_max = 1 ms at 100 Hz
+    truth = true_determined(model, true, TAU_COULOMB, C_ROLL)
+    theta = np.array([truth[k] for k in UNKNOWNS])
+    simulated = shooting.simulate_angles(kernel, theta, u, np.zeros(3))
+    turned = np.abs(y[:n]).max()
+    assert turned > 100  # rad: the motors turn
+    assert np.max(np.abs(simulated - y[:n])) < 1e-9 * turned
+
+
+@pytest.mark.slow
+def test_the_external_pose_fixes_r_over_n(default_fmus, model):
+    """A wheel radius 3 % off the nominal's: r/n is invisible to the angles in the paper's
+    layout, and an overhead camera's pose (1 mm, 2 mrad of white noise) fixes it: the true
+    r/n lies inside its interval, the nominal's does not, and n is held (r takes it)."""
+    from omr_codegen.identify import true_determined
+
+    nominal = load_robot()
+    changes = {"r": nominal.r * 1.03, "m": nominal.m * 1.1, "b_0": nominal.b_0 * 0.7}
+    true = dataclasses.replace(nominal, **changes)
+    log = fmu_log(default_fmus["omr_plant"], nominal, changes, seconds=30.0, seed=4, voltage_noise=0.05,
+                  pose_noise=(1e-3, 2e-3))
+    result = identify(log, nominal, model)
+    assert result.fitted[4] and "n" in result.held and "r" not in result.held
+    truth = true_determined(model, true, TAU_COULOMB, C_ROLL)
+    value, width = result.determined()["r/n"]
+    assert abs(value - truth["r/n"]) <= width
+    assert abs(value - nominal.r / nominal.n) > width  # the nominal's r/n is refused: the test can fail
+    assert width / value < 0.005
+    assert abs(result.values["r"] / true.r - 1) < 0.005
+    rn = result.practical["r_over_n_pose"]
+    assert rn["half_width_95_angles_only"] is None  # the paper's layout: not identifiable from the angles
+    text = result.robot_toml()
+    assert "r/n with the external pose" in text and "not identifiable from the angles alone" in text
+    got_M, got_D = diagonals(model, result.robot)
+    true_M, true_D = diagonals(model, true)
+    assert np.all(np.abs(got_M / true_M - 1) < 0.05) and np.all(np.abs(got_D / true_D - 1) < 0.05)
+
+
+@pytest.mark.slow
+def test_a_bootstrap_of_the_segments_agrees_with_the_gauss_newton_intervals(default_fmus, model):
+    """One case, a cluster bootstrap (the shooting segments resampled with replacement,
+    every replicate refitted): for each fitted combination the bootstrap's standard
+    deviation and the cluster-robust Gauss-Newton standard error agree within a factor of
+    1.5 (with 40 replicates the bootstrap's own spread is uncertain by about 11 %)."""
+    from omr_codegen.identify import UNKNOWNS, bootstrap
+
+    nominal = load_robot()
+    changes = {"m": nominal.m * 1.15, "b_0": nominal.b_0 * 1.5, "R_a": nominal.R_a * 1.25}
+    log = fmu_log(default_fmus["omr_plant"], nominal, changes, seconds=30.0, seed=2, voltage_noise=0.05)
+    result = identify(log, nominal, model)
+    draws = bootstrap(log, result, 40, seed=7)
+    for j, name in enumerate(UNKNOWNS):
+        if not result.fitted[j]:
+            assert np.all(draws[:, j] == result.theta[j])
+            continue
+        spread = draws[:, j].std(ddof=1)
+        gauss_newton = math.sqrt(result.covariance[j, j])
+        print(f"{name}: bootstrap sd {spread:.4g}, Gauss-Newton se {gauss_newton:.4g}, ratio {spread / gauss_newton:.3f}")
+        assert 1 / 1.5 < spread / gauss_newton < 1.5, (name, spread, gauss_newton)
+
+
+#: The coverage check's seeds and log length (s): 50 robots, each its own multisine.
+COVERAGE_SEEDS, COVERAGE_SECONDS = range(50), 30.0
+
+
+@pytest.mark.slow
+def test_the_intervals_cover_the_true_combinations_over_50_seeds(default_fmus, model):
+    """Issue 21's validation: 50 robots that differ from the nominal (m, I_v, I_0 each
+    +-20 %, b_0 x0.5-2, R_a +25 %, drawn per seed), 1024-count encoders, voltage noise
+    (50 mV, white: the log keeps the commanded voltages), Coulomb friction and rolling
+    resistance on. Each true identifiable combination lies inside its 95 % interval in at
+    least 90 % of the seeds, and each diagonal entry of M(0) and D(0) is within 5 % in
+    every one. The coverage figures are printed."""
+    from collections import Counter
+
+    from omr_codegen.identify import true_determined
+    from omr_codegen.lower import plant_kernels, plant_rk4
+
+    nominal = load_robot()
+    kernels = plant_kernels(plant_rk4(model))
+    inside, seen, worst = Counter(), Counter(), 0.0
+    for seed in COVERAGE_SEEDS:
+        rng = np.random.default_rng(seed)
+        changes = {k: getattr(nominal, k) * rng.uniform(0.8, 1.2) for k in ("m", "I_v", "I_0")}
+        changes.update(b_0=nominal.b_0 * 2 ** rng.uniform(-1, 1), R_a=nominal.R_a * 1.25)
+        true = dataclasses.replace(nominal, **changes)
+        log = fmu_log(default_fmus["omr_plant"], nominal, changes, seconds=COVERAGE_SECONDS, seed=100 + seed,
+                      voltage_noise=0.05)
+        result = identify(log, nominal, model, kernels=kernels)
+        truth = true_determined(model, true, TAU_COULOMB, C_ROLL)
+        for name, (value, width) in result.determined().items():
+            seen[name] += 1
+            inside[name] += abs(value - truth[name]) <= width
+        got_M, got_D = diagonals(model, result.robot)
+        true_M, true_D = diagonals(model, true)
+        worst = max(worst, *np.abs(got_M / true_M - 1), *np.abs(got_D / true_D - 1))
+        assert np.all(np.abs(got_M / true_M - 1) < 0.05) and np.all(np.abs(got_D / true_D - 1) < 0.05), seed
+    rates = {name: inside[name] / seen[name] for name in seen}
+    print("coverage of the 95 % intervals:", {k: f"{v:.0%}" for k, v in rates.items()},
+          f"worst M(0)/D(0) diagonal error {worst:.2%}")
+    assert set(seen) == {"M0[0]", "M0[2]", "p1/p2", "tau_coulomb/p2", "c_roll*m/p2"}
+    assert all(seen[name] == len(COVERAGE_SEEDS) for name in seen)
+    assert all(rate >= 0.9 for rate in rates.values()), rates
+
+
+@pytest.mark.slow
+def test_on_the_ssl_robot_the_external_pose_narrows_r_over_n(tmp_path):
+    """The Small Size robot's layout determines r/n from the angles alone (through the
+    Coriolis term, structurally); the external pose narrows its interval many-fold. Both
+    fits cover the true r/n; the widths and their ratio are printed (docs/identify.md
+    quotes them)."""
+    from importlib import resources
+
+    from omr_codegen.identify import true_determined
+    from omr_codegen.pipeline import compile_fmus_for
+
+    ssl = load_robot(resources.files("omr_codegen.data").joinpath("examples/ssl.toml"))
+    model = derive(ssl)
+    plant = compile_fmus_for(ssl, None, tmp_path, only=("omr_plant",))["omr_plant"]
+    changes = {"r": ssl.r * 1.02, "m": ssl.m * 1.1, "b_0": ssl.b_0 * 1.5}
+    true = dataclasses.replace(ssl, **changes)
+    log = fmu_log(plant, ssl, changes, seconds=30.0, seed=5, voltage_noise=0.05, pose_noise=(1e-3, 2e-3))
+    with_pose = identify(log, ssl, model)
+    angles = identify(dataclasses.replace(log, pose=None), ssl, model)
+    truth = true_determined(model, true, TAU_COULOMB, C_ROLL)["r/n"]
+    (v_p, w_p), (v_a, w_a) = with_pose.determined()["r/n"], angles.determined()["r/n"]
+    print(f"r/n: true {truth:.6g}; angles alone {v_a:.6g} +- {w_a:.3g} ({100 * w_a / v_a:.3g} %), with the pose "
+          f"{v_p:.6g} +- {w_p:.3g} ({100 * w_p / v_p:.3g} %): {w_a / w_p:.3g}-fold narrower; Fisher from the same "
+          f"fit's angles alone: {with_pose.practical['r_over_n_pose']['half_width_95_angles_only']:.3g}")
+    assert angles.fitted[4] and with_pose.fitted[4]
+    assert abs(v_p - truth) <= w_p and abs(v_a - truth) <= w_a
+    assert w_a / w_p > 5

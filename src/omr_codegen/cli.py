@@ -447,8 +447,10 @@ def _gate() -> tuple[float, float]:
 def cmd_identify(args: argparse.Namespace) -> int:
     """``identify``: the robot identified from a log of voltages and encoder angles
     (:func:`omr_codegen.identify.identify`), printed or written to ``--out DIR/robot.toml``."""
+    from omr_codegen import cache
     from omr_codegen.fsutil import check_outputs, publish
     from omr_codegen.identify import identify, parse_fixes, read_log
+    from omr_codegen.model import derive
     from omr_codegen.spec import load_controller, load_robot
 
     robot = load_robot(args.robot)
@@ -458,7 +460,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if out is not None:
         check_outputs(["robot.toml"], out, stage="identify", force=args.force)
     log = read_log(args.log, robot.wheel_count, u_max)
-    result = identify(log, robot, fixes=fixes)
+    model = cache.memo("model", {"robot": robot.as_dict()}, lambda: derive(robot))
+    result = identify(log, robot, model, fixes=fixes)
     text = result.robot_toml()
     if args.json:
         _print_json({**result.as_dict(), "robot_toml": text})

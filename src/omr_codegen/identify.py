@@ -14,26 +14,43 @@ Three steps, one function each:
    parameters is 4 for the paper's layout (the Coriolis term gives only
    ``(r/n)^2 m/p2``, so r/n trades against the split of M(0) between body and rotors)
    and 5 for the Small Size robot's, and four named directions are proven invisible.
-3. :func:`identify` fits those combinations by **equation error on filtered
-   derivatives**: the motor angles and the voltages pass through the same state-variable
-   filter ``F(s) = w_f^3 / (s + w_f)^3`` (exact discretisation: first-order hold for the
-   sampled angles, zero-order hold for the held voltages), the body-frame twist comes
-   from the filtered wheel speeds through the nominal kinematics, and eq. 1 (plus the
-   plant's Coulomb friction and rolling resistance) is linear in the unknowns, so one
-   weighted linear least-squares solve gives them. Output error on ``phi`` over a
-   whole log drifts and is non-convex; equation error is convex, needs no initial
-   guess, and its residual is what the held-out part is scored against besides a
-   simulation of the identified model. Intervals come from the Gauss-Newton covariance
-   with a Newey-West sandwich (the filter makes the residuals correlated in time; the
-   plain ``s^2 (J^T J)^-1`` would be too narrow). The combinations are then mapped back
-   to a physical parameter set with the unidentifiable ones at their nominal values
-   (or the ``--fix`` values).
+3. :func:`identify` fits those combinations in two stages.
 
-The fit is linear for a given ``r/n``; ``r/n`` is held at its nominal value (its only
-trace in the log is the Coriolis term, tiny beside D). Not done here (issue 21): the
-refinement of ``r/n`` and its Fisher information,
-the external pose in the fit (the columns are read and checked), experiment design, the
-bootstrap check of the intervals and study draws from them.
+   - **The start: equation error on filtered derivatives.** The motor angles and the
+     voltages pass through the same state-variable filter ``F(s) = w_f^3 / (s + w_f)^3``
+     (exact discretisation: first-order hold for the sampled angles, zero-order hold for
+     the held voltages), the body-frame twist comes from the filtered wheel speeds
+     through the nominal kinematics, and eq. 1 (plus the plant's Coulomb friction and
+     rolling resistance) is linear in the unknowns: one weighted linear least-squares
+     solve, convex, no initial guess. Its estimates are biased by the filter (0.3-0.5 %
+     on M(0) and D(0)) and r/n is held in it, so it is only the start.
+   - **The refinement: output error by multiple shooting on the plant kernel**
+     (:mod:`omr_codegen.shooting`): the motor angles (and the external pose, when the log
+     has ``x, y, theta``) predicted by the plant FMU's own CasADi kernels with the FMU's
+     RK4 substeps, over segments of 0.5 s that each start from their own fitted initial
+     state (so a 60-s log does not drift), by Levenberg-Marquardt with CasADi's exact
+     Jacobians. Fitted: m/p2, I_v/p2, p1/p2, ``tau_coulomb/p2`` and ``c_roll`` always;
+     p0/p2 unless the layout's ``J^T J`` leaves only the Coriolis term (well under 1 % of
+     D) to split M(0) between the body and the rotors (the paper's layout: then M(0)
+     itself is what the fit determines, p0/p2 held and its would-be error reported); r/n
+     where the structure determines it (the Small Size robot's layout) or the log has an
+     external pose (which fixes the metre scale). The smoothing constants of the two
+     friction laws are held (:data:`HELD_SMOOTHING`): they only shape the sign near zero
+     speed, and fitted they trade against the friction levels.
+   - **Intervals** are the refinement's Gauss-Newton covariance, made cluster-robust over
+     the segments (encoder quantisation is correlated while a motor turns slowly, and what
+     the model misses is correlated within a segment); **practical identifiability** is
+     its Fisher information per combination (relative standard errors, the condition
+     number), in the JSON and the robot file's comments; :func:`bootstrap` resamples the
+     segments to check the intervals.
+
+   The combinations are then mapped back to a physical parameter set with the
+   unidentifiable ones at their nominal values (or the ``--fix`` values), and the
+   9 x 9 covariance of the physical parameters comes by the delta method
+   (:attr:`Identification.covariance_physical`, what a study draws from).
+
+Not done here (issue 21): experiment design and the open-loop scenario kind, study
+draws from the covariance, the closed-loop comparison (other modules).
 """
 
 from __future__ import annotations
@@ -52,10 +69,12 @@ import sympy as sp
 
 from omr_codegen.errors import ConfigError, ModelError
 from omr_codegen.lower import GRAVITY
+from omr_codegen.shooting import GLOBALS
 from omr_codegen.spec import RobotSpec
 
 __all__ = ["Log", "read_log", "Identifiability", "structural_identifiability", "Identification", "identify",
-           "parse_fixes", "COMBINATIONS", "HELD_SMOOTHING", "HOLDOUT", "MIN_SAMPLES"]
+           "bootstrap", "true_determined", "parse_fixes", "COMBINATIONS", "UNKNOWNS", "HELD_SMOOTHING", "HOLDOUT",
+           "MIN_SAMPLES"]
 
 #: The plant's smoothing constants, held (not fitted): ``omega_coulomb`` (rad/s at the
 #: motor shaft) and ``v_roll`` (m/s), the shipped scenarios' values.
@@ -81,9 +100,11 @@ MIN_EXCITATION = 0.01
 #: The identifiable combinations of eq. 1, by name (:func:`structural_identifiability`).
 COMBINATIONS = ("m/p2", "I_v/p2", "p0/p2", "p1/p2", "r/n")
 
-#: The unknowns of the linear fit: the first four combinations, then the Coulomb torque
-#: per rim force ``tau_coulomb/p2`` (m) and the rolling resistance ``c_roll m/p2``.
-UNKNOWNS = ("m/p2", "I_v/p2", "p0/p2", "p1/p2", "tau_coulomb/p2", "c_roll*m/p2")
+#: The unknowns of the fit (:data:`omr_codegen.shooting.GLOBALS`): the five combinations,
+#: then the Coulomb torque per unit of the scale ``tau_coulomb/p2`` (V m) and the rolling
+#: resistance ``c_roll m/p2`` (V s^2/m). The equation-error start's linear regression
+#: has all but r/n (held there).
+UNKNOWNS = GLOBALS
 
 #: The 95 % two-sided normal quantile.
 Z95 = 1.959963984540054
@@ -552,51 +573,11 @@ def _speeds(phi: np.ndarray, T_s: float) -> np.ndarray:
     return np.gradient(phi, T_s, axis=0)
 
 
-def _simulate_speeds(geo: _Geometry, theta: np.ndarray, u: np.ndarray, nu0: np.ndarray, T_s: float,
-                     substeps: int = 4) -> np.ndarray:
-    """The identified model's body-frame twist driven by the held voltages ``u`` (n x N)
-    from ``nu0``, by RK4 with ``substeps`` per sample: returns the motor speeds (n x N)
-    at the samples."""
-    M = sum(t * dM for t, dM in zip(theta, geo.dM))
-    Minv = np.linalg.inv(M)
-
-    tau_c, c_roll = theta[4], theta[5]
-    weight = GRAVITY / len(geo.J0)
-    L = np.tensordot(theta[:4], geo.lin, axes=1)
-    Qd = np.tensordot(theta[:4], geo.quad, axes=1)
-    w_c2, v_r2 = HELD_SMOOTHING["omega_coulomb"] ** 2, HELD_SMOOTHING["v_roll"] ** 2
-
-    def rate(nu: np.ndarray, force: np.ndarray) -> np.ndarray:
-        speed = geo.W0 @ nu
-        coulomb = geo.W0.T @ (speed / np.sqrt(speed**2 + w_c2))
-        rolling = np.zeros(3)
-        for J in geo.J0:
-            v = J @ nu
-            rolling += J.T @ (v / math.sqrt(v @ v + v_r2))
-        rest = L @ nu + (Qd @ nu) @ nu + tau_c * coulomb + c_roll * weight * rolling
-        centrifugal = nu[2] * np.array([-nu[1], nu[0], 0.0])
-        return Minv @ (force - rest) - centrifugal
-
-    h = T_s / substeps
-    nu = nu0.astype(float)
-    out = np.empty((len(u), geo.W0.shape[0]))
-    for k in range(len(u)):
-        out[k] = geo.W0 @ nu
-        force = geo.B0 @ u[k]
-        for _ in range(substeps):
-            k1 = rate(nu, force)
-            k2 = rate(nu + h / 2 * k1, force)
-            k3 = rate(nu + h / 2 * k2, force)
-            k4 = rate(nu + h * k3, force)
-            nu = nu + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return out
-
 
 def _fit_percent(measured: np.ndarray, model: np.ndarray) -> float:
     """MATLAB's NRMSE fit, percent: ``100 (1 - |y - yhat| / |y - mean y|)``."""
     spread = np.linalg.norm(measured - measured.mean(axis=0))
     return float(100 * (1 - np.linalg.norm(measured - model) / spread)) if spread > 0 else float("nan")
-
 
 @dataclass(frozen=True)
 class Identification:
@@ -605,13 +586,22 @@ class Identification:
     ``robot``: the identified robot (the nominal's geometry); ``values`` its nine shared
     parameters; ``intervals`` the 95 % half-widths of those estimated (None for one held);
     ``held`` the parameters held and why; ``theta``/``covariance`` the estimates of
-    :data:`UNKNOWNS` and their covariance; ``friction`` the Coulomb torque (N m) and
-    rolling-resistance coefficient with half-widths; ``matrices`` the diagonals of M(0)
-    and D(0) with half-widths; ``holdout`` the scores on the held-out end;
-    ``split_held`` whether p0/p2 was held because the accelerations do not split M(0)
+    :data:`UNKNOWNS` and their covariance (7 x 7, zero rows and columns for those held;
+    ``fitted`` says which were estimated); ``start`` the equation-error start;
+    ``covariance_physical`` the 9 x 9 covariance of the shared physical parameters in
+    :meth:`RobotSpec.shared_names` order (zero rows and columns for the held ones), the
+    delta method through the map back from the combinations; ``friction`` the Coulomb
+    torque (N m) and rolling-resistance coefficient with half-widths; ``matrices`` the
+    diagonals of M(0) and D(0) with half-widths; ``holdout`` the scores on the held-out
+    end; ``split_held`` whether p0/p2 was held because the accelerations do not split M(0)
     between m and the rotors (the layout's ``J^T J`` is diagonal with equal x and y);
-    ``identifiability`` the structural statement; ``log_sha256``, ``samples``,
-    ``filter_bandwidth`` (rad/s) describe the fit.
+    ``identifiability`` the structural statement; ``practical`` the practical one (the
+    Fisher information of the log, :func:`_practical`; None without the refinement);
+    ``fit`` how the refinement ran (None without it); ``log_sha256``, ``samples``,
+    ``filter_bandwidth`` (rad/s, the start's filter) describe the fit; ``pose_given``
+    whether the log has ``x, y, theta`` (then the refinement uses them); ``kernel`` and
+    ``refinement`` the refinement's :class:`~omr_codegen.shooting.Kernel` and
+    :class:`~omr_codegen.shooting.ShootingFit` (None without it), for :func:`bootstrap`.
     """
 
     robot: RobotSpec
@@ -621,53 +611,99 @@ class Identification:
     held: dict[str, str]
     theta: np.ndarray
     covariance: np.ndarray
+    fitted: tuple[bool, ...]
+    start: np.ndarray
+    covariance_physical: np.ndarray
     friction: dict[str, tuple[float, float]]
     matrices: dict[str, list[tuple[float, float]]]
     holdout: dict[str, Any]
     split_held: bool
     identifiability: Identifiability
+    practical: dict[str, Any] | None
+    fit: dict[str, Any] | None
     log_sha256: str
     samples: dict[str, int]
     filter_bandwidth: float
     pose_given: bool
+    kernel: Any = dataclasses.field(default=None, repr=False, compare=False)
+    refinement: Any = dataclasses.field(default=None, repr=False, compare=False)
+
+    def determined(self) -> dict[str, tuple[float, float]]:
+        """What the log determined, each as ``(value, 95 % half-width)``: every fitted
+        combination of :data:`UNKNOWNS` and, where p0/p2 was held (the split of M(0) not
+        resolved), the diagonal of M(0) in its place (``M0[0]``, ``M0[2]``: the fitted
+        m/p2 and I_v/p2 are M(0)'s entries less the held rotor share). These are the
+        quantities the coverage check compares with the true robot's
+        (:func:`true_determined`)."""
+        out: dict[str, tuple[float, float]] = {}
+        for j, name in enumerate(UNKNOWNS):
+            if not self.fitted[j] or (self.split_held and name in ("m/p2", "I_v/p2")):
+                continue
+            out[name] = (float(self.theta[j]), float(Z95 * math.sqrt(max(self.covariance[j, j], 0.0))))
+        if self.split_held:
+            out["M0[0]"] = self.matrices["M0"][0]
+            out["M0[2]"] = self.matrices["M0"][2]
+        return out
 
     def as_dict(self) -> dict[str, Any]:
         """A JSON-ready record of everything above."""
+        names = RobotSpec.shared_names()
         return {
             "robot": self.robot.as_dict(),
             "intervals_95": self.intervals,
             "held": self.held,
-            "combinations": {name: {"value": float(v), "half_width_95": float(Z95 * math.sqrt(c))}
-                             for name, v, c in zip(UNKNOWNS, self.theta, np.diag(self.covariance))},
+            "combinations": {name: {"value": float(v), "half_width_95": float(Z95 * math.sqrt(max(c, 0.0))),
+                                    "fitted": f, "start": float(s0)}
+                             for name, v, c, f, s0 in zip(UNKNOWNS, self.theta, np.diag(self.covariance),
+                                                          self.fitted, self.start)},
+            "determined": {k: {"value": v, "half_width_95": w} for k, (v, w) in self.determined().items()},
+            "covariance_physical": {"names": names, "matrix": self.covariance_physical.tolist()},
             "friction": {k: {"value": v, "half_width_95": w} for k, (v, w) in self.friction.items()},
             "held_smoothing": dict(HELD_SMOOTHING),
             "M0_diagonal": [{"value": v, "half_width_95": w} for v, w in self.matrices["M0"]],
             "D0_diagonal": [{"value": v, "half_width_95": w} for v, w in self.matrices["D0"]],
             "holdout": self.holdout,
-            "r_over_n_held": self.values["r"] / self.values["n"],
+            "r_over_n": self.values["r"] / self.values["n"],
+            "r_over_n_fitted": bool(self.fitted[4]),
             "p0_split_held": self.split_held,
             "identifiability": self.identifiability.as_dict(),
+            "practical_identifiability": self.practical,
+            "fit": self.fit,
             "log_sha256": self.log_sha256,
             "samples": self.samples,
             "filter_bandwidth": self.filter_bandwidth,
-            "external_pose": "given, not used by this fit" if self.pose_given else "not given",
-            "method": "equation error on state-variable-filtered derivatives, weighted linear least squares",
+            "external_pose": ("given, used by the fit" if self.fit is not None else "given, not used (no refinement)")
+            if self.pose_given else "not given",
+            "method": ("output error by multiple shooting on the plant kernel, from an equation-error start"
+                       if self.fit is not None else
+                       "equation error on state-variable-filtered derivatives, weighted linear least squares"),
         }
 
     def robot_toml(self) -> str:
         """The identified robot file: every verb accepts it; comments give each value's
-        95 % interval, the log's digest, what was held and why, and the identifiability."""
+        95 % interval, the log's digest, what was held and why, and the identifiability
+        (structural, and practical: the Fisher information of this log)."""
         from omr_codegen import __version__
 
         lines = [f"# Identified by omr-codegen {__version__} identify from a log of u and phi (issue 21).",
                  f"# log sha256: {self.log_sha256}",
-                 f"# nominal robot sha256: {self.nominal.digest()}",
-                 f"# fit: equation error on filtered derivatives (w_f = {self.filter_bandwidth:.4g} rad/s), "
-                 f"{self.samples['fit']} samples fitted, the last {self.samples['holdout']} held out",
-                 f"# hold-out: motor-speed fit {self.holdout['speed_fit_percent']:.1f} % (simulated from the "
-                 f"voltages), equation-error fit {self.holdout['equation_fit_percent']:.1f} %"]
+                 f"# nominal robot sha256: {self.nominal.digest()}"]
+        if self.fit is not None:
+            f = self.fit
+            lines.append(f"# fit: output error by multiple shooting on the plant kernel ({f['segments']} segments of "
+                         f"{f['segment_seconds']:g} s, RK4 substeps of {f['substep'] * 1e3:.4g} ms as the FMU's; "
+                         f"the angles{' and the external pose' if self.pose_given else ''}), from an equation-error "
+                         f"start (w_f = {self.filter_bandwidth:.4g} rad/s); {self.samples['fit']} samples fitted, "
+                         f"the last {self.samples['holdout']} held out")
+        else:
+            lines.append(f"# fit: equation error on filtered derivatives (w_f = {self.filter_bandwidth:.4g} rad/s), "
+                         f"{self.samples['fit']} samples fitted, the last {self.samples['holdout']} held out")
+        lines.append(f"# hold-out: motor-speed fit {self.holdout['speed_fit_percent']:.1f} % (the plant kernel "
+                     f"simulated from the voltages), equation-error fit {self.holdout['equation_fit_percent']:.1f} %")
         lines += [f"# {line}" for line in self.identifiability.lines()]
-        if self.pose_given:
+        if self.practical is not None:
+            lines += [f"# {line}" for line in _practical_lines(self.practical)]
+        elif self.pose_given:
             lines.append("# the log's external pose (x, y, theta) was read and checked, not used by this fit")
         lines.append("")
         if self.robot.wheels is not None:
@@ -703,6 +739,35 @@ class Identification:
         return "\n".join(lines) + "\n"
 
 
+def _percent(value: float | None) -> str:
+    """A relative standard error for the comments: two significant digits and a percent sign."""
+    return "n/a" if value is None else f"{value:.2g} %"
+
+
+def _practical_lines(practical: Mapping[str, Any]) -> list[str]:
+    """The practical-identifiability statement (:func:`_practical`), one line each."""
+    combos = practical["combinations"]
+    fitted = ", ".join(f"{k} {_percent(v['rse_fisher_percent'])}" for k, v in combos.items() if v["fitted"])
+    out = [f"practical identifiability (the Fisher information of this log, the segments' initial states profiled "
+           f"out): relative standard errors {fitted}; condition number {practical['condition']:.3g} (of the "
+           f"correlations)"]
+    for k, v in combos.items():
+        if not v["fitted"]:
+            if v.get("rse_fisher_percent_if_fitted") is not None:
+                out.append(f"{k} held: fitted from this log its relative standard error would be "
+                           f"{_percent(v['rse_fisher_percent_if_fitted'])} ({v['why']})")
+            else:
+                out.append(f"{k} held: {v['why']}")
+    rn = practical.get("r_over_n_pose")
+    if rn is not None:
+        without = ("not identifiable from the angles alone (structural)" if rn["half_width_95_angles_only"] is None
+                   else f"+- {rn['half_width_95_angles_only']:.3g} from the angles alone: the pose narrows it "
+                        f"{rn['narrowing']:.3g}-fold")
+        out.append(f"r/n with the external pose: +- {rn['half_width_95']:.3g} (95 %, Fisher {rn['half_width_95_fisher']:.3g}); "
+                   + without)
+    return out
+
+
 def _number(value: float) -> str:
     """A float as the robot file writes it: seven significant digits, always a float."""
     text = f"{value:.7g}"
@@ -722,14 +787,15 @@ def _exact_decimal(text: str) -> str:
     out = format(d.normalize(), "f")
     return out if "." in out else out + ".0"
 
-
 def _physical(theta: np.ndarray, nominal: RobotSpec, fixes: Mapping[str, float], G: np.ndarray,
-              split_held: bool, rn_identifiable: bool = False) -> tuple[dict[str, float], dict[str, str]]:
+              split_held: bool, rn_identifiable: bool = False, rn_fitted: bool = False
+              ) -> tuple[dict[str, float], dict[str, str]]:
     """The nine parameters from the four combinations (``theta[:4]``), the
     unidentifiable ones at ``fixes`` or their nominal values. ``G`` is ``J(0)^T J(0)``
     (``M(0) = diag(m, m, I_v)/p2 + (p0/p2) G``); with ``split_held`` the fit held p0/p2,
     so only ``M(0)`` itself is taken from ``theta`` and I_0 stays held;
-    ``rn_identifiable`` only words why r and n are held. Returns
+    ``rn_identifiable`` only words why r and n are held; with ``rn_fitted`` r/n is
+    ``theta[4]``, the gear ratio n held (or r, when fixed) and the other taking it. Returns
     ``(values, held)``: ``held`` maps each parameter not estimated to why. Raises
     :class:`ConfigError` for fixes that over-determine the scale or a solution that is
     not positive."""
@@ -738,12 +804,22 @@ def _physical(theta: np.ndarray, nominal: RobotSpec, fixes: Mapping[str, float],
     held: dict[str, str] = {}
     th_m, th_I, th_0, th_1 = (float(x) for x in theta[:4])
     M_xx, M_tt = th_m + G[0, 0] * th_0, th_I + G[2, 2] * th_0
-    s = v["r"] / v["n"]
     why = lambda k, text: "--fix" if k in fixes else text  # noqa: E731
-    for k in ("r", "n"):
-        held[k] = why(k, "nominal (r against n is invisible; r/n rests on the Coriolis term alone, and this fit "
-                         "holds it)" if rn_identifiable else
-                      "nominal (r against n is invisible, and r/n is not identifiable from u and phi)")
+    if rn_fitted:
+        s = float(theta[4])
+        if "r" in fixes:
+            v["n"] = v["r"] / s
+            held["r"] = "--fix"
+        else:
+            v["r"] = s * v["n"]
+            held["n"] = why("n", "nominal (r against n is invisible: the gear ratio is held, the wheel radius "
+                                 "takes the fitted r/n)")
+    else:
+        s = v["r"] / v["n"]
+        for k in ("r", "n"):
+            held[k] = why(k, "nominal (r against n is invisible; r/n rests on the Coriolis term alone, and this "
+                             "fit holds it)" if rn_identifiable else
+                          "nominal (r against n is invisible, and r/n is not identifiable from u and phi)")
     scale = [k for k in ("m", "I_v", "I_0") if k in fixes and not (split_held and k == "I_0")]
     drive = [k for k in ("k_t", "R_a") if k in fixes]
     if len(scale) > 1 or (scale and len(drive) == 2):
@@ -823,15 +899,113 @@ def _weighted_fit(Phi: np.ndarray, y: np.ndarray, lags: int, where: str) -> tupl
     cov_s = H_inv @ _hac(A, e_w, lags) @ H_inv
     return theta_s / scale, cov_s / np.outer(scale, scale), A, e_w
 
+def _practical(sfit, ident: Identifiability, pose: bool) -> dict[str, Any]:
+    """The practical identifiability of the log at hand, from the refinement's Fisher
+    information (``sfit``, a :class:`~omr_codegen.shooting.ShootingFit`): per combination of
+    :data:`UNKNOWNS` the relative standard error (percent) from the Fisher information and
+    from the cluster-robust covariance when fitted, or, for one held, what it would be
+    fitted beside the others (None where the structure leaves it invisible); the condition
+    number of the fitted ones' information in correlation form (how collinear they are);
+    and with an external pose, r/n's 95 % half-width with it and from the angles alone."""
+    theta, mask, tie = sfit.theta, np.array(sfit.fitted), sfit.tie
+    idx = np.flatnonzero(mask)
+    info = sfit.information
+    sub = tie.T @ info @ tie  # the free unknowns' (m/p2 carries p0/p2 along where the split is held)
+    d = np.sqrt(np.diag(sub))
+    condition = float(np.linalg.cond(sub / np.outer(d, d)))
+    combos: dict[str, dict[str, Any]] = {}
+    for j, name in enumerate(UNKNOWNS):
+        size = abs(float(theta[j])) or 1.0
+        if mask[j]:
+            combos[name] = {"fitted": True,
+                            "rse_fisher_percent": 100 * math.sqrt(sfit.fisher_covariance[j, j]) / size,
+                            "rse_percent": 100 * math.sqrt(sfit.covariance[j, j]) / size}
+            continue
+        entry: dict[str, Any] = {"fitted": False, "rse_fisher_percent_if_fitted": None}
+        if name == "r/n" and not ident.rn_identifiable and not pose:
+            entry["why"] = "not identifiable from u and phi (structural): the pose columns x, y, theta would fix it"
+        else:
+            ext = np.append(idx, j)
+            m = info[np.ix_(ext, ext)]
+            dm = np.sqrt(np.diag(m))
+            if np.all(dm > 0) and np.linalg.cond(m / np.outer(dm, dm)) < 1e12:
+                entry["rse_fisher_percent_if_fitted"] = 100 * math.sqrt(_inverse_spd(m)[-1, -1]) / size
+            entry["why"] = ("only the Coriolis term splits M(0) between the body and the rotors in this layout"
+                            if name == "p0/p2" else "fixed by --fix r and n")
+        combos[name] = entry
+    out: dict[str, Any] = {"combinations": combos, "condition": condition}
+    j = UNKNOWNS.index("r/n")
+    if pose and mask[j]:
+        angles = None
+        if ident.rn_identifiable:
+            a = tie.T @ sfit.information_angles @ tie
+            da = np.sqrt(np.diag(a))
+            col = int(np.flatnonzero(tie[j])[0])
+            if np.all(da > 0) and np.linalg.cond(a / np.outer(da, da)) < 1e12:
+                angles = float(Z95 * math.sqrt(_inverse_spd(a)[col, col]))
+        with_pose = float(Z95 * math.sqrt(sfit.covariance[j, j]))
+        out["r_over_n_pose"] = {"half_width_95": with_pose,
+                                "half_width_95_fisher": float(Z95 * math.sqrt(sfit.fisher_covariance[j, j])),
+                                "half_width_95_angles_only": angles,
+                                "narrowing": None if angles is None else angles / with_pose}
+    return out
 
-def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float] | None = None) -> Identification:
+
+def _inverse_spd(H: np.ndarray) -> np.ndarray:
+    """``H^-1`` of a symmetric positive-definite matrix, through its diagonal scaling."""
+    d = np.sqrt(np.diag(H))
+    return np.linalg.inv(H / np.outer(d, d)) / np.outer(d, d)
+
+
+def true_determined(model, robot: RobotSpec, tau_coulomb: float, c_roll: float) -> dict[str, float]:
+    """The true values of every quantity :meth:`Identification.determined` may name, for
+    ``robot`` (derived as ``model``) with the plant's Coulomb torque ``tau_coulomb`` (N m)
+    and rolling coefficient ``c_roll``: eq. 1's combinations, ``tau_coulomb/p2`` and
+    ``c_roll*m/p2``, and the diagonal of M(0) (``M0[i]``). For the coverage check."""
+    from omr_codegen.model import Q, substitutions
+
+    v = {k: float(getattr(robot, k)) for k in RobotSpec.shared_names()}
+    p2 = v["n"] * v["k_t"] / (v["r"] * v["R_a"])
+    p0 = v["n"] ** 2 * v["I_0"] / v["r"] ** 2
+    p1 = v["n"] ** 2 / v["r"] ** 2 * (v["b_0"] + v["k_t"] * v["k_b"] / v["R_a"])
+    out = {"m/p2": v["m"] / p2, "I_v/p2": v["I_v"] / p2, "p0/p2": p0 / p2, "p1/p2": p1 / p2,
+           "r/n": v["r"] / v["n"], "tau_coulomb/p2": tau_coulomb / p2, "c_roll*m/p2": c_roll * v["m"] / p2}
+    M = model.M.subs(Q[2], 0).subs(substitutions(robot))
+    out.update({f"M0[{i}]": float(M[i, i]) for i in range(3)})
+    return out
+
+
+def _start_from_equation_error(theta: np.ndarray, cov: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The equation-error estimate of its six unknowns as the seven of :data:`UNKNOWNS`
+    (r/n put in as ``s``), with its covariance (zero for r/n)."""
+    keep = [0, 1, 2, 3, 5, 6]
+    out = np.insert(np.asarray(theta, dtype=float), 4, s)
+    full = np.zeros((7, 7))
+    full[np.ix_(keep, keep)] = cov
+    return out, full
+
+
+def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float] | None = None,
+             refine: bool = True, kernels=None) -> Identification:
     """Identify ``nominal``'s robot (its geometry known) from ``log``.
 
     ``model`` is eq. 1 derived for its layout (derived when None); ``fixes`` pins
-    parameters the user has measured. Returns an :class:`Identification`. Raises
+    parameters the user has measured; ``kernels`` the plant's
+    :class:`~omr_codegen.lower.PlantKernels` when the caller has them. Two stages: the
+    equation-error fit on filtered derivatives (convex, no initial guess: the start),
+    then, with ``refine`` (the default), output error by multiple shooting on the plant
+    kernel (:mod:`omr_codegen.shooting`), whose cluster-robust Gauss-Newton covariance
+    gives the intervals. Fitted there: m/p2, I_v/p2, p0/p2 (unless the layout leaves
+    only the Coriolis term to split M(0): the paper's), p1/p2, ``tau_coulomb/p2`` and
+    ``c_roll m/p2``, and r/n where the structure determines it or the log has an external
+    pose (unless ``--fix`` gives both r and n); the smoothing constants are held
+    (:data:`HELD_SMOOTHING`). Without ``refine`` the start is the answer (the slice's
+    fit, for comparison). Returns an :class:`Identification`. Raises
     :class:`ConfigError` when the log does not determine the combinations (a rank-
-    deficient regression) or the mapping back fails (:func:`_physical`).
+    deficient regression, a refinement that does not settle) or the mapping back fails
+    (:func:`_physical`).
     """
+    from omr_codegen import shooting
     from omr_codegen.model import derive
 
     fixes = dict(fixes or {})
@@ -855,7 +1029,7 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
     reg = _regression(geo, phi_f[:, 1, :], phi_f[:, 2, :], u_f[:, 0, :])
     Phi, y = reg.Phi[rows(settle, split)], reg.y[rows(settle, split)]
     lags = int(math.ceil(12 / (w_f * T_s)))
-    theta, cov, A, e_w = _weighted_fit(Phi, y, lags, log.where)
+    theta_ee, cov_ee, A, e_w = _weighted_fit(Phi, y, lags, log.where)
     # The accelerations see M(0) = diag(m, m, I_v)/p2 + (p0/p2) G: when G lies in the span
     # of diag(1, 1, 0) and diag(0, 0, 1) (the paper's layout), only the Coriolis term
     # splits m from p0, so p0/p2 is held.
@@ -867,47 +1041,124 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
         th_0 = v["n"] ** 2 * v["I_0"] / v["r"] ** 2 / (v["n"] * v["k_t"] / (v["r"] * v["R_a"]))
         keep = [0, 1, 3, 4, 5]
         sub, sub_cov, A, e_w = _weighted_fit(Phi[:, keep], y - th_0 * Phi[:, 2], lags, log.where)
-        theta = np.insert(sub, 2, th_0)
-        cov = np.zeros((6, 6))
-        cov[np.ix_(keep, keep)] = sub_cov
-    # hold-out: the equation error, and the identified model simulated from the voltages
-    Phi_h, y_h = reg.Phi[rows(split, n)], reg.y[rows(split, n)]
-    eq_fit = _fit_percent(y_h.reshape(-1, 3), (Phi_h @ theta).reshape(-1, 3))
+        theta_ee = np.insert(sub, 2, th_0)
+        cov_ee = np.zeros((6, 6))
+        cov_ee[np.ix_(keep, keep)] = sub_cov
+    start, start_cov = _start_from_equation_error(theta_ee, cov_ee, s)
+    rn_fitted = refine and (ident.rn_identifiable or log.pose is not None) and not {"r", "n"} <= fixes.keys()
+    fitted = (True, True, not split_held, True, rn_fitted, True, True)
+    free = [j for j in range(len(UNKNOWNS)) if fitted[j]]
+    tie = np.zeros((len(UNKNOWNS), len(free)))
+    tie[free, range(len(free))] = 1.0
+    if split_held:
+        # M(0) is what the log determines: its split between body and rotors is held at the
+        # nominal's ratio p0/m (so m/p2, which also sets the Coriolis term and the normal
+        # load, stays near the truth: holding p0/p2 itself could drive it negative)
+        v = {k: float(getattr(nominal, k)) for k in RobotSpec.shared_names()} | fixes
+        rho = v["n"] ** 2 * v["I_0"] / v["r"] ** 2 / v["m"]
+        tie[2, 0] = rho
+        M_xx, M_tt = start[0] + G[0, 0] * start[2], start[1] + G[2, 2] * start[2]
+        start[0] = M_xx / (1 + G[0, 0] * rho)
+        start[2] = rho * start[0]
+        start[1] = M_tt - G[2, 2] * start[2]
     speeds = _speeds(log.phi, T_s)
-    simulated = _simulate_speeds(geo, theta, log.u[split:], geo.K @ speeds[split], T_s)
-    speed_fit = _fit_percent(speeds[split:], simulated)
+    kernel = shooting.build_kernel(model, nominal, T_s, HELD_SMOOTHING, kernels)
+    sfit = None
+    if refine:
+        nu = speeds @ geo.K.T  # the body twist the encoders give at the start's r/n
+        pose = _fit_pose(log)
+        world = nu
+        if pose is not None:
+            c, sn = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+            world = np.stack([c * nu[:, 0] - sn * nu[:, 1], sn * nu[:, 0] + c * nu[:, 1], nu[:, 2]], axis=1)
+        sfit = shooting.fit(kernel, log.phi, log.u, pose, start, tie, fitted, 0, split, world, log.where)
+        theta, cov = sfit.theta, sfit.covariance
+    else:
+        theta, cov = start, start_cov
+    # hold-out: the equation error of the start, and the plant kernel simulated from the voltages
+    Phi_h, y_h = reg.Phi[rows(split, n)], reg.y[rows(split, n)]
+    eq_fit = _fit_percent(y_h.reshape(-1, 3), (Phi_h @ theta_ee).reshape(-1, 3))
+    nu_split = geo.K @ speeds[split] * (theta[4] / s)
+    simulated = shooting.simulate_angles(kernel, theta, log.u[split:], nu_split)
+    speed_fit = _fit_percent(speeds[split:], _speeds(simulated, T_s))
     # back to the physical parameters, intervals by the delta method
-    values, held = _physical(theta, nominal, fixes, G, split_held, ident.rn_identifiable)
+    values, held = _physical(theta, nominal, fixes, G, split_held, ident.rn_identifiable, rn_fitted)
     names = RobotSpec.shared_names()
     jac = np.zeros((len(names), len(theta)))
-    for j in range(4):
+    for j in (j for j in range(5) if cov[j, j] > 0):  # p0/p2 too where it moves tied to m/p2
         step = 1e-6 * abs(theta[j])
         for sign in (1, -1):
             t2 = theta.copy()
             t2[j] += sign * step
-            v2, _ = _physical(t2, nominal, fixes, G, split_held, ident.rn_identifiable)
+            v2, _ = _physical(t2, nominal, fixes, G, split_held, ident.rn_identifiable, rn_fitted)
             jac[:, j] += sign * np.array([v2[k] for k in names]) / (2 * step)
     cov_phys = jac @ cov @ jac.T
+    estimated = np.array([k not in held for k in names])
+    cov_phys[~estimated, :] = 0.0
+    cov_phys[:, ~estimated] = 0.0
     intervals = {k: (None if k in held else float(Z95 * math.sqrt(max(cov_phys[i, i], 0.0))))
                  for i, k in enumerate(names)}
     p2 = values["n"] * values["k_t"] / (values["r"] * values["R_a"])
-    friction = {"tau_coulomb": (float(theta[4] * p2), float(Z95 * math.sqrt(cov[4, 4]) * p2)),
-                "c_roll": (float(theta[5] * p2 / values["m"]), float(Z95 * math.sqrt(cov[5, 5]) * p2 / values["m"]))}
+    # c_roll = (c_roll m/p2) / (m/p2), the mass as the robot file has it (held where the
+    # log does not split M(0)); its variance by the delta method over both when m/p2 is fitted
+    th_m = values["m"] / p2
+    g_c = np.zeros(len(theta))
+    g_c[6] = 1 / th_m
+    if not split_held:
+        g_c[0] = -theta[6] / th_m**2
+    friction = {"tau_coulomb": (float(theta[5] * p2), float(Z95 * math.sqrt(cov[5, 5]) * p2)),
+                "c_roll": (float(theta[6] / th_m), float(Z95 * math.sqrt(max(g_c @ cov @ g_c, 0.0))))}
     # the diagonals of M(0) and D(0), linear in the combinations
     matrices: dict[str, list[tuple[float, float]]] = {"M0": [], "D0": []}
     for i in range(3):
         unit = np.eye(3)[i]
-        gm = np.array([dM[i, i] for dM in geo.dM] + [0.0, 0.0])
+        gm = np.zeros(len(theta))
+        gm[:4] = [dM[i, i] for dM in geo.dM]
         gd = np.zeros(len(theta))
         gd[3] = float((geo.lin[3] @ unit)[i])
         for key, g in (("M0", gm), ("D0", gd)):
             matrices[key].append((float(g @ theta), float(Z95 * math.sqrt(max(g @ cov @ g, 0.0)))))
     robot = RobotSpec(**{k: values[k] for k in names}, L_0=nominal.L_0, wheels=nominal.wheels)
+    fit_record = None if sfit is None else {
+        "segments": sfit.segments, "segment_seconds": sfit.length * T_s, "substep": kernel.h,
+        "substeps_per_sample": kernel.substeps, "iterations": sfit.iterations, "residual_spread": sfit.sigma,
+        "unknowns": {"shared": int(sum(fitted)),
+                     "local": int(sfit.segments * ((3 if log.pose is None else 6) + log.u.shape[1]))},
+        "residuals": int(sfit.residuals.size),
+        "covariance": "cluster-robust sandwich over the segments (Gauss-Newton bread, the segments' initial states "
+                      "profiled out), small-sample factor G/(G-1) N/(N-P)"}
     return Identification(
         robot=robot, nominal=nominal, values=values, intervals=intervals, held=held, theta=theta,
-        covariance=cov, friction=friction, matrices=matrices,
+        covariance=cov, fitted=fitted, start=start, covariance_physical=cov_phys, friction=friction,
+        matrices=matrices,
         holdout={"speed_fit_percent": speed_fit, "equation_fit_percent": eq_fit,
                  "seconds": float(log.t[-1] - log.t[split])},
-        split_held=split_held, identifiability=ident, log_sha256=log.sha256,
-        samples={"total": n, "settle": settle, "fit": split - settle, "holdout": n - split},
-        filter_bandwidth=float(w_f), pose_given=log.pose is not None)
+        split_held=split_held, identifiability=ident,
+        practical=None if sfit is None else _practical(sfit, ident, log.pose is not None),
+        fit=fit_record, log_sha256=log.sha256,
+        samples={"total": n, "settle": settle,
+                 "fit": split - settle if sfit is None else sfit.segments * sfit.length, "holdout": n - split},
+        filter_bandwidth=float(w_f), pose_given=log.pose is not None, kernel=kernel, refinement=sfit)
+
+
+def _fit_pose(log: Log) -> np.ndarray | None:
+    """The log's external pose as the refinement fits it (theta unwrapped: a camera's
+    heading jumps by 2 pi where the kernel's does not), or None."""
+    if log.pose is None:
+        return None
+    pose = log.pose.copy()
+    pose[:, 2] = np.unwrap(pose[:, 2])
+    return pose
+
+
+def bootstrap(log: Log, result: Identification, draws: int, seed: int) -> np.ndarray:
+    """A cluster bootstrap of ``result`` (:func:`identify` of ``log``, refined): ``draws``
+    refits of the output error on the log's shooting segments resampled with replacement
+    (:func:`omr_codegen.shooting.bootstrap`). Returns the (draws, 7) estimates of
+    :data:`UNKNOWNS`; their spread checks the intervals. Raises :class:`ConfigError` for a
+    result without the refinement."""
+    from omr_codegen import shooting
+
+    if result.refinement is None:
+        raise ConfigError("identification", "equation error only", "a refined identification to bootstrap")
+    return shooting.bootstrap(result.kernel, log.phi, log.u, _fit_pose(log), result.refinement, 0, draws, seed)
