@@ -13,7 +13,10 @@ REPEAT times each, medians printed:
   fit), the derivation warm;
 - ``identify`` as the CLI runs it (the start, then output error by multiple shooting on
   the plant kernel, its intervals and Fisher information, the hold-out simulated with the
-  kernel), the derivation warm: the figure the target is about;
+  kernel), the derivation warm and the compiled sensitivity kernels in the cache: the
+  figure the target is about;
+- once, the same on an empty cache (the first run on a machine compiles the sensitivity
+  kernels with gcc: wall time, the compiler's CPU is another process's);
 - the same with the derivation cold (derive + identify).
 
 read_log is inside each identify row. The size of the problem (samples, residuals,
@@ -23,6 +26,7 @@ wall figure (on a shared machine the wall clock also counts what other processes
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
 import tempfile
@@ -43,6 +47,8 @@ def timed(fn) -> tuple[float, float]:
 
 
 def main() -> None:
+    from omr_codegen import shooting
+    from omr_codegen.cache import CACHE_ENV
     from omr_codegen.identify import identify, read_log
     from omr_codegen.model import derive
     from omr_codegen.pipeline import compile_fmus_for
@@ -71,10 +77,15 @@ def main() -> None:
             derive.cache_clear()
             return identify(read_log(path, 3, U_MAX), nominal)
 
-        rows = {}
+        # the first run, on an empty cache: it compiles the sensitivity kernels (once per
+        # layout and machine; later runs, in this process or another, load them)
+        os.environ[CACHE_ENV] = str(Path(tmp) / "cache")
+        shooting._COMPILED.clear()
+        derive(nominal)
+        rows = {"identify, first run (compiles)": timed(warm_identify)}
         for name, fn in (("baseline: derive eq. 1, cold", cold_derive),
                          ("identify, equation error only", start_only),
-                         ("identify, derivation warm", warm_identify),
+                         ("identify, warm (model, kernels)", warm_identify),
                          ("derive + identify, cold", cold_identify)):
             derive(nominal)  # warm, and the imports paid, before any timing
             runs = [timed(fn) for _ in range(REPEAT)]
@@ -90,7 +101,7 @@ def main() -> None:
     print(f"{'what':34s} {'wall (s)':>9s} {'CPU (s)':>8s}")
     for name, (wall, cpu) in rows.items():
         print(f"{name:34s} {wall:9.2f} {cpu:8.2f}")
-    warm = rows["identify, derivation warm"][0]
+    warm = rows["identify, warm (model, kernels)"][0]
     base = rows["baseline: derive eq. 1, cold"][0]
     print(f"identify (warm) / derive (cold): {warm / base:.2f}; target: identify < {TARGET_S:g} s warm: "
           f"{'met' if warm < TARGET_S else 'MISSED'}")

@@ -299,7 +299,7 @@ def test_identify_in_process_on_a_short_fmu_log(default_fmus, model):
     from."""
     nominal = load_robot()
     log = fmu_log(default_fmus["omr_plant"], nominal, {}, seconds=7.0)
-    result = identify(log, nominal, model)
+    result = identify(log, nominal, model, compiled=False)  # no compiler run in the fast tier
     got_M, got_D = diagonals(model, result.robot)
     true_M, true_D = diagonals(model, nominal)
     assert np.all(np.abs(got_M / true_M - 1) < 0.05) and np.all(np.abs(got_D / true_D - 1) < 0.05)
@@ -317,7 +317,9 @@ def test_identify_in_process_on_a_short_fmu_log(default_fmus, model):
             assert cov[i, i] > 0 and math.isclose(1.959963984540054 * math.sqrt(cov[i, i]), result.intervals[k])
     practical = result.practical
     assert practical["combinations"]["m/p2"]["rse_fisher_percent"] < 1
-    assert "not identifiable from u and phi" in practical["combinations"]["r/n"]["why"]
+    # r/n: structurally tied to the split of M(0); with the split held, the Coriolis term's figure is reported
+    rn = practical["combinations"]["r/n"]
+    assert "not separable from the split of M(0)" in rn["why"] and rn["rse_fisher_percent_if_fitted"] > 0
     text = result.robot_toml()
     assert "practical identifiability (the Fisher information of this log" in text
     assert "output error by multiple shooting on the plant kernel" in text
@@ -353,6 +355,37 @@ def test_the_fit_predicts_with_the_plant_fmus_own_kernel(default_fmus, model):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("pose", [False, True])
+def test_the_compiled_sensitivities_are_casadis_own_jacobian(model, pose):
+    """The refinement's Jacobians from the sensitivity kernels compiled to C (the default:
+    a gcc run, hence slow) are CasADi's own Jacobian of the same segment (its virtual
+    machine), to rounding, with and without the external pose's start states."""
+    import casadi as ca
+
+    from omr_codegen import shooting
+    from omr_codegen.identify import HELD_SMOOTHING, UNKNOWNS, true_determined
+    from omr_codegen.lower import plant_kernels, plant_rk4
+
+    nominal = load_robot()
+    kernels = plant_kernels(plant_rk4(model))
+    truth = true_determined(model, dataclasses.replace(nominal, m=nominal.m * 1.1), TAU_COULOMB, C_ROLL)
+    theta = ca.DM([truth[k] for k in UNKNOWNS])
+    rng = np.random.default_rng(3)
+    length, segments = 50, 3
+    U = ca.DM(rng.uniform(-15, 15, (3, segments * (length - 1))))
+    Z = ca.DM(rng.normal(0, 0.3, (6 if pose else 3, segments)))
+    out = []
+    for compiled in (False, True):
+        kernel = shooting.build_kernel(model, nominal, T_S, HELD_SMOOTHING, kernels, compiled=compiled)
+        f = shooting._segment_function(kernel, length, pose, True).map(segments)
+        out.append([v.full() for v in f(Z, U, theta)])
+    (Y_vm, J_vm), (Y_c, J_c) = out
+    assert J_vm.shape == J_c.shape and np.abs(J_vm).max() > 1
+    assert np.allclose(Y_c, Y_vm, rtol=1e-12, atol=1e-12 * np.abs(Y_vm).max())
+    assert np.allclose(J_c, J_vm, rtol=1e-10, atol=1e-10 * np.abs(J_vm).max())
+
+
+@pytest.mark.slow
 def test_the_external_pose_fixes_r_over_n(default_fmus, model):
     """A wheel radius 3 % off the nominal's: r/n is invisible to the angles in the paper's
     layout, and an overhead camera's pose (1 mm, 2 mrad of white noise) fixes it: the true
@@ -373,9 +406,12 @@ def test_the_external_pose_fixes_r_over_n(default_fmus, model):
     assert width / value < 0.005
     assert abs(result.values["r"] / true.r - 1) < 0.005
     rn = result.practical["r_over_n_pose"]
-    assert rn["half_width_95_angles_only"] is None  # the paper's layout: not identifiable from the angles
+    # the paper's layout: from the angles alone r/n rests on the Coriolis term with the split of M(0) held
+    assert rn["angles_only_conditional"] and rn["narrowing"] > 1
+    print(f"r/n: +- {width:.3g} with the pose (cluster-robust), Fisher {rn['half_width_95_fisher']:.3g}; "
+          f"angles alone (split held) Fisher {rn['half_width_95_angles_only']:.3g}: {rn['narrowing']:.3g}-fold")
     text = result.robot_toml()
-    assert "r/n with the external pose" in text and "not identifiable from the angles alone" in text
+    assert "r/n with the external pose" in text and "the split of M(0) held" in text
     got_M, got_D = diagonals(model, result.robot)
     true_M, true_D = diagonals(model, true)
     assert np.all(np.abs(got_M / true_M - 1) < 0.05) and np.all(np.abs(got_D / true_D - 1) < 0.05)

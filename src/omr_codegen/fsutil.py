@@ -574,7 +574,7 @@ SCRATCH_STAGES = ("generate", "compile", "fmu", "report", "simulate", "study")
 #: Every kind of private temporary directory (:func:`make_scratch`): the verbs' scratch
 #: directories, an FMU instance's extraction (``fmu``, as the verb), a study
 #: worker's FMU files (``study-fmus``) and the native master's build (``master``).
-SCRATCH_KINDS = (*SCRATCH_STAGES, "study-fmus", "master")
+SCRATCH_KINDS = (*SCRATCH_STAGES, "study-fmus", "master", "sensitivity")
 
 #: The marker file inside every scratch directory: only a directory holding it is ever
 #: removed as a dead run's leftover (never a user's directory that looks alike).

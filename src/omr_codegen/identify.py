@@ -760,11 +760,14 @@ def _practical_lines(practical: Mapping[str, Any]) -> list[str]:
                 out.append(f"{k} held: {v['why']}")
     rn = practical.get("r_over_n_pose")
     if rn is not None:
-        without = ("not identifiable from the angles alone (structural)" if rn["half_width_95_angles_only"] is None
-                   else f"+- {rn['half_width_95_angles_only']:.3g} from the angles alone: the pose narrows it "
-                        f"{rn['narrowing']:.3g}-fold")
-        out.append(f"r/n with the external pose: +- {rn['half_width_95']:.3g} (95 %, Fisher {rn['half_width_95_fisher']:.3g}); "
-                   + without)
+        if rn["half_width_95_angles_only"] is None:
+            without = "not identifiable from the angles alone"
+        else:
+            held = " (the Coriolis term, the split of M(0) held)" if rn["angles_only_conditional"] else ""
+            without = (f"Fisher +- {rn['half_width_95_angles_only']:.3g} from the angles alone{held}: the pose "
+                       f"narrows it {rn['narrowing']:.3g}-fold")
+        out.append(f"r/n with the external pose: +- {rn['half_width_95']:.3g} (95 %, cluster-robust; Fisher "
+                   f"{rn['half_width_95_fisher']:.3g}); {without}")
     return out
 
 
@@ -922,33 +925,51 @@ def _practical(sfit, ident: Identifiability, pose: bool) -> dict[str, Any]:
                             "rse_percent": 100 * math.sqrt(sfit.covariance[j, j]) / size}
             continue
         entry: dict[str, Any] = {"fitted": False, "rse_fisher_percent_if_fitted": None}
-        if name == "r/n" and not ident.rn_identifiable and not pose:
-            entry["why"] = "not identifiable from u and phi (structural): the pose columns x, y, theta would fix it"
+        if name == "r/n":
+            # r/n beside the free unknowns as they moved (the split of M(0) tied where it was
+            # held): what the Coriolis term gives it in this log
+            ext = np.hstack([tie, np.eye(len(UNKNOWNS))[:, [j]]])
+            entry["rse_fisher_percent_if_fitted"] = _rse_last(ext.T @ info @ ext, size)
+            if ident.rn_identifiable:
+                entry["why"] = "fixed by --fix r and n"
+            elif entry["rse_fisher_percent_if_fitted"] is None:
+                entry["why"] = "not identifiable from u and phi (structural): the pose columns x, y, theta fix it"
+            else:
+                entry["why"] = ("not separable from the split of M(0) between the body and the rotors (structural); "
+                                "the figure is what the Coriolis term gives with that split held at the nominal's "
+                                "ratio: the pose columns x, y, theta fix r/n without it")
         else:
             ext = np.append(idx, j)
-            m = info[np.ix_(ext, ext)]
-            dm = np.sqrt(np.diag(m))
-            if np.all(dm > 0) and np.linalg.cond(m / np.outer(dm, dm)) < 1e12:
-                entry["rse_fisher_percent_if_fitted"] = 100 * math.sqrt(_inverse_spd(m)[-1, -1]) / size
-            entry["why"] = ("only the Coriolis term splits M(0) between the body and the rotors in this layout"
-                            if name == "p0/p2" else "fixed by --fix r and n")
+            entry["rse_fisher_percent_if_fitted"] = _rse_last(info[np.ix_(ext, ext)], size)
+            entry["why"] = "only the Coriolis term splits M(0) between the body and the rotors in this layout"
         combos[name] = entry
     out: dict[str, Any] = {"combinations": combos, "condition": condition}
     j = UNKNOWNS.index("r/n")
     if pose and mask[j]:
+        # the same fit's information from the angles' residuals alone: the Coriolis term's
+        # share (with the split of M(0) held where the layout does not resolve it)
         angles = None
-        if ident.rn_identifiable:
-            a = tie.T @ sfit.information_angles @ tie
-            da = np.sqrt(np.diag(a))
-            col = int(np.flatnonzero(tie[j])[0])
-            if np.all(da > 0) and np.linalg.cond(a / np.outer(da, da)) < 1e12:
-                angles = float(Z95 * math.sqrt(_inverse_spd(a)[col, col]))
-        with_pose = float(Z95 * math.sqrt(sfit.covariance[j, j]))
-        out["r_over_n_pose"] = {"half_width_95": with_pose,
-                                "half_width_95_fisher": float(Z95 * math.sqrt(sfit.fisher_covariance[j, j])),
+        a = tie.T @ sfit.information_angles @ tie
+        da = np.sqrt(np.diag(a))
+        col = int(np.flatnonzero(tie[j])[0])
+        if np.all(da > 0) and np.linalg.cond(a / np.outer(da, da)) < 1e12:
+            angles = float(Z95 * math.sqrt(_inverse_spd(a)[col, col]))
+        with_pose = float(Z95 * math.sqrt(sfit.fisher_covariance[j, j]))
+        out["r_over_n_pose"] = {"half_width_95": float(Z95 * math.sqrt(sfit.covariance[j, j])),
+                                "half_width_95_fisher": with_pose,
                                 "half_width_95_angles_only": angles,
+                                "angles_only_conditional": not ident.rn_identifiable,
                                 "narrowing": None if angles is None else angles / with_pose}
     return out
+
+
+def _rse_last(m: np.ndarray, size: float) -> float | None:
+    """The relative standard error (percent of ``size``) of the last unknown of the
+    information matrix ``m``, or None where ``m`` is singular (the unknown not determined)."""
+    dm = np.sqrt(np.maximum(np.diag(m), 0.0))
+    if not np.all(dm > 0) or np.linalg.cond(m / np.outer(dm, dm)) >= 1e12:
+        return None
+    return float(100 * math.sqrt(_inverse_spd(m)[-1, -1]) / size)
 
 
 def _inverse_spd(H: np.ndarray) -> np.ndarray:
@@ -986,7 +1007,7 @@ def _start_from_equation_error(theta: np.ndarray, cov: np.ndarray, s: float) -> 
 
 
 def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float] | None = None,
-             refine: bool = True, kernels=None) -> Identification:
+             refine: bool = True, kernels=None, compiled: bool = True) -> Identification:
     """Identify ``nominal``'s robot (its geometry known) from ``log``.
 
     ``model`` is eq. 1 derived for its layout (derived when None); ``fixes`` pins
@@ -999,7 +1020,10 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
     only the Coriolis term to split M(0): the paper's), p1/p2, ``tau_coulomb/p2`` and
     ``c_roll m/p2``, and r/n where the structure determines it or the log has an external
     pose (unless ``--fix`` gives both r and n); the smoothing constants are held
-    (:data:`HELD_SMOOTHING`). Without ``refine`` the start is the answer (the slice's
+    (:data:`HELD_SMOOTHING`). With ``compiled`` (the default) the refinement's Jacobians
+    come from the plant kernels with forward sensitivities compiled to C (cached); without
+    it from CasADi's virtual machine (the same numbers, about 15 times slower per step,
+    no compiler run: for short logs). Without ``refine`` the start is the answer (the slice's
     fit, for comparison). Returns an :class:`Identification`. Raises
     :class:`ConfigError` when the log does not determine the combinations (a rank-
     deficient regression, a refinement that does not settle) or the mapping back fails
@@ -1062,7 +1086,7 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
         start[2] = rho * start[0]
         start[1] = M_tt - G[2, 2] * start[2]
     speeds = _speeds(log.phi, T_s)
-    kernel = shooting.build_kernel(model, nominal, T_s, HELD_SMOOTHING, kernels)
+    kernel = shooting.build_kernel(model, nominal, T_s, HELD_SMOOTHING, kernels, compiled=compiled and refine)
     sfit = None
     if refine:
         nu = speeds @ geo.K.T  # the body twist the encoders give at the start's r/n

@@ -71,6 +71,12 @@ MAX_ITERATIONS = 40
 REWEIGHT = 1.2
 
 
+#: How the sensitivity kernels are compiled (:func:`_compiled_sensitivities`): -O1 is the
+#: cheapest build (about 10 s for the two kernels) that runs them at native speed; the
+#: flags change no result beyond rounding (no fast-math).
+SENSITIVITY_CFLAGS = ["-O1", "-fPIC", "-shared"]
+
+
 @dataclass(frozen=True)
 class Kernel:
     """The plant kernel the fit integrates, for one robot layout and sample step.
@@ -81,7 +87,10 @@ class Kernel:
     the kernel's parametric part; ``parameters(theta[7]) -> p[NP]`` the plant's parameter
     vector at the combinations ``theta`` (:data:`GLOBALS`), the invisible parameters at
     ``held``'s values (any values give the same motion: only the combinations enter);
-    ``count`` the motors, ``T_s`` the sample step, ``h`` the substep (s).
+    ``count`` the motors, ``T_s`` the sample step, ``h`` the substep (s); ``kernels``
+    the plant's :class:`~omr_codegen.lower.PlantKernels`; ``compiled`` whether the
+    Jacobians come from the sensitivity kernels compiled to C (:func:`_compiled_sensitivities`)
+    or from CasADi's virtual machine (the same numbers to rounding, about 15 times slower).
     """
 
     sample: ca.Function
@@ -92,6 +101,8 @@ class Kernel:
     substeps: int
     h: float
     held: dict[str, float]
+    kernels: Any = None
+    compiled: bool = False
 
 
 def substeps_for(T_s: float) -> int:
@@ -102,13 +113,16 @@ def substeps_for(T_s: float) -> int:
     return max(1, int(math.ceil(T_s / H_MAX - 1e-9)))
 
 
-def build_kernel(model, nominal, T_s: float, smoothing: Mapping[str, float], kernels=None) -> Kernel:
+def build_kernel(model, nominal, T_s: float, smoothing: Mapping[str, float], kernels=None,
+                 compiled: bool = False) -> Kernel:
     """The fit's :class:`Kernel` for ``nominal``'s layout (derived as ``model``) at the
     sample step ``T_s`` (s), the Coulomb and rolling smoothing constants ``smoothing``
     (``omega_coulomb``, ``v_roll``) held. ``kernels`` are the plant's
     :class:`~omr_codegen.lower.PlantKernels` when the caller has them (built here from
     :func:`~omr_codegen.lower.plant_rk4` otherwise). The parameters that no log of u and
-    phi can see (``k_t, R_a, k_b, n``, ``drive_gain``) are put in at the nominal's values."""
+    phi can see (``k_t, R_a, k_b, n``, ``drive_gain``) are put in at the nominal's values.
+    With ``compiled`` the fit's Jacobians come from the sensitivity kernels compiled to C
+    (:func:`_compiled_sensitivities`, built once and kept in the cache)."""
     from omr_codegen.lower import plant_kernels, plant_parameters, plant_rk4, plant_start_values, plant_state_size
 
     count = nominal.wheel_count
@@ -141,7 +155,80 @@ def build_kernel(model, nominal, T_s: float, smoothing: Mapping[str, float], ker
     p = ca.vertcat(*[values[k] for k in plant_parameters(count)])
     parameters = ca.Function("omr_identify_parameters", [theta], [p], ["theta"], ["p"])
     return Kernel(sample=sample, constants=kernels.constants, parameters=parameters, count=count, T_s=T_s,
-                  substeps=substeps, h=h, held=held)
+                  substeps=substeps, h=h, held=held, kernels=kernels, compiled=compiled)
+
+
+def _sensitivity_kernels(kernels, directions: int) -> tuple[ca.Function, ca.Function]:
+    """The plant kernels with forward sensitivities in ``directions`` directions (SX,
+    CasADi's forward mode): ``omr_identify_step_sens(x, S, d, Dv) -> (x_next, S_next)``, one
+    RK4 substep (:attr:`~omr_codegen.lower.PlantKernels.step`) with ``S = dx/dv`` carried
+    along (``Dv = dd/dv``), and ``omr_identify_inputs_sens(u, c, Cv) -> (d, Dv)``, the
+    voltages' part (:attr:`~omr_codegen.lower.PlantKernels.inputs`) with ``Cv = dc/dv``."""
+    nx, nd = kernels.step.size1_in(0), kernels.step.size1_in(1)
+    nc, count = kernels.constants.size1_out(0), kernels.inputs.size1_in(0)
+    x, S = ca.SX.sym("x", nx), ca.SX.sym("S", nx, directions)
+    d, Dv = ca.SX.sym("d", nd), ca.SX.sym("Dv", nd, directions)
+    x_next = kernels.step(x, d)
+    step = ca.Function(f"omr_identify_step_sens{directions}", [x, S, d, Dv],
+                       [x_next, ca.jtimes(x_next, ca.vertcat(x, d), ca.vertcat(S, Dv))],
+                       ["x", "S", "d", "Dv"], ["x_next", "S_next"])
+    u, c, Cv = ca.SX.sym("u", count), ca.SX.sym("c", nc), ca.SX.sym("Cv", nc, directions)
+    d_u = kernels.inputs(u, c)
+    inputs = ca.Function(f"omr_identify_inputs_sens{directions}", [u, c, Cv], [d_u, ca.jtimes(d_u, c, Cv)],
+                         ["u", "c", "Cv"], ["d", "Dv"])
+    return step, inputs
+
+
+_COMPILED: dict[str, tuple[ca.Function, ca.Function]] = {}
+
+
+def _compiled_sensitivities(kernels, directions: int) -> tuple[ca.Function, ca.Function]:
+    """:func:`_sensitivity_kernels` compiled to C (``OMR_CC``, default gcc, with
+    :data:`SENSITIVITY_CFLAGS`) and loaded: a product of the cache, its key the generated
+    C's digest and the compiler, so a second run (and a second process) loads it. Kept per
+    process by that digest. Raises :class:`BuildError` when the compiler fails."""
+    import hashlib
+    import os
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from omr_codegen import cache
+    from omr_codegen.errors import BuildError
+    from omr_codegen.fsutil import make_scratch
+
+    step, inputs = _sensitivity_kernels(kernels, directions)
+    work = make_scratch("sensitivity")
+    try:
+        gen = ca.CodeGenerator("omr_identify_sens.c", {"with_header": False})
+        gen.add(step)
+        gen.add(inputs)
+        source = gen.dump()
+        digest = hashlib.sha256(source.encode()).hexdigest()
+        if digest in _COMPILED:
+            return _COMPILED[digest]
+        (work / "omr_identify_sens.c").write_text(source)
+        compiler = os.environ.get("OMR_CC", "gcc")
+
+        def build() -> None:
+            proc = subprocess.run([compiler, *SENSITIVITY_CFLAGS, "omr_identify_sens.c", "-o",
+                                   "libomr_identify_sens.so", "-lm"], cwd=work, capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise BuildError.from_output(compiler, "omr_identify_sens.c", proc.stderr or proc.stdout,
+                                             proc.returncode)
+
+        try:
+            cache.files("identify-sensitivity", {"source": digest, "compiler": cache.compiler_identity(compiler),
+                                                 "cflags": SENSITIVITY_CFLAGS},
+                        work, build, ["libomr_identify_sens.so"])
+        except OSError as exc:
+            raise BuildError(compiler, "omr_identify_sens.c", exc.strerror or str(exc)) from None
+        library = str(work / "libomr_identify_sens.so")
+        loaded = (ca.external(step.name(), library), ca.external(inputs.name(), library))
+        _COMPILED[digest] = loaded
+        return loaded
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 def _start_state(kernel: Kernel, z: ca.MX, pose: bool) -> ca.MX:
@@ -166,12 +253,44 @@ def _segment_function(kernel: Kernel, length: int, pose: bool, jacobian: bool) -
     U = ca.MX.sym("U", kernel.count, length - 1)
     c = kernel.constants(kernel.parameters(th), 0, kernel.h)
     x0 = _start_state(kernel, z, pose)
+    if jacobian and kernel.compiled:
+        return _sensitivity_segment(kernel, length, pose, z, th, U, c, x0)
     X = kernel.sample.mapaccum("omr_identify_segment", length - 1)(x0, U, ca.repmat(c, 1, length - 1))
     Y = ca.horzcat(x0, X)[_outputs(kernel, pose), :]
     if not jacobian:
         return ca.Function("omr_identify_predict", [z, U, th], [Y])
     J = ca.jacobian(ca.vec(Y), ca.vertcat(z, th))
     return ca.Function("omr_identify_predict_jac", [z, U, th], [Y, J])
+
+
+def _sensitivity_segment(kernel: Kernel, length: int, pose: bool, z: ca.MX, th: ca.MX, U: ca.MX, c: ca.MX,
+                         x0: ca.MX) -> ca.Function:
+    """:func:`_segment_function`'s ``(z, U, theta) -> (Y, J)`` from the compiled
+    sensitivity kernels (:func:`_compiled_sensitivities`): the state's derivatives with
+    respect to ``(z, theta)`` carried forward through every substep beside the state."""
+    nz, nt = z.numel(), th.numel()
+    nv = nz + nt
+    step, inputs = _compiled_sensitivities(kernel.kernels, nv)
+    nx, nc = x0.numel(), c.numel()
+    # one log sample: the voltages' part once, then the substeps, state and sensitivities together
+    xs, Ss = ca.MX.sym("x", nx), ca.MX.sym("S", nx, nv)
+    us, cs, Cvs = ca.MX.sym("u", kernel.count), ca.MX.sym("c", nc), ca.MX.sym("Cv", nc, nv)
+    d, Dv = inputs(us, cs, Cvs)
+    x_next, S_next = xs, Ss
+    for _ in range(kernel.substeps):
+        x_next, S_next = step(x_next, S_next, d, Dv)
+    sample = ca.Function("omr_identify_sample_sens", [ca.vertcat(xs, ca.vec(Ss)), us, cs, Cvs],
+                         [ca.vertcat(x_next, ca.vec(S_next))])
+    Cv = ca.horzcat(ca.MX.zeros(nc, nz), ca.jacobian(c, th))
+    S0 = ca.jacobian(x0, z)
+    start = ca.vertcat(x0, ca.vec(ca.horzcat(S0, ca.MX.zeros(nx, nt))))
+    X = sample.mapaccum("omr_identify_segment_sens", length - 1)(start, U, ca.repmat(c, 1, length - 1),
+                                                                  ca.repmat(Cv, 1, length - 1))
+    X = ca.horzcat(start, X)
+    rows = _outputs(kernel, pose)
+    Y = X[rows, :]
+    J = ca.vertcat(*[ca.reshape(X[nx:, k], nx, nv)[rows, :] for k in range(length)])
+    return ca.Function("omr_identify_predict_sens", [z, U, th], [Y, J])
 
 
 def simulate_angles(kernel: Kernel, theta: np.ndarray, u: np.ndarray, velocity: np.ndarray) -> np.ndarray:
