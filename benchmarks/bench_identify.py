@@ -106,6 +106,10 @@ def main() -> None:
     print(f"identify (warm) / derive (cold): {warm / base:.2f}; target: identify < {TARGET_S:g} s warm: "
           f"{'met' if warm < TARGET_S else 'MISSED'}")
     print(f"hold-out motor-speed fit: {result.holdout['speed_fit_percent']:.1f} %")
+    from omr_codegen.identify import _practical_lines
+
+    for line in _practical_lines(result.practical):  # the log's practical identifiability, for docs/identify.md
+        print(line)
 
 
 if __name__ == "__main__":
