@@ -327,6 +327,32 @@ def test_identify_in_process_on_a_short_fmu_log(default_fmus, model):
     assert "output error by multiple shooting on the plant kernel" in text
 
 
+def test_the_equation_error_start_alone_writes_a_robot_file_every_verb_accepts(default_fmus, model, tmp_path):
+    """The fast tier's check of the first stage and of the robot file: the equation-error
+    fit alone (``refine=False``) on a 7-s log of a robot off the nominal gets M(0) and D(0)
+    within 5 % (the nominal is 8-21 % off), says what it was, and its robot file loads
+    with the held parameters exactly the nominal's."""
+    nominal = load_robot()
+    changes = {"m": nominal.m * 1.15, "b_0": nominal.b_0 * 1.5, "R_a": nominal.R_a * 1.25}
+    true = dataclasses.replace(nominal, **changes)
+    log = fmu_log(default_fmus["omr_plant"], nominal, changes, seconds=7.0, seed=6)
+    result = identify(log, nominal, model, refine=False)
+    assert result.fit is None and result.practical is None and not result.fitted[4]
+    assert result.as_dict()["method"].startswith("equation error")
+    path = tmp_path / "robot.toml"
+    path.write_text(result.robot_toml())
+    identified = load_robot(path)
+    assert (identified.k_b, identified.I_0, identified.n, identified.m) == (nominal.k_b, nominal.I_0, nominal.n,
+                                                                           nominal.m)
+    got_M, got_D = diagonals(model, identified)
+    true_M, true_D = diagonals(model, true)
+    nom_M, nom_D = diagonals(model, nominal)
+    assert np.all(np.abs(nom_M / true_M - 1) > 0.05) and np.all(np.abs(nom_D / true_D - 1) > 0.05)
+    assert np.all(np.abs(got_M / true_M - 1) < 0.05) and np.all(np.abs(got_D / true_D - 1) < 0.05)
+    text = path.read_text()
+    assert "# fit: equation error on filtered derivatives" in text and "95 % interval" in text
+
+
 def test_the_fit_predicts_with_the_plant_fmus_own_kernel(default_fmus, model):
     """The model identified is the model simulated: the refinement's prediction at a robot's
     combinations (the invisible parameters at the nominal's values) is the plant FMU's
