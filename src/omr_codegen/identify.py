@@ -1040,8 +1040,14 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
     ident = structural_identifiability(model, nominal)
     s = fixes.get("r", nominal.r) / fixes.get("n", nominal.n)
     geo = _geometry(model, nominal, s)
-    G = geo.dM[2]
     T_s = log.T_s
+    if refine and log.pose is not None and not {"r", "n"} <= fixes.keys():
+        # r/n will be fitted against the pose: start it (and so the equation error's
+        # metre scale) from the kinematics alone, the pose's displacements against the
+        # encoders', so the refinement does not have to carry M(0)'s scale along with it
+        s = _pose_scale(log, geo, s)
+        geo = _geometry(model, nominal, s)
+    G = geo.dM[2]
     w_f = FILTER_FRACTION * math.pi / T_s
     bank = _filter_bank(w_f, T_s)
     phi_f = _apply(bank, log.phi, "foh", T_s)
@@ -1163,6 +1169,31 @@ def identify(log: Log, nominal: RobotSpec, model=None, fixes: Mapping[str, float
         samples={"total": n, "settle": settle,
                  "fit": split - settle if sfit is None else sfit.segments * sfit.length, "holdout": n - split},
         filter_bandwidth=float(w_f), pose_given=log.pose is not None, kernel=kernel, refinement=sfit)
+
+
+#: The window (s) over which :func:`_pose_scale` compares displacements.
+POSE_WINDOW = 1.0
+
+
+def _pose_scale(log: Log, geo: _Geometry, s: float) -> float:
+    """r/n from the kinematics alone: the external pose's displacements over windows of
+    :data:`POSE_WINDOW` against the encoders' (the body twist ``geo.K`` gives at ``s``,
+    turned by the measured heading and summed), by least squares on x and y, over the
+    first 80 % of the log (the fit's part). Returns ``s`` when the robot does not move."""
+    pose = _fit_pose(log)
+    T_s = log.T_s
+    nu = _speeds(log.phi, T_s) @ geo.K.T
+    c, sn = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    world = np.stack([c * nu[:, 0] - sn * nu[:, 1], sn * nu[:, 0] + c * nu[:, 1]], axis=1)
+    # trapezoidal sums of the encoders' world velocity: the displacement between samples
+    path = np.vstack([np.zeros((1, 2)), np.cumsum((world[1:] + world[:-1]) / 2 * T_s, axis=0)])
+    stop = int(len(log.t) * (1 - HOLDOUT))
+    step = max(1, int(round(POSE_WINDOW / T_s)))
+    k = np.arange(0, stop - step, step)
+    predicted = (path[k + step] - path[k]).ravel()
+    measured = (pose[k + step, :2] - pose[k, :2]).ravel()
+    size = float(predicted @ predicted)
+    return s * float(measured @ predicted) / size if size > 0 else s
 
 
 def _fit_pose(log: Log) -> np.ndarray | None:

@@ -26,7 +26,11 @@ and the derivatives exact (CasADi's forward mode through every substep).
 - **Solver.** Levenberg-Marquardt on the Gauss-Newton normal equations, the segments'
   initial states eliminated block by block (a Schur complement: a 60-s log has ~600
   local unknowns and at most 7 shared ones, so each step is a 7x7 solve and ~100 tiny
-  ones), the Jacobians CasADi's.
+  ones), the Jacobians exact: each RK4 substep carries the state's derivatives with
+  respect to the segment's start and the combinations (CasADi's forward mode on the SX
+  kernel), compiled to C once (:func:`_compiled_sensitivities`, a product of the cache;
+  about 15 times faster than CasADi's virtual machine, which :class:`Kernel` keeps as the
+  alternative with ``compiled=False``).
 - **Covariance.** The residuals are not white: a motor's quantisation error is
   correlated in time while it turns slowly, and anything the model misses (voltage
   ripple, an encoder's eccentricity) is correlated within a segment. The covariance of
@@ -448,8 +452,17 @@ def fit(kernel: Kernel, phi: np.ndarray, u: np.ndarray, pose: np.ndarray | None,
     theta = np.array(theta0, dtype=float)
     tie = np.asarray(tie, dtype=float)
     free = tie.shape[1]
-    # initial weights: a 1024-count encoder's quantisation, a millimetre, a milliradian
-    sigma = {"phi": 2 * math.pi / 1024 / math.sqrt(12), "xy": 1e-3, "theta": 1e-3}
+    # initial weights: each group's residual spread at the start (what the model misses
+    # there, the voltages' noise included, is far above an encoder's quantisation: weighting
+    # the angles by the quantisation alone made a fit with a pose take ~30 steps), and at
+    # least a 1024-count encoder's quantisation, a micrometre, a microradian
+    floor = {"phi": 2 * math.pi / 1024 / math.sqrt(12), "xy": 1e-6, "theta": 1e-6}
+    e0, _, _ = prob.evaluate(z, offsets, theta, np.ones(len(prob.groups)), False)
+    sigma = {}
+    for g in floor:
+        cols = [i for i, name in enumerate(prob.groups) if name == g]
+        spread = float(np.sqrt(np.mean(e0[:, :, cols] ** 2))) if cols else 0.0
+        sigma[g] = max(spread, floor[g]) if math.isfinite(spread) else floor[g]
     total = 0
     for _ in range(3):
         w = np.array([1 / sigma[g] for g in prob.groups])
