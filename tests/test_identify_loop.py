@@ -69,7 +69,7 @@ def test_controllers_built_from_the_identified_robot_track_as_the_true_robots_do
             whole, steady = run_indices(record.data, circle.all_windows())
             figures[who, ctl] = (steady.MAE_xy, whole.IAE_xy)
             peaks[who, ctl] = max(float(np.abs(record[f"u{i}"]).max()) for i in (1, 2, 3))
-            # the same circle without the unmodeled friction: printed, not asserted (docs/identify.md says why)
+            # the same circle without the unmodeled friction, where a biased model cannot lean on it
             record = closed_loop(default_fmus["omr_plant"], fmus[f"omr_{ctl}"], ctl, circle.reference,
                                  circle.duration, {**plant, "tau_coulomb": 0.0, "c_roll": 0.0})
             whole, steady = run_indices(record.data, circle.all_windows())
@@ -86,7 +86,8 @@ def test_controllers_built_from_the_identified_robot_track_as_the_true_robots_do
             print(f"{ctl}, no Coulomb friction or rolling resistance: MAE_xy steady {im * 1e3:.4f} mm against "
                   f"{tm * 1e3:.4f} mm; IAE_xy {ii * 1e3:.3f} against {ti * 1e3:.3f} mm s")
     assert all(p < controller.u_max for p in peaks.values()), peaks
-    for ctl in ("pofc", "rac"):
-        (got_mae, got_iae), (ref_mae, ref_iae) = figures["identified", ctl], figures["true", ctl]
-        assert got_mae <= max(RATIO * ref_mae, ref_mae + FLOOR), (ctl, figures)
-        assert got_iae <= max(RATIO * ref_iae, ref_iae + FLOOR * circle.duration), (ctl, figures)
+    for runs in (figures, frictionless):
+        for ctl in ("pofc", "rac"):
+            (got_mae, got_iae), (ref_mae, ref_iae) = runs["identified", ctl], runs["true", ctl]
+            assert got_mae <= max(RATIO * ref_mae, ref_mae + FLOOR), (ctl, runs)
+            assert got_iae <= max(RATIO * ref_iae, ref_iae + FLOOR * circle.duration), (ctl, runs)
