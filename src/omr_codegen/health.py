@@ -44,7 +44,7 @@ import sympy as sp
 
 from omr_codegen.lower import DiscreteObserver, Lowered, discrete_observers, to_double
 from omr_codegen.observer import observer_gains
-from omr_codegen.model import RobotModel, substitutions
+from omr_codegen.model import RobotModel, numeric_matrices
 from omr_codegen.passivity import Certificate, Check
 from omr_codegen import precision as precisions
 from omr_codegen.precision import Precision
@@ -77,12 +77,14 @@ def _constants(lowered: Lowered, observers: list[DiscreteObserver]) -> dict[str,
         out.update({f"Phi[{ch}][{i}][{k}]": v for i, row in enumerate(obs.Phi) for k, v in enumerate(row)})
         out.update({f"Gamma_e[{ch}][{i}]": v for i, v in enumerate(obs.Gamma_e)})
         out.update({f"Gamma_tau[{ch}][{i}]": v for i, v in enumerate(obs.Gamma_tau)})
-    subs = substitutions(robot)
     alloc = lowered.allocation
-    for name, mat in (("M", model.M), ("C+D", model.C + model.D), ("B0", alloc.B0), ("B^+", alloc.P0)):
+    # M and C + D as RAC's kernel takes them (lower.rac_step): the robot's values in
+    # floating point, expanded
+    num = numeric_matrices(model, robot)
+    for name, mat in (("M", num["M"]), ("C+D", num["C"] + num["D"]), ("B0", alloc.B0), ("B^+", alloc.P0)):
         for i in range(mat.rows):
             for k in range(mat.cols):
-                numbers = sp.expand(mat[i, k].xreplace(subs).evalf(30)).atoms(sp.Number)
+                numbers = sp.expand(mat[i, k].evalf(30)).atoms(sp.Number)
                 for n, value in enumerate(sorted(numbers, key=str)):
                     out[f"{name}[{i}][{k}]#{n}"] = to_double(value)
     for j in range(3):

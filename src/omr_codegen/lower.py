@@ -31,7 +31,7 @@ import casadi as ca
 import mpmath
 import sympy as sp
 
-from omr_codegen.model import DQ, PARAMS, Q, RobotModel, substitutions
+from omr_codegen.model import DQ, PARAMS, Q, RobotModel, numeric_matrices, substitutions
 from omr_codegen.observer import observer_gains, observer_system
 from omr_codegen.precision import round_to
 # CHANNELS and plant_start_values are defined in spec (no SymPy there) and stay importable from here
@@ -385,9 +385,11 @@ def rac_step(model: RobotModel, robot: RobotSpec, controller: ControllerSpec,
     ``(q, dq, q_d, dq_d, ddq_d) -> u[N]``. Every nominal parameter of ``robot`` enters.
     """
     alloc = allocation(model, robot) if alloc is None else alloc
-    subs = substitutions(robot)
-    M = model.M.xreplace(subs)
-    CD = (model.C + model.D).xreplace(subs)
+    # the robot's values in floating point (numeric_matrices, made once per robot): the
+    # law's expansion then multiplies numbers, not the exact trigonometric constants of
+    # a layout without radical forms
+    num = numeric_matrices(model, robot)
+    M, CD = num["M"], num["C"] + num["D"]
     q, dq, q_d, dq_d, ddq_d = (ca.SX.sym(n, 3) for n in ("q", "dq", "q_d", "dq_d", "ddq_d"))
     Kp, Kd = controller.rac.K_p, controller.rac.K_d
     e, theta_r = heading_error(q, q_d), reduce_angle(q[2])

@@ -521,25 +521,25 @@ def numeric_matrices(model: RobotModel, robot: RobotSpec) -> dict[str, sp.Matrix
     return {name: mat.copy() for name, mat in per_robot(model, robot, "numeric matrices", make).items()}
 
 
-#: :func:`per_robot`'s products: ``id(model) -> (weak reference, {(robot digest, what): product})``.
-_PER_ROBOT: dict[int, tuple[weakref.ref, dict[tuple[str, str], Any]]] = {}
+#: :func:`per_robot`'s products: ``(weak reference to a model, {(robot digest, what): product})``.
+_PER_ROBOT: list[tuple[weakref.ref, dict[tuple[str, str], Any]]] = []
 
 
 def per_robot(model: RobotModel, robot: RobotSpec, what: str, make: Callable[[], Any]) -> Any:
-    """``make()``, made once per process for this ``model`` object, ``robot`` and ``what``
-    (a name for the product): the numeric forms of the model that the design, the closed
-    loop and the certificate each need. Kept while the model is alive; the product must
-    not be mutated by the caller."""
-    entry = _PER_ROBOT.get(id(model))
-    if entry is None or entry[0]() is not model:
-        entry = (weakref.ref(model, lambda _, key=id(model): _PER_ROBOT.pop(key, None)), {})
-        _PER_ROBOT[id(model)] = entry
+    """``make()``, made once per process for this model, ``robot`` and ``what`` (a name
+    for the product): the numeric forms of the model that the design, the closed loop and
+    the certificate each need. A model equal to one seen before (the same derivation read
+    back from the cache by another verb of the same process) shares its products. Kept
+    while the model is alive; the product must not be mutated by the caller."""
+    _PER_ROBOT[:] = [entry for entry in _PER_ROBOT if entry[0]() is not None]
+    products = next((found for ref, found in _PER_ROBOT if ref() is model), None)
+    if products is None:
+        products = next((found for ref, found in _PER_ROBOT if ref() == model), {})
+        _PER_ROBOT.append((weakref.ref(model), products))
     key = (robot.digest(), what)
-    if key not in entry[1]:
-        entry[1][key] = make()
-    return entry[1][key]
-
-
+    if key not in products:
+        products[key] = make()
+    return products[key]
 
 
 def _cache_clear() -> None:
