@@ -160,7 +160,7 @@ def test_the_readme_is_short_and_every_docs_link_in_it_resolves():
     text = readme.read_text("utf-8")
     assert text.split("\n")[3:5] == ["make all     # set up .venv, install, run the whole pipeline on the paper's "
                                       "prototype robot",
-                                      "make test    # run the tests (the developer tier, about 5 minutes on 2 "
+                                      "make test    # run the tests (the developer tier, about 3 minutes on 2 "
                                       "cores; make test-all adds the slow tier)"], "the two commands open it"
     links = re.findall(r"\]\((docs/[^)\s]+)\)", text)
     assert len(links) >= 15, "the README links the docs pages"
