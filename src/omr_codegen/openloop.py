@@ -145,7 +145,7 @@ def load_open_loop(path: str | Path) -> OpenLoopScenario:
     :class:`ConfigError` naming the key for anything missing, unknown or out of range
     (the sections share the closed-loop scenario's ranges,
     :func:`omr_codegen.scenarios.scenario_bounds`)."""
-    from omr_codegen.scenarios import _OPTIONAL, _SECTIONS, scenario_bounds
+    from omr_codegen.scenarios import _SECTIONS, section_numbers
 
     p = Path(path)
     table, _, where = read_toml(p, "", "--scenario")
@@ -168,15 +168,7 @@ def load_open_loop(path: str | Path) -> OpenLoopScenario:
         sub = table.get(section)
         if not isinstance(sub, dict):
             raise ConfigError(f"[{section}]", sub if sub is not None else "<missing>", "a table", where)
-        keys = _SECTIONS[section]
-        refuse_unknown(sub, keys, where, f"{section}.")
-        sections[section] = {}
-        for key in sorted(keys):
-            if key in _OPTIONAL and key not in sub:
-                continue
-            minimum, strict, maximum = scenario_bounds(section, key)
-            sections[section][key] = number(sub, key, where, minimum=minimum, strict=strict, prefix=f"{section}.",
-                                            maximum=maximum)
+        sections[section] = section_numbers(sub, section, _SECTIONS[section], where)
     if "duration" in table:
         duration = number(table, "duration", where, maximum=len(u) * T_s * (1 + 1e-9))
         n = int(round(duration / T_s))

@@ -227,6 +227,21 @@ _SECTIONS = {
 }
 
 
+def section_numbers(sub: dict, section: str, keys, where: str) -> dict[str, float]:
+    """The numbers of one section table of a scenario file (``[initial]``, ``[plant]``,
+    ...): unknown keys refused, each of ``keys`` within its :func:`scenario_bounds`, an
+    optional one left out when the file leaves it out. Raises :class:`ConfigError` naming
+    ``section.key``."""
+    refuse_unknown(sub, keys, where, f"{section}.")
+    out = {}
+    for key in sorted(keys):
+        if key in _OPTIONAL and key not in sub:
+            continue
+        minimum, strict, maximum = scenario_bounds(section, key)
+        out[key] = number(sub, key, where, minimum=minimum, strict=strict, prefix=f"{section}.", maximum=maximum)
+    return out
+
+
 def scenario_bounds(section: str, key: str) -> tuple[float, bool, float]:
     """The range a scenario accepts for ``[section] key`` (a key of :data:`_SECTIONS`):
     ``(minimum, strict, maximum)``, the value ``> minimum`` (``>=`` when not ``strict``)
@@ -280,14 +295,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         sub = table[section]
         if not isinstance(sub, dict):
             raise ConfigError(f"[{section}]", sub, "a table", where)
-        refuse_unknown(sub, keys, where, f"{section}.")
-        sections[section] = {}
-        for key in sorted(keys):
-            if key in _OPTIONAL and key not in sub:
-                continue
-            minimum, strict, maximum = scenario_bounds(section, key)
-            sections[section][key] = number(sub, key, where, minimum=minimum, strict=strict, prefix=f"{section}.",
-                                            maximum=maximum)
+        sections[section] = section_numbers(sub, section, keys, where)
     duration = number(table, "duration", where, maximum=MAX_DURATION)
     raw_windows = table.get("windows", {})
     if not isinstance(raw_windows, dict):
