@@ -19,31 +19,11 @@ from omr_codegen.study.design import designed
 from omr_codegen.study.summary import identified_lines
 
 from test_identify import plant_log
+from test_study import SHORT_SCENARIO
 
 NAMES = RobotSpec.shared_names()
 
-SCENARIO = """
-duration = 2.0
-[reference]
-ax = 0.8
-x_period = 30.0
-ay = 0.8
-y_period = 30.0
-t_rotate = 0.5
-rate = 0.35
-[initial]
-x0 = 0.8
-y0 = 0.0
-theta0 = 0.0
-[plant]
-tau_coulomb = 0.003
-omega_coulomb = 1.0
-c_roll = 0.02
-v_roll = 0.001
-u_deadband = 0.0
-[windows]
-steady = [1.0, 2.0]
-"""
+SCENARIO = SHORT_SCENARIO.format(duration=2.0, half=1.0)  # a 2-s circle, its second half the steady window
 
 STUDY = """
 samples = {samples}
