@@ -73,5 +73,6 @@ def test_a_reference_beyond_u_max_is_refused_with_its_voltage_or_run_with_a_warn
     r = cli("simulate", "--scenario", str(fast), "--controller", "pofc")
     assert r.code == 2 and r.err.count("\n") == 1
     assert f"{headroom.peak:.3g} V of u_max = 24 V" in r.err and "motor" in r.err
+    assert r.err.startswith(f"omr-codegen: error: {fast}: "), r.err  # the file it is about
     r = cli("simulate", "--scenario", str(fast), "--controller", "rac", "--allow-saturation", "--json")
     assert r.code == 0 and "warning" in r.err and r.json()["headroom"]["peak"] == pytest.approx(headroom.peak)

@@ -61,13 +61,14 @@ class Headroom:
 class SaturationError(ConfigError):
     """A scenario needs more voltage than the motors have."""
 
-    def __init__(self, headroom: Headroom, option: str = "--allow-saturation"):
+    def __init__(self, headroom: Headroom, option: str = "--allow-saturation", where: str = ""):
         self.headroom, self.option = headroom, option
-        super().__init__("--scenario", headroom.scenario, "a reference the robot can drive within u_max")
+        super().__init__("--scenario", headroom.scenario, "a reference the robot can drive within u_max", where)
 
     def line(self) -> str:
-        return (f"{self.headroom.text()}: no controller can follow it without saturating (the motors' limit; "
-                f"{self.option} runs it anyway)")
+        place = f"{self.where}: " if self.where else ""
+        return (f"{place}{self.headroom.text()}: no controller can follow it without saturating (the motors' "
+                f"limit; {self.option} runs it anyway)")
 
 
 _EQUATIONS: "weakref.WeakKeyDictionary[Lowered, tuple]" = weakref.WeakKeyDictionary()
@@ -142,11 +143,12 @@ def required_voltages(lowered: Lowered, scenario: Scenario, plant: Mapping[str, 
     return Headroom(scenario.name, worst[0], worst[1], worst[2], u_max)
 
 
-def check_headroom(headroom: Headroom, allow_saturation: bool) -> str | None:
-    """Refuse (:class:`SaturationError`) a reference that needs more than ``u_max``, or
-    with ``allow_saturation`` return the warning line to print; None when it fits."""
+def check_headroom(headroom: Headroom, allow_saturation: bool, where: str = "") -> str | None:
+    """Refuse (:class:`SaturationError`, naming ``where``, the scenario's file) a reference
+    that needs more than ``u_max``, or with ``allow_saturation`` return the warning line to
+    print; None when it fits."""
     if headroom.holds:
         return None
     if not allow_saturation:
-        raise SaturationError(headroom)
+        raise SaturationError(headroom, where=where)
     return f"{headroom.text()}: the motors will saturate (--allow-saturation)"

@@ -742,7 +742,7 @@ def _headroom(inputs: _Inputs, scenario, payload: bool, allow: bool):
     headroom = cache.memo("headroom", inputs._key(controller=True, resolved=inputs.controller.as_dict(),
                                                   scenario=scenario.digest(), payload=bool(payload)),
                           lambda: required_voltages(inputs.lowered, scenario, payload=payload))
-    warning = check_headroom(headroom, allow)
+    warning = check_headroom(headroom, allow, scenario.where)
     if warning:
         _warn(warning)
     return headroom
