@@ -221,8 +221,8 @@ def test_a_study_refuses_what_contradicts_its_identified_robot(fitted, tmp_path,
 
 
 def test_the_draws_from_the_fits_own_covariance_have_it(fitted, tmp_path):
-    """The fit's own sidecar, untouched (standard deviations from 0.05 % to 2 % of the
-    estimates, correlations up to about -0.6 on this log): 4096 draws have its standard
+    """The fit's own sidecar, untouched (standard deviations from 0.001 % to 0.04 % of the
+    estimates, correlations up to about -0.7 on this log): 4096 draws have its standard
     deviations and correlations."""
     sidecar = tmp_path / SIDECAR
     sidecar.write_text(sidecar_text(fitted))
