@@ -30,6 +30,21 @@ def test_every_check_holds_on_the_derived_model(model):
     assert cert.holds, [c for c in cert.checks if not c.holds]
 
 
+def test_a_model_read_back_from_the_cache_gets_the_same_certificate(model):
+    """The cache stores the derived model pickled; a later process certifies the copy it
+    reads back. That copy's generic model is an equal object, not this process's: the
+    certificate must be the same, byte for byte (it once proved the identities directly on
+    the copy, and said so in other words: a cache hit changed the certificate's digest)."""
+    import pickle
+
+    robot = load_robot()
+    copy = pickle.loads(pickle.dumps(model))
+    assert copy.generic is not model.generic and copy == model
+    fresh, read_back = certify(model, robot), certify(copy, robot)
+    assert "proven on the generic geometry" in fresh.checks[0].detail
+    assert read_back.as_dict() == fresh.as_dict() and read_back.digest() == fresh.digest()
+
+
 @pytest.mark.parametrize("changes", [{}, {"m": 105.0, "I_v": 3.0}, {"L_0": 0.3, "I_0": 1e-4}])
 def test_eigenvalue_bounds_quote_the_robot(model, changes):
     """The bounds quoted "at this robot" are the extreme eigenvalues of eq. 1's M for that

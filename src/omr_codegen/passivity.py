@@ -468,16 +468,19 @@ def _generic_of(model: RobotModel) -> RobotModel | None:
     """``model.generic`` when ``model``'s M, C, D and B are exactly what
     :func:`~omr_codegen.model.derive_layout` makes of it for ``model.wheels`` (the
     generic matrices with the geometry put in, in canonical form); None otherwise (a
-    model built or changed by hand, whose identities are then proven directly)."""
+    model built or changed by hand, whose identities are then proven directly). A model
+    read back from the cache (unpickled: its generic model an equal copy, not this
+    process's) is recognised by value, and this process's generic model is returned, so
+    the certificate is the same, byte for byte, whichever way the model came."""
     from omr_codegen.model import derive_layout
 
     if model.generic is None or not model.wheels:
         return None
     made = derive_layout(model.wheels)
-    if made.generic is not model.generic:
+    if made.generic is not model.generic and made.generic != model.generic:
         return None
     if all(getattr(model, k) is getattr(made, k) or getattr(model, k) == getattr(made, k) for k in "MCDB"):
-        return model.generic
+        return made.generic
     return None
 
 
