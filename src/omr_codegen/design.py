@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-import sympy as sp
 
 from omr_codegen.closedloop import (HEADINGS, ClosedLoopAnalysis, OperatingPoint, analyse_laws, channel_laws, operating_points,
                                     peak_turning_rate, predicted_errors)
@@ -105,9 +104,9 @@ def invariant_diagonal(model: RobotModel, robot: RobotSpec) -> tuple[tuple[float
     num = numeric_matrices(model, robot)
     out = []
     for mat in (num["M"], num["D"]):
-        m0 = mat.xreplace({Q[2]: 0})
-        xy = float(sp.N((m0[0, 0] + m0[1, 1]) / 2, 30))
-        out.append((xy, xy, float(sp.N(m0[2, 2], 30))))
+        m0 = mat.xreplace({Q[2]: 0})  # numbers already (numeric_matrices' floats)
+        xy = float((m0[0, 0] + m0[1, 1]) / 2)
+        out.append((xy, xy, float(m0[2, 2])))
     return out[0], out[1]
 
 
