@@ -2,9 +2,11 @@
 sample of the 30-s circle), on the native master in this process and on local Dask
 clusters of 1 and 2 workers, with the scaling efficiency of 2 workers against 1, beside
 the baseline of the same study in this process on FMPy's master, in the same run. Each
-figure is the median of REPEAT runs of the study. Cluster start-up and the workers'
-first FMU load are left out (a warm-up study runs first on each cluster); the analysis
-and publication are left out too.
+figure is the median of REPEAT runs of the study (of PAIRS on the clusters: a 1-worker
+study and then a 2-worker one, each on a new cluster, PAIRS times, the efficiency the
+median of the pairs' own). Cluster start-up and the workers' first FMU load are left
+out (a warm-up study runs first on each cluster); the analysis and publication are left
+out too.
 
 It also says where a run's time goes: one POFC run of a sample on each master, and on
 the native master its plant FMU alone (the run's voltages replayed in C); the rest is
@@ -30,6 +32,7 @@ from pathlib import Path
 
 SAMPLES = int(sys.argv[1]) if len(sys.argv) > 1 else 128
 REPEAT = 3
+PAIRS = 5
 
 STUDY = f"""
 samples = {SAMPLES}
@@ -145,25 +148,31 @@ def main() -> None:
         finally:
             native_master.NativeSlave = native_slave
             close_instances()
-        for n in (1, 2):
-            with local_cluster(n) as cluster:  # the study's own
-                name = f"{n} worker{'s' if n > 1 else ''}"
-                results[name] = [timed(None, cluster.scheduler_address, name) for _ in range(REPEAT)]
+        # 1 and 2 workers in turn, a new cluster each time (the study's own): this
+        # machine's speed drifts by tens of per cent within a minute (its host is
+        # shared), so each 2-worker study is compared with the 1-worker one just before it
+        for _ in range(PAIRS):
+            for n in (1, 2):
+                with local_cluster(n) as cluster:
+                    name = f"{n} worker{'s' if n > 1 else ''}"
+                    results.setdefault(name, []).append(timed(None, cluster.scheduler_address, name))
     median = {name: statistics.median(walls) for name, walls in results.items()}
     cpu_median = {name: statistics.median(seconds) for name, seconds in cpu.items()}
     print(f"{SAMPLES} samples x {len(spec.runs)} controllers = {runs} runs of the 30-s circle "
-          f"(median of {REPEAT} studies; native master unless said; CPU: this process's and the workers')")
+          f"(median of {REPEAT} studies, {PAIRS} on clusters; native master unless said; CPU: this process's and the workers')")
     for name, wall in median.items():
         cores = 2 if name.startswith("2") else 1
         print(f"  {name:<36} {wall:6.2f} s  {runs / wall:6.1f} runs/s  ({runs / wall / cores:5.1f} per core)"
               f"   CPU {cpu_median[name]:6.2f} s: {runs / cpu_median[name]:5.1f} runs per CPU-second")
     per_core = runs / median["1 worker"]
-    eff = median["1 worker"] / (2 * median["2 workers"])
+    pairs = sorted(one / (2 * two) for one, two in zip(results["1 worker"], results["2 workers"]))
+    eff = statistics.median(pairs)
     eff_cpu = cpu_median["1 worker"] / cpu_median["2 workers"]
     print(f"  runs per second per core, 1 worker: {per_core:.1f} wall, {runs / cpu_median['1 worker']:.1f} per "
           f"CPU-second (target >= 50: {'met' if per_core >= 50 else 'NOT met'} in wall time)")
-    print(f"  scaling efficiency of 2 workers against 1: {100 * eff:.0f} % wall, {100 * eff_cpu:.0f} % in CPU per run "
-          f"(target >= 85 %: {'met' if eff >= 0.85 else 'NOT met'} in wall time)")
+    print(f"  scaling efficiency of 2 workers against 1: {100 * eff:.0f} % wall (median of {PAIRS} pairs, each a "
+          f"1-worker study and the 2-worker one after it; {100 * pairs[0]:.0f}-{100 * pairs[-1]:.0f} %), "
+          f"{100 * eff_cpu:.0f} % in CPU per run (target >= 85 %: {'met' if eff >= 0.85 else 'NOT met'} in wall time)")
     print(f"  the native master against FMPy's, in-process: "
           f"{median['in-process, FMPy master (baseline)'] / median['in-process']:.2f}x the runs per second")
     print("where a POFC run's time goes (in-process, mean of 5):")

@@ -856,6 +856,27 @@ def test_chunks_cover_every_pending_sample_once_in_order(pending, threads):
         assert all(len(c) == 1 for c in got)
 
 
+def test_a_local_clusters_workers_run_with_the_studys_dask_configuration():
+    """The local cluster's Dask settings (CLUSTER_CONFIG: every chunk handed out at once,
+    no stack profiling, the housekeeping intervals) reach the worker processes, not only
+    this one's scheduler: the workers are spawned, and get their configuration from the
+    nanny at start-up."""
+    import dask
+    from distributed import Client
+
+    from omr_codegen.study.executor import CLUSTER_CONFIG, local_cluster
+
+    def worker_config(keys):
+        import dask
+
+        return {k: dask.config.get(k) for k in keys}
+
+    assert dask.config.get("distributed.admin.tick.interval") != CLUSTER_CONFIG["distributed.admin.tick.interval"]
+    with local_cluster(1) as cluster, Client(cluster) as client:
+        got = list(client.run(worker_config, list(CLUSTER_CONFIG)).values())
+    assert got == [CLUSTER_CONFIG]
+
+
 def test_a_normal_or_lognormal_without_bounds_is_untruncated_and_has_a_digest(tmp_path):
     """low and high are optional for the normal and the log-normal (untruncated there):
     such a study loads, draws, and has a digest (its infinite bounds are JSON too)."""

@@ -26,12 +26,35 @@ from omr_codegen.study.design import sample_parameters
 from omr_codegen.study.spec import StudySpec
 from omr_codegen.study.worker import Job, fmu_blobs, run_sample, run_samples
 
-__all__ = ["MAX_CHUNK", "SCHEDULER_TIMEOUT", "chunks", "local_cluster", "execute", "check_workers", "machine_cores",
+__all__ = ["MAX_CHUNK", "CLUSTER_CONFIG", "SCHEDULER_TIMEOUT", "chunks", "local_cluster", "execute", "check_workers", "machine_cores",
            "scheduler_problem"]
 
 
 #: Most samples in one Dask task (see :func:`chunks`).
 MAX_CHUNK = 8
+
+#: The Dask configuration of a :func:`local_cluster` (its workers get it too):
+#:
+#: - ``worker-saturation`` inf: a study submits all its chunks at once, each of about
+#:   the same cost; without queuing the scheduler hands them all out, so a worker never
+#:   waits a round trip for its next chunk (with Dask's default, 1.1 tasks a thread,
+#:   each worker idles for milliseconds between tasks);
+#: - no profiling: Dask samples the workers' threads' stacks every 10 ms for its
+#:   dashboard, which a study does not open (7 % of a worker's CPU time here);
+#: - the event loops' health tick every second (Dask's 20 ms only dates a blocked-loop
+#:   warning), the system monitor (the dashboard's CPU and network figures) every 5 s
+#:   and the memory monitor every second (Dask's 100 ms: a study's workers hold a few
+#:   FMU instances): an idle local cluster of two workers took 10 % of a core with
+#:   Dask's intervals and 2 % with these, CPU the workers' runs share with them on a
+#:   machine with a core a worker.
+#:
+#: A scheduler and workers started by hand get the same from the environment (see
+#: docs/studies.md).
+CLUSTER_CONFIG = {"distributed.scheduler.worker-saturation": math.inf,
+                  "distributed.worker.profile.enabled": False,
+                  "distributed.admin.tick.interval": "1s",
+                  "distributed.admin.system-monitor.interval": "5s",
+                  "distributed.worker.memory.monitor-interval": "1s"}
 
 
 def chunks(pending: Sequence[int], threads: int) -> list[list[int]]:
@@ -56,15 +79,7 @@ def local_cluster(workers: int | None = None):
     from distributed import LocalCluster
 
     n = workers or machine_cores()
-    # A study submits all its chunks at once, each of about the same cost: without
-    # queuing, the scheduler hands them all out, so a worker never waits a round trip
-    # for its next chunk (with Dask's default, 1.1 tasks a thread, each worker idles
-    # for milliseconds between tasks). A scheduler started by hand gets the same
-    # with DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=inf (see docs/studies.md).
-    # Nor do the workers profile themselves (Dask samples their threads' stacks every 10
-    # ms for its dashboard, which a study does not open: 7 % of a worker's CPU time here).
-    with dask.config.set({"distributed.scheduler.worker-saturation": math.inf,
-                          "distributed.worker.profile.enabled": False}), _workers_ignore_sigint():
+    with dask.config.set(CLUSTER_CONFIG), _workers_ignore_sigint():
         # silence_logs: the workers' own log lines (a heartbeat that fails while an
         # interrupted study closes its cluster) are not the user's business; what a
         # sample does wrong is in its row, what the study does wrong is the one line
