@@ -17,6 +17,10 @@ workers'), as runs per CPU-second: on a shared machine the wall clock also count
 other processes take, the CPU time only what the study does (the scheduler's process is
 not counted).
 
+Beside the 2-worker efficiency, the machine's own at the same work without Dask: half the
+study's samples run in one process alone and then in two at once, PAIRS times (the ratio
+is what two busy cores cost each other here: the 2-worker study's ceiling).
+
 Targets (issue 18): at least 50 runs per second per core; at least 85 % efficiency at
 2 workers (both in wall time, on an idle machine).
 """
@@ -83,6 +87,34 @@ def where_the_time_goes(paths, spec, values, repeat: int = 5) -> dict[str, float
         out["plant FMU (native)"] = (time.perf_counter() - start) / repeat
     out["the rest (native)"] = out["whole run, native"] - out["plant FMU (native)"]
     return out
+
+
+def _samples_in_this_process(job, items, blobs) -> float:
+    """Wall seconds of ``run_samples`` over ``items`` here (a process of
+    :func:`machine_scaling`'s pool), after one sample to load the FMUs."""
+    from omr_codegen.study.worker import run_samples
+
+    run_samples(job, items[:1], blobs)
+    start = time.perf_counter()
+    run_samples(job, items, blobs)
+    return time.perf_counter() - start
+
+
+def machine_scaling(job, items, blobs, pairs: int) -> list[float]:
+    """The machine's own efficiency at the study's work, without Dask: the same samples
+    run in one process alone and then in two processes at once (each all of them), a
+    pair ``pairs`` times; each pair's ratio of the lone time to the mean of the two
+    (1.0: two processes cost each other nothing)."""
+    import multiprocessing
+
+    ratios = []
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.starmap(_samples_in_this_process, [(job, items[:2], blobs)] * 2)  # both load the FMUs
+        for _ in range(pairs):
+            alone = pool.apply(_samples_in_this_process, (job, items, blobs))
+            both = pool.starmap(_samples_in_this_process, [(job, items, blobs)] * 2)
+            ratios.append(alone / statistics.mean(both))
+    return sorted(ratios)
 
 
 def worker_cpu(scheduler: str | None) -> float:
@@ -156,6 +188,10 @@ def main() -> None:
                 with local_cluster(n) as cluster:
                     name = f"{n} worker{'s' if n > 1 else ''}"
                     results.setdefault(name, []).append(timed(None, cluster.scheduler_address, name))
+        from omr_codegen.study import sample_parameters
+
+        hardware = machine_scaling(job, [(i, sample_parameters(spec, values[i])) for i in range(SAMPLES // 2)],
+                                   blobs, PAIRS)
     median = {name: statistics.median(walls) for name, walls in results.items()}
     cpu_median = {name: statistics.median(seconds) for name, seconds in cpu.items()}
     print(f"{SAMPLES} samples x {len(spec.runs)} controllers = {runs} runs of the 30-s circle "
@@ -173,6 +209,9 @@ def main() -> None:
     print(f"  scaling efficiency of 2 workers against 1: {100 * eff:.0f} % wall (median of {PAIRS} pairs, each a "
           f"1-worker study and the 2-worker one after it; {100 * pairs[0]:.0f}-{100 * pairs[-1]:.0f} %), "
           f"{100 * eff_cpu:.0f} % in CPU per run (target >= 85 %: {'met' if eff >= 0.85 else 'NOT met'} in wall time)")
+    print(f"  the machine's own efficiency at the same runs, two processes at once against one alone, without "
+          f"Dask: {100 * statistics.median(hardware):.0f} % (median of {PAIRS} pairs; "
+          f"{100 * hardware[0]:.0f}-{100 * hardware[-1]:.0f} %): the ceiling of the 2-worker efficiency on this machine now")
     print(f"  the native master against FMPy's, in-process: "
           f"{median['in-process, FMPy master (baseline)'] / median['in-process']:.2f}x the runs per second")
     print("where a POFC run's time goes (in-process, mean of 5):")
