@@ -91,10 +91,9 @@ def where_the_time_goes(paths, spec, values, repeat: int = 5) -> dict[str, float
 
 def _samples_in_this_process(job, items, blobs) -> float:
     """Wall seconds of ``run_samples`` over ``items`` here (a process of
-    :func:`machine_scaling`'s pool), after one sample to load the FMUs."""
+    :func:`machine_scaling`'s pool; the process keeps its FMU instances between calls)."""
     from omr_codegen.study.worker import run_samples
 
-    run_samples(job, items[:1], blobs)
     start = time.perf_counter()
     run_samples(job, items, blobs)
     return time.perf_counter() - start
@@ -109,7 +108,7 @@ def machine_scaling(job, items, blobs, pairs: int) -> list[float]:
 
     ratios = []
     with multiprocessing.get_context("spawn").Pool(2) as pool:
-        pool.starmap(_samples_in_this_process, [(job, items[:2], blobs)] * 2)  # both load the FMUs
+        pool.starmap(_samples_in_this_process, [(job, items[:1], blobs)] * 2)  # both load the FMUs, untimed
         for _ in range(pairs):
             alone = pool.apply(_samples_in_this_process, (job, items, blobs))
             both = pool.starmap(_samples_in_this_process, [(job, items, blobs)] * 2)
@@ -130,7 +129,7 @@ def worker_cpu(scheduler: str | None) -> float:
 def main() -> None:
     from omr_codegen import native_master
     from omr_codegen.cosim import Slave
-    from omr_codegen.study import Job, build_study_fmus, design, execute, load_study, local_cluster
+    from omr_codegen.study import Job, build_study_fmus, design, execute, load_study, local_cluster, sample_parameters
     from omr_codegen.study import worker as study_worker
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -188,14 +187,13 @@ def main() -> None:
                 with local_cluster(n) as cluster:
                     name = f"{n} worker{'s' if n > 1 else ''}"
                     results.setdefault(name, []).append(timed(None, cluster.scheduler_address, name))
-        from omr_codegen.study import sample_parameters
-
         hardware = machine_scaling(job, [(i, sample_parameters(spec, values[i])) for i in range(SAMPLES // 2)],
                                    blobs, PAIRS)
     median = {name: statistics.median(walls) for name, walls in results.items()}
     cpu_median = {name: statistics.median(seconds) for name, seconds in cpu.items()}
     print(f"{SAMPLES} samples x {len(spec.runs)} controllers = {runs} runs of the 30-s circle "
-          f"(median of {REPEAT} studies, {PAIRS} on clusters; native master unless said; CPU: this process's and the workers')")
+          f"(median of {REPEAT} studies, {PAIRS} on clusters; native master unless said; "
+          "CPU: this process's and the workers')")
     for name, wall in median.items():
         cores = 2 if name.startswith("2") else 1
         print(f"  {name:<36} {wall:6.2f} s  {runs / wall:6.1f} runs/s  ({runs / wall / cores:5.1f} per core)"
@@ -211,7 +209,8 @@ def main() -> None:
           f"{100 * eff_cpu:.0f} % in CPU per run (target >= 85 %: {'met' if eff >= 0.85 else 'NOT met'} in wall time)")
     print(f"  the machine's own efficiency at the same runs, two processes at once against one alone, without "
           f"Dask: {100 * statistics.median(hardware):.0f} % (median of {PAIRS} pairs; "
-          f"{100 * hardware[0]:.0f}-{100 * hardware[-1]:.0f} %): the ceiling of the 2-worker efficiency on this machine now")
+          f"{100 * hardware[0]:.0f}-{100 * hardware[-1]:.0f} %): the ceiling of the 2-worker efficiency on this "
+          "machine now")
     print(f"  the native master against FMPy's, in-process: "
           f"{median['in-process, FMPy master (baseline)'] / median['in-process']:.2f}x the runs per second")
     print("where a POFC run's time goes (in-process, mean of 5):")

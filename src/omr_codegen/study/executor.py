@@ -26,8 +26,8 @@ from omr_codegen.study.design import sample_parameters
 from omr_codegen.study.spec import StudySpec
 from omr_codegen.study.worker import Job, fmu_blobs, run_sample, run_samples
 
-__all__ = ["MAX_CHUNK", "CLUSTER_CONFIG", "SCHEDULER_TIMEOUT", "chunks", "local_cluster", "execute", "check_workers", "machine_cores",
-           "scheduler_problem"]
+__all__ = ["MAX_CHUNK", "CLUSTER_CONFIG", "SCHEDULER_TIMEOUT", "chunks", "local_cluster", "execute", "check_workers",
+           "machine_cores", "scheduler_problem"]
 
 
 #: Most samples in one Dask task (see :func:`chunks`).
